@@ -28,9 +28,13 @@ A subclass declares ``variables``, optional ``safe_outputs``, and implements ``s
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import io
 import logging
 import math
+import operator
+import os
 import pickle
 import sys
 import traceback
@@ -345,6 +349,139 @@ def _exc_text(exc: BaseException) -> str:
 
 
 # --------------------------------------------------------------------------------------------
+# the value mirror shared with the FMI shim
+# --------------------------------------------------------------------------------------------
+
+_MIRROR_GET = {"Real": 1, "Integer": 4, "Boolean": 16}
+_MIRROR_SET = {"Real": 2, "Integer": 8, "Boolean": 32}
+_MIRROR_CLAIM = "gacpp_shim_claim_mirror"
+
+
+class _MirrorHeader(ctypes.Structure):
+    # must match ShimMirror in fmu_src/shim/gacpp_fmi2_shim.c
+    _fields_ = [("active", ctypes.c_int), ("dirty", ctypes.c_int), ("n", ctypes.c_size_t),
+                ("real", ctypes.c_void_p), ("ints", ctypes.c_void_p), ("flags", ctypes.c_void_p)]
+
+
+class _Mirror:
+    """The shim's copy of this instance's values, so that get/set in step mode stay in C.
+
+    A get or set through pythonfmu costs a few microseconds of Python per call; a communication
+    step of the walking loop makes six of them and three doSteps. The FMI shim therefore keeps a
+    mirror of the Integer, Real and Boolean inputs, outputs and parameters. While ``active`` (the
+    instance is in the state stepComplete) it answers fmi2GetXXX of mirrored variables from it
+    and stores fmi2SetXXX of inputs that need no check beyond "finite" into it (setting
+    ``dirty``), without calling Python. Any other call (another state, another variable, a NaN,
+    an input with min/max or a validator) goes to the slave as before, which refuses and logs.
+
+    The slave's attributes stay the values of record: every FMI call that reaches Python first
+    takes the inputs the shim stored (when ``dirty``) and ends by writing the values back (after
+    doStep the outputs and inputs only; parameters cannot change there) and ``active``.
+    """
+
+    __slots__ = ("header", "real", "ints", "pull_slots", "step_slots", "all_slots")
+
+    def __init__(self, address: int, slots: Sequence[_Slot]):
+        n = len(slots)
+        self.header = _MirrorHeader.from_address(address)
+        self.real = (ctypes.c_double * n).from_address(self.header.real)
+        self.ints = (ctypes.c_int * n).from_address(self.header.ints)
+        flags = (ctypes.c_ubyte * n).from_address(self.header.flags)
+        pull, step, every = [], [], []
+        for s in slots:
+            flag = 0
+            if s.type in _MIRROR_GET and s.causality in ("input", "output", "parameter"):
+                flag |= _MIRROR_GET[s.type]
+                every.append(s)
+                if s.causality != "parameter":
+                    step.append(s)
+                if s.causality == "input" and s.min is None and s.max is None and s.validator is None:
+                    flag |= _MIRROR_SET[s.type]
+                    pull.append(s)
+            flags[s.vr] = flag
+        self.pull_slots = tuple((s.vr, s.name, s.pytype) for s in pull)
+        self.step_slots, self.all_slots = self._groups(step), self._groups(every)
+
+    @staticmethod
+    def _groups(slots: Sequence[_Slot]) -> tuple:
+        """(value references, attribute getter) of the Real and of the other slots."""
+        out = []
+        for real in (True, False):
+            names = [s.name for s in slots if (s.pytype is float) == real]
+            vrs = tuple(s.vr for s in slots if (s.pytype is float) == real)
+            # attrgetter of several names returns a tuple; of one, the value itself
+            getter = (lambda obj, g=operator.attrgetter(names[0]): (g(obj),)) if len(names) == 1 \
+                else operator.attrgetter(*names) if names else (lambda obj: ())
+            out.append((vrs, getter))
+        return tuple(out)
+
+    @classmethod
+    def claim(cls, slave: "FmuSlaveBase") -> Optional["_Mirror"]:
+        """The mirror the shim made for this instance, or None (no shim, or an older one)."""
+        if not slave.resources or not hasattr(os, "RTLD_NOLOAD"):
+            return None
+        binaries = Path(slave.resources).parent / "binaries"
+        for lib in sorted(binaries.glob("*/*.so")):
+            if lib.name == "pythonfmu-export.so":
+                continue
+            try:  # only the binary the importer already loaded, never a second copy
+                shim = ctypes.CDLL(str(lib), mode=os.RTLD_NOLOAD | os.RTLD_LOCAL)
+                claim = getattr(shim, _MIRROR_CLAIM)
+            except (OSError, AttributeError):
+                continue
+            claim.restype = ctypes.c_void_p
+            claim.argtypes = [ctypes.c_size_t]
+            address = claim(len(slave._slots))
+            if address:
+                return cls(address, slave._slots)
+        return None
+
+    def pull(self, slave: "FmuSlaveBase") -> None:
+        """Take the inputs the shim stored."""
+        self.header.dirty = 0
+        real, ints = self.real, self.ints
+        for vr, name, pytype in self.pull_slots:
+            setattr(slave, name, real[vr] if pytype is float else pytype(ints[vr]))
+
+    def push(self, slave: "FmuSlaveBase", groups) -> None:
+        """Write values back and say whether the shim may serve calls (state stepComplete)."""
+        header = self.header
+        header.active = 0
+        try:
+            (real_vrs, real_of), (int_vrs, ints_of) = groups
+            real = self.real
+            for vr, value in zip(real_vrs, real_of(slave)):
+                real[vr] = value
+            if int_vrs:
+                ints = self.ints
+                for vr, value in zip(int_vrs, ints_of(slave)):
+                    ints[vr] = int(value)
+        except Exception as exc:  # a value ctypes cannot store: keep every call in Python
+            _pylog.debug("%s: value mirror off: %s", slave.instance_name, exc)
+            return
+        if slave._mode is Mode.STEP:
+            header.active = 1
+
+
+def _entry(method):
+    """An FMI entry point other than doStep: inputs from the mirror first, every value back after."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args):
+        mirror = self._mirror
+        if mirror is None:
+            return method(self, *args)
+        try:
+            if mirror.header.dirty:
+                mirror.pull(self)
+            return method(self, *args)
+        finally:
+            mirror.push(self, mirror.all_slots)
+
+    return wrapper
+
+
+# --------------------------------------------------------------------------------------------
 # the base class
 # --------------------------------------------------------------------------------------------
 
@@ -409,7 +546,13 @@ class FmuSlaveBase(Fmi2Slave):
             self._declare(var)
         self._resolve_structure()
         self._real_outputs = tuple(s.name for s in self._slots if s.pytype is float and s.causality == "output")
+        self._mirror: Optional[_Mirror] = None
         self._check_origin()
+        try:
+            self._mirror = _Mirror.claim(self)
+        except Exception as exc:  # never fatal: without the mirror every call goes through Python
+            _pylog.debug("value mirror not used: %s", exc)
+            self._mirror = None
 
     # ---------------------------------------------------------------- declaration
     def _declare(self, var: Var) -> None:
@@ -625,6 +768,7 @@ class FmuSlaveBase(Fmi2Slave):
             self._fail(f"{call} is not allowed in the state {self._mode.value} (allowed: {allowed})")
 
     # ---------------------------------------------------------------- FMI mode calls
+    @_entry
     def setup_experiment(self, start_time: float, stop_time: Optional[float], tolerance: Optional[float]) -> None:
         try:
             if self._deferring:
@@ -655,6 +799,7 @@ class FmuSlaveBase(Fmi2Slave):
         except Exception as exc:
             self._fail(f"fmi2SetupExperiment failed: {_exc_text(exc)}", exc)
 
+    @_entry
     def enter_initialization_mode(self) -> None:
         try:
             if self._deferring:
@@ -671,6 +816,7 @@ class FmuSlaveBase(Fmi2Slave):
         except Exception as exc:
             self._fail(f"fmi2EnterInitializationMode failed: {_exc_text(exc)}", exc)
 
+    @_entry
     def exit_initialization_mode(self) -> None:
         try:
             if self._deferring:
@@ -693,6 +839,7 @@ class FmuSlaveBase(Fmi2Slave):
         except Exception as exc:
             self._fail(f"fmi2ExitInitializationMode failed: {_exc_text(exc)}", exc)
 
+    @_entry
     def terminate(self) -> None:
         try:
             if self._deferring:
@@ -709,13 +856,19 @@ class FmuSlaveBase(Fmi2Slave):
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         """FMI doStep; False is reported by pythonfmu as fmi2Discard."""
+        mirror = self._mirror
         try:
             if self._deferring:
                 self._flush_deferred()
+            if mirror is not None and mirror.header.dirty:
+                mirror.pull(self)
             return self._do_step(current_time, step_size)
         except Exception as exc:
             self._fail_step(f"fmi2DoStep(t={current_time!r}, h={step_size!r}) failed: {_exc_text(exc)}", exc)
             return False
+        finally:
+            if mirror is not None:
+                mirror.push(self, mirror.step_slots)
 
     def _do_step(self, t: float, h: float) -> bool:
         if self._mode is not Mode.STEP:
@@ -768,6 +921,7 @@ class FmuSlaveBase(Fmi2Slave):
             self._fail(f"{call}: unknown value reference {vr}")
         return None
 
+    @_entry
     def _get(self, vrs: Sequence[int], type_name: str) -> list:
         _, pytype, default = _TYPES[type_name]
         call = "fmi2Get" + type_name
@@ -804,6 +958,7 @@ class FmuSlaveBase(Fmi2Slave):
             self._fail(f"{call} failed: {_exc_text(exc)}", exc)
             return [default] * len(list(vrs))
 
+    @_entry
     def _set(self, vrs: Sequence[int], values: Sequence[Any], type_name: str) -> None:
         call = "fmi2Set" + type_name
         try:
@@ -870,6 +1025,7 @@ class FmuSlaveBase(Fmi2Slave):
         cls = type(self)
         return f"{cls.__module__}.{cls.__qualname__}"
 
+    @_entry
     def _get_fmu_state(self) -> bytes:
         """The complete state as immutable bytes (which are also its serialized form)."""
         try:
@@ -893,6 +1049,7 @@ class FmuSlaveBase(Fmi2Slave):
             self._fail(f"fmi2GetFMUstate failed: {_exc_text(exc)}", exc)
             return b""
 
+    @_entry
     def _set_fmu_state(self, state: bytes) -> None:
         try:
             if self._deferring:

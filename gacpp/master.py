@@ -9,9 +9,14 @@ Row ``k`` of the result holds every output of every FMU at ``t_k``; the controll
 the ones the plant receives for ``[t_k, t_k + h]``: after the controller's step at ``t_k``
 (Gauss-Seidel, the same rows as the in-process engine) or before it (Jacobi).
 
-Per step the master makes one get/set call per variable type and FMU, through pre-built ctypes
-arrays on the FMU's own C functions (``fmpy``'s ``FMU2Slave.dll``), since building the arrays
-per call costs more than the call itself.
+fmpy loads, instantiates and initialises the FMUs (``FMU2Slave``). A communication step is then
+a fixed program of FMI calls: one get/set per variable type and FMU (an input block only when a
+value changed), the three doSteps, and the recording of a row. The C loop of
+``gacpp/csrc/cosim_steps.c`` (:mod:`gacpp.cloop`) runs that program on the FMUs' own function
+pointers, 500 steps per call from Python, with the GIL held (PyDLL), so that a pythonfmu FMU does
+not release and re-take it around every call. Without a C compiler the same program runs in
+Python (``info["loop"]`` says which); both make the same calls in the same order and give the
+same result bit for bit (tests/test_master_loop.py). Ctrl-C is seen between two blocks of steps.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from typing import Callable
 
 import numpy as np
 
+from . import cloop
 from .contract import ContractError, check_role, variable_unit
 from .params import parse_bool
 
@@ -336,11 +342,10 @@ class CoSimulation:
             for ex in outs[role]:
                 for i, name in enumerate(ex.names):
                     by_name.setdefault((name, ex.kind), (role, ex, i))
-        getters = {}
-        setters = {}
+        getters: dict[str, list] = {}
+        setters: dict[str, list] = {}
         for role, rf in fmus.items():
-            dll, c = rf._dll, rf._c
-            getters[role] = [(_getter(dll, ex.kind), c, ex.vr, ex.n, ex.buf, rf, ex.kind) for ex in outs[role]]
+            getters[role] = [_Op(cloop.OP_GET, rf, ex) for ex in outs[role]]
             blocks = []
             for kind in ("Real", "Integer", "Boolean"):
                 src = []
@@ -350,94 +355,190 @@ class CoSimulation:
                         if hit is not None and hit[0] != role:
                             src.append((v, hit[1], hit[2]))
                 if src:
-                    ex = _Exchange([v for v, _, _ in src], kind)
-                    links = [(j, sb.buf, i) for j, (_, sb, i) in enumerate(src)]
-                    blocks.append([_setter(dll, kind), c, ex.vr, ex.n, ex.buf, links, None, rf, kind])
+                    op = _Op(cloop.OP_SET, rf, _Exchange([v for v, _, _ in src], kind))
+                    op.links = [(j, sb.buf, i) for j, (_, sb, i) in enumerate(src)]
+                    blocks.append(op)
             setters[role] = blocks
-
-        def get_outputs(role):
-            for fn, c, vr, nv, buf, rf, kind in getters[role]:
-                st = fn(c, vr, nv, buf)
-                if st > 1:
-                    rf.check(st, f"get{kind}")
-
-        def set_inputs(role):
-            for block in setters[role]:
-                fn, c, vr, nv, buf, links, last, rf, kind = block
-                for j, src, i in links:
-                    buf[j] = src[i]
-                now = buf[:]
-                if now == last:  # inputs keep their values: only changed ones are sent
-                    continue
-                st = fn(c, vr, nv, buf)
-                if st > 1:
-                    rf.check(st, f"set{kind}")
-                block[6] = now
 
         # initialisation: exchange the start values once so every input starts connected
         for rf in (pat, ctl, pla):
             rf.check(rf._dll.fmi2EnterInitializationMode(rf._c), "enterInitializationMode")
         for role in ("pattern", "plant", "controller"):
-            get_outputs(role)
+            for op in getters[role]:
+                op.run_python(0, h)
         for role in ("controller", "plant"):
-            set_inputs(role)
+            for op in setters[role]:
+                op.run_python(0, h)
         for rf in (pat, ctl, pla):
             rf.check(rf._dll.fmi2ExitInitializationMode(rf._c), "exitInitializationMode")
             rf.running = True  # from here on terminate is legal
 
-        record = [ex.buf for role in ORDER for ex in outs[role]]
-        rows = []
-        append = rows.append
-        do_c, do_p, do_q = (self._stepper(fmus[r]) for r in ("controller", "plant", "pattern"))
-        jacobi = self.master == "jacobi"
+        # one communication step as a program of FMI calls, run by the C loop or the Python loop
+        step = {role: _Op(cloop.OP_STEP, fmus[role]) for role in ORDER}
+        record = _Op(cloop.OP_RECORD, None)
+        if self.master == "jacobi":  # every FMU steps on the values at t_k
+            program = [*getters["pattern"], *getters["plant"], *getters["controller"], *setters["controller"],
+                       *setters["plant"], step["controller"], record, step["plant"], step["pattern"]]
+        else:
+            program = [*getters["pattern"], *getters["plant"], *setters["controller"], step["controller"],
+                       *getters["controller"], *setters["plant"], record, step["plant"], step["pattern"]]
+        columns = [(ex.buf, j, ex.kind) for role in ORDER for ex in outs[role] for j in range(ex.n)]
+        rows = np.zeros((n, len(columns)))
+        lib = cloop.load()
+        runner = _CLoop(lib, program, columns, rows) if lib is not None else _PythonLoop(program, columns, rows)
         error = None
         t0 = time.perf_counter()
         try:
-            for k in range(n):
-                t = k * h
-                get_outputs("pattern")
-                get_outputs("plant")
-                if jacobi:
-                    get_outputs("controller")  # the torque of the previous step
-                    set_inputs("controller")
-                    set_inputs("plant")
-                    do_c(t, h)
-                else:
-                    set_inputs("controller")
-                    do_c(t, h)
-                    get_outputs("controller")
-                    set_inputs("plant")
-                append([b[:] for b in record])
-                do_p(t, h)
-                do_q(t, h)
-                if progress is not None and k % 500 == 0:
-                    progress(k, n)
+            chunk = 500
+            for k0 in range(0, n, chunk):
+                runner.run(k0, min(k0 + chunk, n), h)
+                if progress is not None:
+                    progress(k0, n)
         except FmuError as exc:
             error = str(exc)
         wall = time.perf_counter() - t0
-        data = {"time": np.arange(len(rows)) * h}
+        flat = rows[:runner.count]
+        data = {"time": np.arange(runner.count) * h}
         seen = set()
         j = 0
-        flat = np.array([[v for b in row for v in b] for row in rows], dtype=float) if rows else None
         for role in ORDER:
             for ex in outs[role]:
                 for name in ex.names:
                     col = name if name not in seen else f"{role}.{name}"
                     seen.add(name)
-                    data[col] = flat[:, j] if flat is not None else np.empty(0)
+                    data[col] = flat[:, j].copy()
                     j += 1
         units = self.units()
-        info = {"engine": "fmu", "master": self.master, "step_size": h, "wall_s": wall, "steps": len(rows),
-                "error": error}
+        info = {"engine": "fmu", "master": self.master, "step_size": h, "wall_s": wall, "steps": runner.count,
+                "error": error, "loop": runner.name}
         return data, {k2: units.get(k2.split(".")[-1], "1") for k2 in data}, info
 
-    @staticmethod
-    def _stepper(rf):
-        fn, c, dbl = rf._dll.fmi2DoStep, rf._c, ctypes.c_double
 
-        def step(t, h):
-            st = fn(c, dbl(t), dbl(h), 1)
+class _Op:
+    """One FMI call of the step program (or the recording of a row)."""
+
+    __slots__ = ("op", "rf", "ex", "links", "last", "fn")
+
+    def __init__(self, op: int, rf, ex: _Exchange | None = None):
+        self.op, self.rf, self.ex = op, rf, ex
+        self.links = []
+        self.last = None
+        if op == cloop.OP_GET:
+            self.fn = _getter(rf._dll, ex.kind)
+        elif op == cloop.OP_SET:
+            self.fn = _setter(rf._dll, ex.kind)
+        elif op == cloop.OP_STEP:
+            self.fn = rf._dll.fmi2DoStep
+        else:
+            self.fn = None
+
+    def what(self, t: float, h: float) -> str:
+        if self.op == cloop.OP_GET:
+            return f"get{self.ex.kind}"
+        if self.op == cloop.OP_SET:
+            return f"set{self.ex.kind}"
+        return f"doStep(t={t:.6g}, h={h:g})"
+
+    def run_python(self, t: float, h: float) -> None:
+        """The call in Python (initialisation, and the loop without a C compiler)."""
+        op = self.op
+        if op == cloop.OP_GET:
+            ex = self.ex
+            st = self.fn(self.rf._c, ex.vr, ex.n, ex.buf)
+        elif op == cloop.OP_SET:
+            ex = self.ex
+            buf = ex.buf
+            for j, src, i in self.links:
+                buf[j] = src[i]
+            now = buf[:]
+            if now == self.last:  # inputs keep their values: only changed ones are sent
+                return
+            st = self.fn(self.rf._c, ex.vr, ex.n, buf)
             if st > 1:
-                rf.check(st, f"doStep(t={t:.6g}, h={h:g})")
+                self.rf.check(st, self.what(t, h))
+            self.last = now
+            return
+        else:
+            st = self.fn(self.rf._c, ctypes.c_double(t), ctypes.c_double(h), 1)
+        if st > 1:
+            self.rf.check(st, self.what(t, h))
 
-        return step
+
+class _PythonLoop:
+    name = "python"
+
+    def __init__(self, program, columns, rows):
+        self.program, self.columns, self.rows = program, columns, rows
+        self.count = 0
+
+    def run(self, k0: int, k1: int, h: float) -> None:
+        program, columns, rows = self.program, self.columns, self.rows
+        for k in range(k0, k1):
+            t = k * h
+            for op in program:
+                if op.op == cloop.OP_RECORD:
+                    rows[self.count] = [buf[j] for buf, j, _ in columns]
+                    self.count += 1
+                else:
+                    op.run_python(t, h)
+
+
+class _CLoop:
+    """The same program as C structures for ``gacpp_cosim_steps`` (gacpp/csrc/cosim_steps.c)."""
+
+    name = "c"
+
+    def __init__(self, lib, program, columns, rows):
+        self._fn = lib.gacpp_cosim_steps
+        self.program = program
+        self._ops = (cloop.GacppOp * len(program))()
+        self._keep = []  # arrays the C structures point into
+        for i, op in enumerate(program):
+            c = self._ops[i]
+            c.op = op.op
+            if op.op == cloop.OP_RECORD:
+                continue
+            c.fn = ctypes.cast(op.fn, ctypes.c_void_p).value
+            c.c = op.rf._c
+            if op.ex is not None:
+                ex = op.ex
+                c.kind = cloop.KIND_REAL if ex.kind == "Real" else cloop.KIND_INT
+                c.vr = ctypes.addressof(ex.vr)
+                c.n = ex.n
+                c.buf = ctypes.addressof(ex.buf)
+            if op.op == cloop.OP_SET:
+                src = (ctypes.c_void_p * ex.n)(*[_element(buf, i) for _, buf, i in op.links])
+                last = type(ex.buf)()
+                if op.last is not None:  # the values sent at initialisation
+                    last[:] = op.last
+                    c.have_last = 1
+                self._keep += [src, last]
+                c.src = ctypes.addressof(src)
+                c.last = ctypes.addressof(last)
+        cols = (ctypes.c_void_p * max(len(columns), 1))(*[_element(buf, j) for buf, j, _ in columns])
+        kinds = (ctypes.c_int * max(len(columns), 1))(
+            *[cloop.KIND_REAL if kind == "Real" else cloop.KIND_INT for _, _, kind in columns])
+        self._keep += [cols, kinds, rows]
+        self._rec = cloop.GacppRecord(len(columns), ctypes.addressof(cols), ctypes.addressof(kinds),
+                                      rows.ctypes.data, rows.shape[0], 0)
+        self._k = ctypes.c_long()
+        self._i = ctypes.c_size_t()
+
+    @property
+    def count(self) -> int:
+        return self._rec.count
+
+    def run(self, k0: int, k1: int, h: float) -> None:
+        st = self._fn(self._ops, len(self.program), ctypes.byref(self._rec), k0, k1, h,
+                      ctypes.byref(self._k), ctypes.byref(self._i))
+        if st == 0:
+            return
+        if st < 0:
+            raise RuntimeError(f"gacpp_cosim_steps failed with code {st} at step {self._k.value}")
+        op = self.program[self._i.value]
+        op.rf.check(st, op.what(self._k.value * h, h))
+
+
+def _element(buf, i: int) -> int:
+    """Address of element ``i`` of a ctypes array."""
+    return ctypes.addressof(buf) + i * ctypes.sizeof(buf._type_)

@@ -64,6 +64,21 @@
  * - Model-exchange functions are exported as stubs that return fmi2Error, for importers that
  *   look up every FMI 2.0 symbol. fmpy's FMU2Slave looks up the 34 common and co-simulation ones.
  *
+ * The value mirror
+ * ----------------
+ * A get or set through pythonfmu costs a few microseconds of Python; the walking loop makes six
+ * per communication step besides its three doSteps. So the slave (fmu_src/fmu_base.py, _Mirror)
+ * claims, while it is created (fmi2Instantiate, fmi2Reset), a block of memory from this shim
+ * with gacpp_shim_claim_mirror(n): a value slot per value reference, flags saying which
+ * variables may be served, and "active". While active (the slave says so only in the state
+ * stepComplete), fmi2GetReal/Integer/Boolean of variables all flagged readable are answered from
+ * the block, and fmi2SetReal/Integer/Boolean of inputs all flagged settable store the values
+ * there and set "dirty", without calling the slave. A Real must be finite for that; Booleans are
+ * stored as 0/1. Anything else (another state, an unflagged variable, a NaN, a NULL array) goes
+ * to the slave as before, which refuses with a logged reason. The slave takes stored inputs at
+ * the start of every call that reaches it and writes its values back at the end, so both sides
+ * always agree. An FMU built without the shim, or a slave that does not claim, never uses it.
+ *
  * Threads: every instance has its own state. One instance per thread is safe. Several threads on
  * one instance need the host's serialisation, as FMI 2.0 says. The only globals are the library
  * handles and the inner function table, loaded once under a mutex. Nothing is ever dlclosed:
@@ -76,6 +91,7 @@
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <errno.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -112,13 +128,31 @@ static int g_ready;          /* set once, under g_lock, after every handle below
 static void *g_libpython;    /* NULL when the process already had the Python C API */
 static void *g_inner;
 static InnerApi g_api;
+static __thread struct Shim_ *g_creating; /* the instance whose slave is being created */
 
 /* ------------------------------------------------------------------------------------------ */
 /* one instance                                                                                */
 /* ------------------------------------------------------------------------------------------ */
 
+/* The value mirror (see "The value mirror" above); the layout must match _MirrorHeader in
+   fmu_src/fmu_base.py. One allocation: the header, then the arrays. */
 typedef struct {
+    int active;               /* written by the slave: 1 in the state stepComplete */
+    int dirty;                /* written here: inputs stored that the slave has not taken yet */
+    size_t n;                 /* value references 0 .. n-1 */
+    double *real;             /* Real values by value reference */
+    int *ints;                /* Integer and Boolean values by value reference */
+    unsigned char *flags;     /* MIRROR_* bits by value reference, written by the slave */
+} ShimMirror;
+
+enum {
+    MIRROR_GET_REAL = 1, MIRROR_SET_REAL = 2, MIRROR_GET_INTEGER = 4, MIRROR_SET_INTEGER = 8,
+    MIRROR_GET_BOOLEAN = 16, MIRROR_SET_BOOLEAN = 32
+};
+
+typedef struct Shim_ {
     fmi2Component inner;
+    ShimMirror *mirror;          /* NULL until the slave claims it */
     fmi2CallbackFunctions host;  /* copy of the importer's callbacks */
     fmi2CallbackFunctions own;   /* what the inner instance gets: our logger, env = this struct */
     char *name;
@@ -473,7 +507,54 @@ static void free_shim(Shim *s)
     for (i = 0; i < s->n_categories; i++) free(s->categories[i]);
     free(s->categories);
     free(s->name);
+    free(s->mirror);
     free(s);
+}
+
+/* ------------------------------------------------------------------------------------------ */
+/* the value mirror                                                                            */
+/* ------------------------------------------------------------------------------------------ */
+
+/* Called by the slave (through ctypes) while fmi2Instantiate or fmi2Reset creates it: the
+   instance's mirror for n value references, cleared and inactive; NULL outside those calls. */
+__attribute__((visibility("default"))) void *gacpp_shim_claim_mirror(size_t n)
+{
+    Shim *s = g_creating;
+    ShimMirror *m;
+    size_t size;
+    if (s == NULL || n == 0 || n > ((size_t)1 << 24)) return NULL;
+    m = s->mirror;
+    if (m == NULL || m->n != n) {
+        size = sizeof(ShimMirror) + n * (sizeof(double) + sizeof(int) + 1);
+        m = (ShimMirror *)calloc(1, size);
+        if (m == NULL) return NULL;
+        free(s->mirror);
+        s->mirror = m;
+        m->n = n;
+        m->real = (double *)(m + 1);
+        m->ints = (int *)(m->real + n);
+        m->flags = (unsigned char *)(m->ints + n);
+    }
+    m->active = 0;
+    m->dirty = 0;
+    memset(m->flags, 0, n);
+    return m;
+}
+
+/* Whether every value reference is below n and has the flag. */
+static int mirrored(const ShimMirror *m, const fmi2ValueReference vr[], size_t nvr, unsigned char flag)
+{
+    size_t i;
+    if (m == NULL || !m->active || nvr == 0) return 0;
+    for (i = 0; i < nvr; i++)
+        if (vr[i] >= m->n || !(m->flags[vr[i]] & flag)) return 0;
+    return 1;
+}
+
+/* Stop serving calls from the mirror until the slave says otherwise. */
+static void mirror_off(Shim *s)
+{
+    if (s->mirror != NULL) s->mirror->active = 0;
 }
 
 /* ------------------------------------------------------------------------------------------ */
@@ -542,8 +623,10 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     s->own.componentEnvironment = s;
     s->logging_on = loggingOn != fmi2False;
 
+    g_creating = s;
     s->inner = g_api.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &s->own, visible,
                                  fmi2True);
+    g_creating = NULL;
     if (s->inner == NULL) {
         shim_log(functions, on, name, fmi2Error, "fmi2Instantiate: the Python slave could not be "
                  "instantiated (see the messages above)");
@@ -628,7 +711,10 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component c)
 {
     fmi2Status st, flushed;
     SHIM_ENTER(c, "fmi2Reset");
+    mirror_off(s);
+    g_creating = s;
     st = settle(s, g_api.Reset(s->inner));
+    g_creating = NULL;
     if (s->dead) return st;
     flushed = flush_init_messages(s);
     return flushed > st ? flushed : st;
@@ -640,6 +726,11 @@ FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[
 {
     SHIM_ENTER(c, "fmi2GetReal");
     SHIM_NEED_ARRAYS("fmi2GetReal", nvr, vr, value);
+    if (mirrored(s->mirror, vr, nvr, MIRROR_GET_REAL)) {
+        size_t i;
+        for (i = 0; i < nvr; i++) value[i] = s->mirror->real[vr[i]];
+        return fmi2OK;
+    }
     return settle(s, g_api.GetReal(s->inner, vr, nvr, value));
 }
 
@@ -648,6 +739,11 @@ FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference 
 {
     SHIM_ENTER(c, "fmi2GetInteger");
     SHIM_NEED_ARRAYS("fmi2GetInteger", nvr, vr, value);
+    if (mirrored(s->mirror, vr, nvr, MIRROR_GET_INTEGER)) {
+        size_t i;
+        for (i = 0; i < nvr; i++) value[i] = s->mirror->ints[vr[i]];
+        return fmi2OK;
+    }
     return settle(s, g_api.GetInteger(s->inner, vr, nvr, value));
 }
 
@@ -656,6 +752,11 @@ FMI2_Export fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference 
 {
     SHIM_ENTER(c, "fmi2GetBoolean");
     SHIM_NEED_ARRAYS("fmi2GetBoolean", nvr, vr, value);
+    if (mirrored(s->mirror, vr, nvr, MIRROR_GET_BOOLEAN)) {
+        size_t i;
+        for (i = 0; i < nvr; i++) value[i] = s->mirror->ints[vr[i]] ? fmi2True : fmi2False;
+        return fmi2OK;
+    }
     return settle(s, g_api.GetBoolean(s->inner, vr, nvr, value));
 }
 
@@ -672,6 +773,15 @@ FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[
 {
     SHIM_ENTER(c, "fmi2SetReal");
     SHIM_NEED_ARRAYS("fmi2SetReal", nvr, vr, value);
+    if (mirrored(s->mirror, vr, nvr, MIRROR_SET_REAL)) {
+        size_t i;
+        for (i = 0; i < nvr && isfinite(value[i]); i++) {}
+        if (i == nvr) { /* a NaN or infinity goes to the slave, which refuses it by name */
+            for (i = 0; i < nvr; i++) s->mirror->real[vr[i]] = value[i];
+            s->mirror->dirty = 1;
+            return fmi2OK;
+        }
+    }
     return settle(s, g_api.SetReal(s->inner, vr, nvr, value));
 }
 
@@ -680,6 +790,12 @@ FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference 
 {
     SHIM_ENTER(c, "fmi2SetInteger");
     SHIM_NEED_ARRAYS("fmi2SetInteger", nvr, vr, value);
+    if (mirrored(s->mirror, vr, nvr, MIRROR_SET_INTEGER)) {
+        size_t i;
+        for (i = 0; i < nvr; i++) s->mirror->ints[vr[i]] = value[i];
+        s->mirror->dirty = 1;
+        return fmi2OK;
+    }
     return settle(s, g_api.SetInteger(s->inner, vr, nvr, value));
 }
 
@@ -688,6 +804,12 @@ FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference 
 {
     SHIM_ENTER(c, "fmi2SetBoolean");
     SHIM_NEED_ARRAYS("fmi2SetBoolean", nvr, vr, value);
+    if (mirrored(s->mirror, vr, nvr, MIRROR_SET_BOOLEAN)) {
+        size_t i;
+        for (i = 0; i < nvr; i++) s->mirror->ints[vr[i]] = value[i] != fmi2False;
+        s->mirror->dirty = 1;
+        return fmi2OK;
+    }
     return settle(s, g_api.SetBoolean(s->inner, vr, nvr, value));
 }
 

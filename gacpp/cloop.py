@@ -1,0 +1,159 @@
+"""The master's stepping loop compiled from ``gacpp/csrc/cosim_steps.c``, loaded with ctypes.
+
+:func:`load` compiles the source once per version (the file name carries a hash of the source,
+the FMI header and the compiler) into the cache directory and returns the library, or None when
+it cannot: not a POSIX system, no C compiler, fmpy's FMI headers missing, or the compiler
+failing. The master then runs its Python loop, which makes the same FMI calls in the same order
+and gives the same results; only slower (``python benchmarks/fmu_step.py`` prints both).
+
+``GACPP_MASTER_LOOP=python`` forces the Python loop, ``=c`` makes a failure to compile an error.
+The cache is ``$GACPP_CACHE_DIR``, else ``$XDG_CACHE_HOME/gacpp``, else ``~/.cache/gacpp``; the
+library is compiled to a temporary name and renamed, so processes compiling at the same time
+(Dask workers) never load a half-written file.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+from typing import Optional
+
+__all__ = ["GacppOp", "GacppRecord", "OP_GET", "OP_SET", "OP_STEP", "OP_RECORD", "KIND_REAL", "KIND_INT",
+           "load", "loop_choice", "cache_dir"]
+
+logger = logging.getLogger(__name__)
+
+OP_GET, OP_SET, OP_STEP, OP_RECORD = 0, 1, 2, 3
+KIND_REAL, KIND_INT = 0, 1
+
+_SOURCE = Path(__file__).resolve().parent / "csrc" / "cosim_steps.c"
+_ENV_LOOP = "GACPP_MASTER_LOOP"
+
+
+class GacppOp(ctypes.Structure):
+    _fields_ = [
+        ("op", ctypes.c_int),
+        ("kind", ctypes.c_int),
+        ("fn", ctypes.c_void_p),
+        ("c", ctypes.c_void_p),
+        ("vr", ctypes.c_void_p),
+        ("n", ctypes.c_size_t),
+        ("buf", ctypes.c_void_p),
+        ("src", ctypes.c_void_p),
+        ("last", ctypes.c_void_p),
+        ("have_last", ctypes.c_int),
+    ]
+
+
+class GacppRecord(ctypes.Structure):
+    _fields_ = [
+        ("ncols", ctypes.c_size_t),
+        ("col", ctypes.c_void_p),
+        ("kind", ctypes.c_void_p),
+        ("rows", ctypes.c_void_p),
+        ("capacity", ctypes.c_size_t),
+        ("count", ctypes.c_size_t),
+    ]
+
+
+def loop_choice() -> str:
+    """``auto`` (C when it compiles), ``c`` or ``python``, from ``$GACPP_MASTER_LOOP``."""
+    value = os.environ.get(_ENV_LOOP, "auto").strip().lower() or "auto"
+    if value not in ("auto", "c", "python"):
+        raise ValueError(f"{_ENV_LOOP}={value!r}: expected auto, c or python")
+    return value
+
+
+def cache_dir() -> Path:
+    env = os.environ.get("GACPP_CACHE_DIR")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "gacpp"
+
+
+_lock = threading.Lock()
+_loaded: dict[str, Optional[ctypes.CDLL]] = {}
+
+
+def load() -> Optional[ctypes.CDLL]:
+    """The compiled loop (``gacpp_cosim_steps`` with its argument types set), or None."""
+    choice = loop_choice()
+    if choice == "python":
+        return None
+    with _lock:
+        if "lib" not in _loaded:
+            try:
+                _loaded["lib"] = _compile_and_load()
+            except _Unavailable as exc:
+                if choice == "c":
+                    raise RuntimeError(f"{_ENV_LOOP}=c but the C loop is unavailable: {exc}") from None
+                logger.info("the master runs its Python loop: %s", exc)
+                _loaded["lib"] = None
+        return _loaded["lib"]
+
+
+class _Unavailable(Exception):
+    pass
+
+
+def _compile_and_load() -> ctypes.CDLL:
+    from .fmubuild import find_c_compiler, fmi2_header_dir
+
+    if os.name != "posix":
+        raise _Unavailable(f"the C loop is built on POSIX systems only (this is {sys.platform})")
+    compiler = find_c_compiler()
+    headers = fmi2_header_dir()
+    if compiler is None:
+        raise _Unavailable("no C compiler: neither `cc` nor `gcc` is on PATH")
+    if headers is None:
+        raise _Unavailable("fmpy's FMI 2.0 headers (fmpy/c-code) were not found")
+    if not _SOURCE.is_file():
+        raise _Unavailable(f"{_SOURCE} is missing")
+    digest = hashlib.sha256()
+    for part in (_SOURCE.read_bytes(), (headers / "fmi2FunctionTypes.h").read_bytes(),
+                 (headers / "fmi2TypesPlatform.h").read_bytes(), compiler.encode()):
+        digest.update(part)
+    name = f"cosim_steps-{digest.hexdigest()[:16]}.so"
+    target = None
+    for directory in (cache_dir(), Path(tempfile.gettempdir()) / f"gacpp-cache-{os.getuid()}"):
+        candidate = directory / name
+        if candidate.is_file():
+            target = candidate
+            break
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            _compile(compiler, headers, directory, candidate)
+            target = candidate
+            break
+        except OSError as exc:  # a read-only cache: try the next place
+            logger.debug("cannot compile the C loop into %s: %s", directory, exc)
+    if target is None:
+        raise _Unavailable("no writable cache directory for the compiled loop")
+    lib = ctypes.PyDLL(str(target))
+    fn = lib.gacpp_cosim_steps
+    fn.restype = ctypes.c_int
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_long, ctypes.c_long,
+                   ctypes.c_double, ctypes.POINTER(ctypes.c_long), ctypes.POINTER(ctypes.c_size_t)]
+    return lib
+
+
+def _compile(compiler: str, headers: Path, directory: Path, target: Path) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=".cosim_steps-", suffix=".so", dir=directory)
+    os.close(fd)
+    try:
+        cmd = [compiler, "-O2", "-fPIC", "-shared", f"-I{headers}", str(_SOURCE), "-o", tmp]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise _Unavailable(f"`{' '.join(cmd)}` failed: {(proc.stderr or proc.stdout).strip()[:500]}")
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)

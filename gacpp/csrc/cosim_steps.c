@@ -1,0 +1,147 @@
+/*
+ * cosim_steps.c -- the stepping loop of gacpp.master.CoSimulation, in C.
+ *
+ * The master (gacpp/master.py) loads and instantiates every FMU with fmpy, initialises them and
+ * builds a "program": the FMI calls of one communication step in the order of its scheme
+ * (Gauss-Seidel or Jacobi), each with the FMU's own function pointer, value references and
+ * exchange buffers. This file runs that program for a range of steps. It makes exactly the FMI
+ * calls the Python loop of the master makes, in the same order, with the same arguments, so the
+ * two loops give the same results bit for bit (tests/test_master_cloop.py).
+ *
+ * Why C: a call from Python through ctypes costs about 1 us, and the Python glue of a step
+ * (copying outputs to inputs, recording a row) about as much as the nine FMI calls themselves;
+ * with C FMUs that is most of the step. gacpp/cloop.py compiles this file once per source version
+ * with the system C compiler; without one the master runs its Python loop (same results).
+ *
+ * Operations:
+ *   GET     fn(c, vr, n, buf): the outputs of one type of one FMU into its buffer
+ *   SET     buf[j] = *src[j] for every input, then fn(c, vr, n, buf) unless every value equals the
+ *           one sent last (== on the values: a NaN is always sent again)
+ *   STEP    fmi2DoStep(c, t, h, fmi2True) with t = k * h
+ *   RECORD  every recorded value into the next row of the record, as double
+ * A call that returns more than fmi2Warning stops the loop; the caller reports it.
+ */
+
+#include <stddef.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+#if defined(_WIN32)
+#define GACPP_EXPORT __declspec(dllexport)
+#else
+#define GACPP_EXPORT __attribute__((visibility("default")))
+#endif
+
+enum { OP_GET = 0, OP_SET = 1, OP_STEP = 2, OP_RECORD = 3 };
+enum { KIND_REAL = 0, KIND_INT = 1 }; /* fmi2Integer and fmi2Boolean are both int */
+
+typedef struct {
+    int op;
+    int kind;
+    void *fn;                      /* fmi2GetXXX, fmi2SetXXX or fmi2DoStep of the FMU */
+    fmi2Component c;
+    const fmi2ValueReference *vr;
+    size_t n;
+    void *buf;                     /* n doubles (KIND_REAL) or n ints */
+    void *const *src;              /* SET: address of the value each input takes */
+    void *last;                    /* SET: the values sent last, n elements */
+    int have_last;                 /* SET: last holds values */
+} GacppOp;
+
+typedef struct {
+    size_t ncols;
+    void *const *col;              /* address of each recorded value */
+    const int *kind;               /* KIND_REAL or KIND_INT per column */
+    double *rows;                  /* capacity rows of ncols */
+    size_t capacity;
+    size_t count;                  /* rows written so far */
+} GacppRecord;
+
+static int set_inputs(GacppOp *op)
+{
+    size_t j;
+    int same = op->have_last;
+    if (op->kind == KIND_REAL) {
+        double *buf = (double *)op->buf, *last = (double *)op->last;
+        for (j = 0; j < op->n; j++) {
+            buf[j] = *(const double *)op->src[j];
+            if (same && !(buf[j] == last[j])) same = 0;
+        }
+        if (same) return fmi2OK;
+        {
+            int st = ((fmi2SetRealTYPE *)op->fn)(op->c, op->vr, op->n, buf);
+            if (st > fmi2Warning) return st;
+        }
+        memcpy(last, buf, op->n * sizeof(double));
+    } else {
+        int *buf = (int *)op->buf, *last = (int *)op->last;
+        for (j = 0; j < op->n; j++) {
+            buf[j] = *(const int *)op->src[j];
+            if (same && buf[j] != last[j]) same = 0;
+        }
+        if (same) return fmi2OK;
+        {
+            /* fmi2SetInteger and fmi2SetBoolean have the same signature in FMI 2.0 */
+            int st = ((fmi2SetIntegerTYPE *)op->fn)(op->c, op->vr, op->n, buf);
+            if (st > fmi2Warning) return st;
+        }
+        memcpy(last, buf, op->n * sizeof(int));
+    }
+    op->have_last = 1;
+    return fmi2OK;
+}
+
+static int record_row(GacppRecord *rec)
+{
+    size_t j;
+    double *row;
+    if (rec->count >= rec->capacity) return -1;
+    row = rec->rows + rec->count * rec->ncols;
+    for (j = 0; j < rec->ncols; j++)
+        row[j] = rec->kind[j] == KIND_REAL ? *(const double *)rec->col[j] : (double)*(const int *)rec->col[j];
+    rec->count++;
+    return fmi2OK;
+}
+
+/* Run steps k0 <= k < k1. Returns 0 when every call returned fmi2OK or fmi2Warning; otherwise
+   the status of the call that stopped the loop (-1: the record is full, -2: an unknown
+   operation), with the step in *k_failed and the operation's index in *op_failed. */
+GACPP_EXPORT int gacpp_cosim_steps(GacppOp *ops, size_t nops, GacppRecord *rec, long k0, long k1, double h,
+                                   long *k_failed, size_t *op_failed)
+{
+    long k;
+    size_t i;
+    for (k = k0; k < k1; k++) {
+        double t = (double)k * h;
+        for (i = 0; i < nops; i++) {
+            GacppOp *op = &ops[i];
+            int st;
+            switch (op->op) {
+            case OP_GET:
+                if (op->kind == KIND_REAL)
+                    st = ((fmi2GetRealTYPE *)op->fn)(op->c, op->vr, op->n, (double *)op->buf);
+                else
+                    st = ((fmi2GetIntegerTYPE *)op->fn)(op->c, op->vr, op->n, (int *)op->buf);
+                break;
+            case OP_SET:
+                st = set_inputs(op);
+                break;
+            case OP_STEP:
+                st = ((fmi2DoStepTYPE *)op->fn)(op->c, t, h, fmi2True);
+                break;
+            case OP_RECORD:
+                st = record_row(rec);
+                break;
+            default:
+                st = -2;
+            }
+            if (st > fmi2Warning || st < 0) {
+                *k_failed = k;
+                *op_failed = i;
+                return st;
+            }
+        }
+    }
+    return 0;
+}

@@ -1,0 +1,188 @@
+"""The master's compiled stepping loop and the shim's value mirror: both change how fast a step
+is, never what it computes."""
+
+import ctypes
+import gc
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gacpp import cloop
+from gacpp.fmubuild import build_fmu, find_c_compiler
+from gacpp.master import CoSimulation, FmuError
+
+pytestmark = [pytest.mark.integration,
+              pytest.mark.skipif(find_c_compiler() is None, reason="needs a C compiler")]
+
+HERE = Path(__file__).parent
+
+
+
+def _roles(p):
+    return {"controller": p["GacppController"], "plant": p["ExoKneePlant"], "pattern": p["GaitPattern"]}
+
+
+def _run(roles, loop, monkeypatch, master="gauss-seidel", duration=1.5, parameters=None):
+    monkeypatch.setenv("GACPP_MASTER_LOOP", loop)
+    cs = CoSimulation(roles, parameters if parameters is not None else {"controller": {"mode": 3},
+                                                                         "plant": {"scenario": 1}},
+                      master=master)
+    return cs.run(duration)
+
+
+@pytest.mark.parametrize("master", ["gauss-seidel", "jacobi"])
+def test_c_loop_equals_python_loop_bit_for_bit(project_fmus, monkeypatch, master):
+    data_c, _, info_c = _run(_roles(project_fmus), "c", monkeypatch, master)
+    data_py, _, info_py = _run(_roles(project_fmus), "python", monkeypatch, master)
+    assert (info_c["loop"], info_py["loop"]) == ("c", "python")
+    assert info_c["steps"] == info_py["steps"] == 1500 and info_c["error"] is None
+    assert data_c.keys() == data_py.keys()
+    for name in data_c:
+        assert np.array_equal(data_c[name], data_py[name]), name
+    # the run is not trivial: the knee walks and the stance flag switches
+    assert np.ptp(data_c["theta"]) > 0.3 and 0 < data_c["stance"].mean() < 1
+
+
+@pytest.fixture(scope="module")
+def nan_plant(tmp_path_factory):
+    out = tmp_path_factory.mktemp("nan_plant")
+    return build_fmu(HERE / "nan_plant" / "gacpp_nan_plant.py", out, include_base=False,
+                     units={"tau": "N.m", "theta": "rad", "omega": "rad/s"})
+
+
+def test_failure_mid_run_stops_both_loops_at_the_same_call(project_fmus, nan_plant, monkeypatch):
+    roles = {**_roles(project_fmus), "plant": nan_plant}
+    params = {"controller": {"mode": 3}}
+    out = {}
+    for loop in ("c", "python"):
+        out[loop] = _run(roles, loop, monkeypatch, duration=0.2, parameters=params)
+    (dc, _, ic), (dp, _, ip) = out["c"], out["python"]
+    # the plant's angle is NaN after the step ending at 0.05 s; the controller refuses it by name
+    assert ic["steps"] == ip["steps"] == 50
+    assert ic["error"] == ip["error"]
+    assert "controller FMU" in ic["error"] and "setReal returned Error" in ic["error"] and "'theta'" in ic["error"]
+    for name in dc:
+        assert np.array_equal(dc[name], dp[name]), name
+
+
+def test_bad_loop_choice_is_refused(monkeypatch):
+    monkeypatch.setenv("GACPP_MASTER_LOOP", "fortran")
+    with pytest.raises(ValueError, match="GACPP_MASTER_LOOP='fortran'"):
+        cloop.loop_choice()
+
+
+def test_compiled_loop_is_cached_per_source(tmp_path, monkeypatch):
+    monkeypatch.setenv("GACPP_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(cloop, "_loaded", {})
+    assert cloop.load() is not None
+    built = sorted(p.name for p in tmp_path.iterdir())
+    assert len(built) == 1 and built[0].startswith("cosim_steps-") and built[0].endswith(".so")
+    monkeypatch.setattr(cloop, "_loaded", {})
+    assert cloop.load() is not None
+    assert sorted(p.name for p in tmp_path.iterdir()) == built  # no second compile, no temporary left
+
+
+# --------------------------------------------------------------------------------------------
+# the value mirror of the shim (get/set in step mode without calling Python)
+# --------------------------------------------------------------------------------------------
+
+def _slaves(cls_name):
+    return [o for o in gc.get_objects() if type(o).__name__ == cls_name]
+
+
+class _Fmu:
+    """A raw fmpy instance of one project FMU, in step mode."""
+
+    count = 0
+
+    def __init__(self, path, tmp):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        _Fmu.count += 1
+        self.name = f"mirror-test-{_Fmu.count}"
+        self.md = read_model_description(path)
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        unzip = extract(path, unzipdir=str(tmp))
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=unzip,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+        self.fmu.instantiate()
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+
+    def set_real(self, name, value):
+        vr = (ctypes.c_uint * 1)(self.vr[name])
+        return self.fmu.dll.fmi2SetReal(self.fmu.component, vr, 1, (ctypes.c_double * 1)(value))
+
+    def get_real(self, name):
+        vr = (ctypes.c_uint * 1)(self.vr[name])
+        out = (ctypes.c_double * 1)()
+        st = self.fmu.dll.fmi2GetReal(self.fmu.component, vr, 1, out)
+        return st, out[0]
+
+
+def test_mirror_is_used_and_agrees_with_the_slave(project_fmus, tmp_path):
+    f = _Fmu(project_fmus["GacppController"], tmp_path)
+    try:
+        slave = [s for s in _slaves("GacppControllerSlave") if s.instance_name == f.name]
+        assert len(slave) == 1, "the controller slave did not claim the shim's mirror"
+        slave = slave[0]
+        assert slave._mirror.header.active == 1  # step mode: the shim serves get/set
+        assert f.set_real("theta", 0.25) == 0
+        # stored by the shim: the slave takes it at its next call, not before
+        assert slave.theta != 0.25 and slave._mirror.header.dirty == 1
+        assert f.get_real("theta") == (0, 0.25)
+        f.fmu.doStep(0.0, 1e-3)
+        assert slave.theta == 0.25 and slave._mirror.header.dirty == 0
+        st, tau = f.get_real("tau")
+        assert st == 0 and tau == slave.tau != 0.0
+        # a NaN is never stored by the shim: the slave refuses it by name with fmi2Error
+        assert f.set_real("theta", float("nan")) == 3
+        assert slave.fmi_mode.value == "error" and slave._mirror.header.active == 0
+        # from the error state on every call reaches the slave: the safe torque, then refusals
+        assert f.get_real("tau") == (0, 0.0)
+        assert f.set_real("theta", 0.1) == 3
+    finally:
+        f.fmu.freeInstance()
+
+
+def test_mirror_refuses_what_the_slave_refuses(project_fmus, tmp_path):
+    f = _Fmu(project_fmus["GacppController"], tmp_path)
+    try:
+        assert f.set_real("tau", 1.0) == 3          # an output
+        f.fmu.reset()                                 # the error state ends; a fresh instance
+        f.fmu.setupExperiment(startTime=0.0)
+        f.fmu.enterInitializationMode()
+        f.fmu.exitInitializationMode()
+        assert f.set_real("J_stance", 1.0) == 3     # a fixed parameter in step mode
+        f.fmu.reset()
+        f.fmu.setupExperiment(startTime=0.0)
+        f.fmu.enterInitializationMode()
+        f.fmu.exitInitializationMode()
+        assert f.set_real("theta", 0.3) == 0 and f.get_real("theta") == (0, 0.3)
+        f.fmu.terminate()                             # not step mode: the slave answers again
+        assert f.set_real("theta", 0.4) == 3
+        assert f.get_real("theta") == (0, 0.3)
+    finally:
+        f.fmu.freeInstance()
+
+
+def test_state_saved_after_a_mirrored_set_holds_that_input(project_fmus, tmp_path):
+    f = _Fmu(project_fmus["ExoKneePlant"], tmp_path)
+    try:
+        assert f.set_real("tau", 7.5) == 0
+        state = f.fmu.getFMUstate()   # takes the input the shim stored
+        assert f.set_real("tau", -3.0) == 0
+        f.fmu.doStep(0.0, 1e-3)
+        f.fmu.setFMUstate(state)
+        assert f.get_real("tau") == (0, 7.5)
+        f.fmu.doStep(0.0, 1e-3)
+        after_restore = f.get_real("theta")
+        f.fmu.setFMUstate(state)
+        f.fmu.doStep(0.0, 1e-3)
+        assert f.get_real("theta") == after_restore
+        f.fmu.freeFMUstate(state)
+    finally:
+        f.fmu.freeInstance()
