@@ -1,9 +1,14 @@
 """Microseconds per communication step: the loop of three FMUs against the in-process loop.
 
 Same configuration (GACPP controller, walkon plant, default gait), measured side by side in one
-run, alternating the two engines so that machine noise hits both; prints ``name: value`` lines
-and the ratio (target on the reference machine: <= 2.5), then the cost of each of the nine FMI
-calls of a Gauss-Seidel step (where the FMU loop's time goes).
+run, alternating the two engines so that machine noise hits both; prints ``name: value`` lines:
+the medians and their ratio (target on the reference machine: <= 2.5), and the ratio of the
+fastest runs of each engine (the least disturbed pair on a noisy machine). ``master_loop`` says
+whether the master's C loop ran (gacpp/cloop.py) or its Python fallback.
+
+Then the cost of each of the nine FMI calls of a Gauss-Seidel step, each timed from Python
+through ctypes (so each includes about 1 us of ctypes call; the C loop does not pay it). With
+the shim's value mirror, a get or set in step mode is that ctypes call alone.
 
     python benchmarks/fmu_step.py [--duration S] [--repeats R] [--build-dir DIR]
 """
@@ -66,7 +71,7 @@ def per_call_us(roles: dict, n: int) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=5.0)
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--build-dir", default="build")
     ap.add_argument("--scenario", default="walkon")
     args = ap.parse_args()
@@ -74,9 +79,11 @@ def main() -> None:
     roles = {"controller": fmus["controller"], "plant": fmus["plant"], "pattern": fmus["pattern"]}
     n = round(args.duration / 1e-3)
     fmu_us, inproc_us = [], []
+    loop = None
     for _ in range(args.repeats):
         r = run_cosimulation(mode="gacpp", scenario=args.scenario, duration=args.duration, fmus=roles)
         fmu_us.append(r.summary["wall_s"] / n * 1e6)
+        loop = r.summary.get("master_loop")
         s = simulate_inprocess(make_setup("gacpp", args.scenario, args.duration))
         inproc_us.append(s.summary["wall_s"] / n * 1e6)
     f, i = statistics.median(fmu_us), statistics.median(inproc_us)
@@ -84,6 +91,8 @@ def main() -> None:
     print(f"fmu_loop_us_per_step: {f:.2f}")
     print(f"inprocess_us_per_step: {i:.2f}")
     print(f"ratio_fmu_to_inprocess: {f / i:.2f}")
+    print(f"ratio_fastest_runs: {min(fmu_us) / min(inproc_us):.2f}")
+    print(f"master_loop: {loop}")
     calls = per_call_us(roles, min(n, 3000))
     for name, us in calls.items():
         print(f"call_us[{name}]: {us:.2f}")

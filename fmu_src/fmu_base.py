@@ -210,6 +210,7 @@ class Mode(str, Enum):
 
 
 _GET_MODES = frozenset({Mode.INITIALIZATION, Mode.STEP, Mode.TERMINATED, Mode.ERROR})
+_STEP_MODE = Mode.STEP
 
 
 class _Slot:
@@ -379,13 +380,14 @@ class _Mirror:
     doStep the outputs and inputs only; parameters cannot change there) and ``active``.
     """
 
-    __slots__ = ("header", "real", "ints", "pull_slots", "step_slots", "all_slots")
+    __slots__ = ("header", "real", "ints", "pull_slots", "step_slots", "all_slots", "active")
 
     def __init__(self, address: int, slots: Sequence[_Slot]):
         n = len(slots)
         self.header = _MirrorHeader.from_address(address)
         self.real = (ctypes.c_double * n).from_address(self.header.real)
         self.ints = (ctypes.c_int * n).from_address(self.header.ints)
+        self.active = False  # what header.active holds (the shim only reads it)
         flags = (ctypes.c_ubyte * n).from_address(self.header.flags)
         pull, step, every = [], [], []
         for s in slots:
@@ -400,19 +402,26 @@ class _Mirror:
                     pull.append(s)
             flags[s.vr] = flag
         self.pull_slots = tuple((s.vr, s.name, s.pytype) for s in pull)
-        self.step_slots, self.all_slots = self._groups(step), self._groups(every)
+        self.step_slots, self.all_slots = self._runs(step), self._runs(every)
 
-    @staticmethod
-    def _groups(slots: Sequence[_Slot]) -> tuple:
-        """(value references, attribute getter) of the Real and of the other slots."""
+    def _runs(self, slots: Sequence[_Slot]) -> tuple:
+        """(array, first vr, last vr + 1, getter of the values as a tuple) per run of
+        consecutive value references of one array: one slice assignment each."""
         out = []
         for real in (True, False):
-            names = [s.name for s in slots if (s.pytype is float) == real]
-            vrs = tuple(s.vr for s in slots if (s.pytype is float) == real)
-            # attrgetter of several names returns a tuple; of one, the value itself
-            getter = (lambda obj, g=operator.attrgetter(names[0]): (g(obj),)) if len(names) == 1 \
-                else operator.attrgetter(*names) if names else (lambda obj: ())
-            out.append((vrs, getter))
+            chosen = [s for s in slots if (s.pytype is float) == real]
+            array = self.real if real else self.ints
+            i = 0
+            while i < len(chosen):
+                j = i + 1
+                while j < len(chosen) and chosen[j].vr == chosen[j - 1].vr + 1:
+                    j += 1
+                names = [s.name for s in chosen[i:j]]
+                # attrgetter of several names returns a tuple; of one name, the value itself
+                getter = operator.attrgetter(*names) if len(names) > 1 else \
+                    (lambda obj, get=operator.attrgetter(names[0]): (get(obj),))
+                out.append((array, chosen[i].vr, chosen[j - 1].vr + 1, getter))
+                i = j
         return tuple(out)
 
     @classmethod
@@ -443,24 +452,20 @@ class _Mirror:
         for vr, name, pytype in self.pull_slots:
             setattr(slave, name, real[vr] if pytype is float else pytype(ints[vr]))
 
-    def push(self, slave: "FmuSlaveBase", groups) -> None:
+    def push(self, slave: "FmuSlaveBase", runs) -> None:
         """Write values back and say whether the shim may serve calls (state stepComplete)."""
-        header = self.header
-        header.active = 0
         try:
-            (real_vrs, real_of), (int_vrs, ints_of) = groups
-            real = self.real
-            for vr, value in zip(real_vrs, real_of(slave)):
-                real[vr] = value
-            if int_vrs:
-                ints = self.ints
-                for vr, value in zip(int_vrs, ints_of(slave)):
-                    ints[vr] = int(value)
+            for array, first, stop, values_of in runs:
+                array[first:stop] = values_of(slave)
         except Exception as exc:  # a value ctypes cannot store: keep every call in Python
             _pylog.debug("%s: value mirror off: %s", slave.instance_name, exc)
+            self.header.active = 0
+            self.active = False
             return
-        if slave._mode is Mode.STEP:
-            header.active = 1
+        active = slave._mode is _STEP_MODE
+        if active is not self.active:
+            self.header.active = 1 if active else 0
+            self.active = active
 
 
 def _entry(method):
@@ -538,6 +543,8 @@ class FmuSlaveBase(Fmi2Slave):
         self._tolerance: Optional[float] = None
         self._experiment_set = False
         self._t_expected = 0.0
+        self._h_accepted = math.nan  # step size of the last accepted step (fast path of doStep)
+        self._t_last_free = -math.inf  # steps ending by this time need no stopTime check
         self._n_steps = 0
         self._setup_done = False
         self._init_dirty = True
@@ -546,6 +553,9 @@ class FmuSlaveBase(Fmi2Slave):
             self._declare(var)
         self._resolve_structure()
         self._real_outputs = tuple(s.name for s in self._slots if s.pytype is float and s.causality == "output")
+        # their values as a tuple, in one call
+        self._real_outputs_of = operator.attrgetter(*self._real_outputs) if len(self._real_outputs) > 1 else \
+            (lambda obj, names=self._real_outputs: tuple(getattr(obj, n) for n in names))
         self._mirror: Optional[_Mirror] = None
         self._check_origin()
         try:
@@ -752,7 +762,7 @@ class FmuSlaveBase(Fmi2Slave):
         names = self._real_outputs
         if not names:
             return None
-        values = [getattr(self, n) for n in names]
+        values = self._real_outputs_of(self)
         try:
             if math.isfinite(math.fsum(values)):  # one C call on the common, all-finite path
                 return None
@@ -877,10 +887,18 @@ class FmuSlaveBase(Fmi2Slave):
             return False
         t = float(t)
         h = float(h)
-        reason = self._step_refusal(t, h)
-        if reason is not None:
-            self._fail(f"fmi2DoStep(t={t!r}, h={h!r}): {reason}")
-            return False
+        # Fast path of _step_refusal: the step size accepted last time, t on the expected point
+        # (within the absolute tolerance only, which is tighter than the full check) and the
+        # end before stopTime. Anything else gets the full check and its reasons.
+        if not (h == self._h_accepted and abs(t - self._t_expected) <= COMM_POINT_RTOL * h
+                and t + h <= self._t_last_free):
+            reason = self._step_refusal(t, h)
+            if reason is not None:
+                self._fail(f"fmi2DoStep(t={t!r}, h={h!r}): {reason}")
+                return False
+            self._h_accepted = h
+            stop = self._stop_time
+            self._t_last_free = math.inf if stop is None else stop
         self.step(t, h)
         bad = self._check_outputs()
         if bad:
@@ -993,6 +1011,7 @@ class FmuSlaveBase(Fmi2Slave):
                     continue
                 setattr(self, s.name, value)
                 self._init_dirty = True
+                self._h_accepted = math.nan  # a tunable step-size parameter may have changed
         except Exception as exc:
             self._fail(f"{call} failed: {_exc_text(exc)}", exc)
 
@@ -1075,6 +1094,7 @@ class FmuSlaveBase(Fmi2Slave):
             self._error = data["error"]
             self._step_failed = bool(data.get("step_failed", False))
             self._init_dirty = True
+            self._h_accepted = math.nan  # the restored parameters and stopTime get the full check
         except Exception as exc:
             self._fail(f"fmi2SetFMUstate failed half-way, the instance is unusable: {_exc_text(exc)}",
                        exc, force=True)

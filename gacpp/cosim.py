@@ -112,6 +112,7 @@ def run_cosimulation(
         "Ts": cosim.h,
         "wall_s": wall,
         "realtime_factor": (len(data["time"]) * cosim.h / wall) if wall > 0 else math.inf,
+        "master_loop": info["loop"],  # "c" (gacpp/csrc/cosim_steps.c) or "python" (no C compiler)
     })
     config = {"engine": "fmu", "master": master, "step_size": cosim.h, "duration": duration,
               "fmus": {r: str(p) for r, p in paths.items()}, "parameters": params}

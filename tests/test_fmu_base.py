@@ -352,6 +352,21 @@ class TestInProcessState:
         b = run(s, 0.1, 10)
         assert a == b
 
+    def test_restored_stop_time_is_enforced_after_fast_steps(self):
+        # doStep skips the full time check while t, h and stopTime allow it; a restored state
+        # brings its own stopTime, which must be checked again
+        a = make()
+        start(a, stop=0.03)
+        assert a.do_step(0.0, 0.01)
+        state = a._get_fmu_state()
+        b = make()
+        start(b)
+        assert all(b.do_step(k * 0.01, 0.01) for k in range(5))  # no stopTime: the fast path
+        b._set_fmu_state(state)
+        assert b.do_step(0.01, 0.01) and b.do_step(0.02, 0.01)
+        assert b.do_step(0.03, 0.01) is False
+        assert "beyond stopTime = 0.03" in errors(b)[0]
+
     def test_state_restores_into_fresh_instance(self):
         s = make(sigma=0.2, seed=7, T=0.3)
         start(s)
