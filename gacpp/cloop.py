@@ -18,6 +18,7 @@ import ctypes
 import hashlib
 import logging
 import os
+import platform
 import subprocess
 import sys
 import tempfile
@@ -26,7 +27,7 @@ from pathlib import Path
 from typing import Optional
 
 __all__ = ["GacppOp", "GacppRecord", "OP_GET", "OP_SET", "OP_STEP", "OP_RECORD", "KIND_REAL", "KIND_INT",
-           "load", "loop_choice", "cache_dir"]
+           "load", "loop_choice", "cache_dir", "library_name"]
 
 logger = logging.getLogger(__name__)
 
@@ -117,11 +118,7 @@ def _compile_and_load() -> ctypes.CDLL:
         raise _Unavailable("fmpy's FMI 2.0 headers (fmpy/c-code) were not found")
     if not _SOURCE.is_file():
         raise _Unavailable(f"{_SOURCE} is missing")
-    digest = hashlib.sha256()
-    for part in (_SOURCE.read_bytes(), (headers / "fmi2FunctionTypes.h").read_bytes(),
-                 (headers / "fmi2TypesPlatform.h").read_bytes(), compiler.encode()):
-        digest.update(part)
-    name = f"cosim_steps-{digest.hexdigest()[:16]}.so"
+    name = library_name(compiler, headers)
     target = None
     for directory in (cache_dir(), Path(tempfile.gettempdir()) / f"gacpp-cache-{os.getuid()}"):
         candidate = directory / name
@@ -137,12 +134,27 @@ def _compile_and_load() -> ctypes.CDLL:
             logger.debug("cannot compile the C loop into %s: %s", directory, exc)
     if target is None:
         raise _Unavailable("no writable cache directory for the compiled loop")
-    lib = ctypes.PyDLL(str(target))
+    try:
+        # PyDLL: the loop runs with the GIL held, so that pythonfmu FMUs do not release and
+        # re-take it around each of their calls
+        lib = ctypes.PyDLL(str(target))
+    except OSError as exc:  # e.g. a cache shared with another kind of machine
+        raise _Unavailable(f"cannot load {target}: {exc}") from None
     fn = lib.gacpp_cosim_steps
     fn.restype = ctypes.c_int
     fn.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_long, ctypes.c_long,
                    ctypes.c_double, ctypes.POINTER(ctypes.c_long), ctypes.POINTER(ctypes.c_size_t)]
     return lib
+
+
+def library_name(compiler: str, headers: Path) -> str:
+    """File name of the compiled loop: a hash of what it is made from."""
+    digest = hashlib.sha256()
+    for part in (_SOURCE.read_bytes(), (headers / "fmi2FunctionTypes.h").read_bytes(),
+                 (headers / "fmi2TypesPlatform.h").read_bytes(), compiler.encode(),
+                 f"{sys.platform} {platform.machine()}".encode()):
+        digest.update(part)
+    return f"cosim_steps-{digest.hexdigest()[:16]}.so"
 
 
 def _compile(compiler: str, headers: Path, directory: Path, target: Path) -> None:

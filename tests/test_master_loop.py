@@ -186,3 +186,20 @@ def test_state_saved_after_a_mirrored_set_holds_that_input(project_fmus, tmp_pat
         f.fmu.freeFMUstate(state)
     finally:
         f.fmu.freeInstance()
+
+
+def test_unloadable_cached_loop_falls_back_to_python(tmp_path, monkeypatch, caplog):
+    from gacpp.fmubuild import fmi2_header_dir
+
+    # a file of the right name that is no library (e.g. a cache shared with another kind of
+    # machine); never loaded in this process before, so dlopen really reads it
+    monkeypatch.setenv("GACPP_CACHE_DIR", str(tmp_path))
+    (tmp_path / cloop.library_name(find_c_compiler(), fmi2_header_dir())).write_bytes(b"not a library")
+    monkeypatch.setattr(cloop, "_loaded", {})
+    with caplog.at_level("INFO", logger="gacpp.cloop"):
+        assert cloop.load() is None
+    assert "Python loop" in caplog.text and "cannot load" in caplog.text
+    monkeypatch.setenv("GACPP_MASTER_LOOP", "c")
+    monkeypatch.setattr(cloop, "_loaded", {})
+    with pytest.raises(RuntimeError, match="GACPP_MASTER_LOOP=c but the C loop is unavailable"):
+        cloop.load()
