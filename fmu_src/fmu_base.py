@@ -358,6 +358,16 @@ _MIRROR_SET = {"Real": 2, "Integer": 8, "Boolean": 32}
 _MIRROR_CLAIM = "gacpp_shim_claim_mirror"
 
 
+def _values_getter(names: Sequence[str]) -> Callable[[Any], tuple]:
+    """``f(obj)`` -> the attributes ``names`` of ``obj`` as a tuple, in one C call."""
+    if not names:
+        return lambda obj: ()
+    if len(names) == 1:  # attrgetter of one name returns the value itself
+        get = operator.attrgetter(names[0])
+        return lambda obj: (get(obj),)
+    return operator.attrgetter(*names)
+
+
 class _MirrorHeader(ctypes.Structure):
     # must match ShimMirror in fmu_src/shim/gacpp_fmi2_shim.c
     _fields_ = [("active", ctypes.c_int), ("dirty", ctypes.c_int), ("n", ctypes.c_size_t),
@@ -416,10 +426,7 @@ class _Mirror:
                 j = i + 1
                 while j < len(chosen) and chosen[j].vr == chosen[j - 1].vr + 1:
                     j += 1
-                names = [s.name for s in chosen[i:j]]
-                # attrgetter of several names returns a tuple; of one name, the value itself
-                getter = operator.attrgetter(*names) if len(names) > 1 else \
-                    (lambda obj, get=operator.attrgetter(names[0]): (get(obj),))
+                getter = _values_getter([s.name for s in chosen[i:j]])
                 out.append((array, chosen[i].vr, chosen[j - 1].vr + 1, getter))
                 i = j
         return tuple(out)
@@ -554,8 +561,7 @@ class FmuSlaveBase(Fmi2Slave):
         self._resolve_structure()
         self._real_outputs = tuple(s.name for s in self._slots if s.pytype is float and s.causality == "output")
         # their values as a tuple, in one call
-        self._real_outputs_of = operator.attrgetter(*self._real_outputs) if len(self._real_outputs) > 1 else \
-            (lambda obj, names=self._real_outputs: tuple(getattr(obj, n) for n in names))
+        self._real_outputs_of = _values_getter(self._real_outputs)
         self._mirror: Optional[_Mirror] = None
         self._check_origin()
         try:

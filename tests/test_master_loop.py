@@ -203,3 +203,16 @@ def test_unloadable_cached_loop_falls_back_to_python(tmp_path, monkeypatch, capl
     monkeypatch.setattr(cloop, "_loaded", {})
     with pytest.raises(RuntimeError, match="GACPP_MASTER_LOOP=c but the C loop is unavailable"):
         cloop.load()
+
+
+def test_unwritable_cache_uses_the_temporary_directory(tmp_path, monkeypatch):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv("GACPP_CACHE_DIR", str(blocker / "cache"))  # mkdir fails: not a directory
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(cloop.tempfile, "tempdir", None)  # re-read TMPDIR
+    monkeypatch.setattr(cloop, "_loaded", {})
+    assert cloop.load() is not None
+    built = list((tmp_path / "tmp").glob("gacpp-cache-*/cosim_steps-*.so"))
+    assert len(built) == 1
