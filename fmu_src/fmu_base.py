@@ -402,7 +402,10 @@ class _Mirror:
         pull, step, every = [], [], []
         for s in slots:
             flag = 0
-            if s.type in _MIRROR_GET and s.causality in ("input", "output", "parameter"):
+            # an output is served only if declared without direct feedthrough (depends_on=()):
+            # one that follows its inputs between two doSteps must be read from the slave
+            servable = s.causality in ("input", "parameter") or (s.causality == "output" and s.depends_on == ())
+            if s.type in _MIRROR_GET and servable:
                 flag |= _MIRROR_GET[s.type]
                 every.append(s)
                 if s.causality != "parameter":
@@ -514,6 +517,9 @@ class FmuSlaveBase(Fmi2Slave):
         modelName/modelIdentifier (default: the class name).
     mirror_to_python_logging : bool
         Also send warnings and errors to ``logging.getLogger("fmu_src.fmu_base")``.
+    value_mirror : bool
+        Let the FMI shim answer get/set in step mode from its copy of the values (:class:`_Mirror`);
+        set False in a slave that computes values when they are read (e.g. overrides ``get_real``).
 
     Subclass hooks
     --------------
@@ -531,6 +537,7 @@ class FmuSlaveBase(Fmi2Slave):
     step_size_parameter: ClassVar[Optional[str]] = None
     model_name: ClassVar[Optional[str]] = None
     mirror_to_python_logging: ClassVar[bool] = True
+    value_mirror: ClassVar[bool] = True
 
     def __init__(self, **kwargs: Any):
         # Messages logged before the first FMI call are held back (see log()).
@@ -565,7 +572,7 @@ class FmuSlaveBase(Fmi2Slave):
         self._mirror: Optional[_Mirror] = None
         self._check_origin()
         try:
-            self._mirror = _Mirror.claim(self)
+            self._mirror = _Mirror.claim(self) if self.value_mirror else None
         except Exception as exc:  # never fatal: without the mirror every call goes through Python
             _pylog.debug("value mirror not used: %s", exc)
             self._mirror = None

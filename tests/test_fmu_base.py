@@ -338,6 +338,66 @@ class TestInProcessStateMachine:
         assert "h = 0.002 differs from the sampling period Ts = 0.001" in errors(s)[0]
 
 
+class TestValueMirror:
+    """What the slave lets the FMI shim serve without calling Python (fmu_src/README.md)."""
+
+    class Mixed(FmuSlaveBase):
+        variables = (
+            Var.parameter("k", 2.0),
+            Var.input("u", 0.0),
+            Var.input("u_limited", 0.0, min=-1.0, max=1.0),
+            Var.input("on", True, type="Boolean"),
+            Var.input("n", 0, type="Integer"),
+            Var.output("y", start=0.0, depends_on=()),
+            Var.output("y_direct", start=0.0),           # depends_on None: on every input
+            Var.output("count", type="Integer", start=0, depends_on=()),
+            Var.local("x", start=0.0),
+        )
+
+        def step(self, t, h):
+            self.y = self.k * self.u + (1.0 if self.on else 0.0) + self.n
+            self.count += 1
+
+    @staticmethod
+    def attach(slave):
+        import ctypes
+
+        from fmu_src.fmu_base import _Mirror, _MirrorHeader
+
+        n = len(slave._slots)
+        block = (ctypes.c_char * (ctypes.sizeof(_MirrorHeader) + n * 13))()
+        header = _MirrorHeader.from_buffer(block)
+        first = ctypes.addressof(block) + ctypes.sizeof(_MirrorHeader)
+        header.n, header.real, header.ints, header.flags = n, first, first + 8 * n, first + 12 * n
+        slave._mirror = _Mirror(ctypes.addressof(block), slave._slots)
+        slave._block = block  # keep alive
+        flags = (ctypes.c_ubyte * n).from_address(header.flags)
+        return {s.name: flags[s.vr] for s in slave._slots}, slave._mirror
+
+    def test_flags(self):
+        flags, _ = self.attach(self.Mixed(instance_name="m"))
+        get_real, set_real, get_int, set_int, get_bool, set_bool = 1, 2, 4, 8, 16, 32
+        assert flags == {"k": get_real, "u": get_real | set_real, "u_limited": get_real,
+                         "on": get_bool | set_bool, "n": get_int | set_int, "y": get_real,
+                         "y_direct": 0, "count": get_int, "x": 0}
+
+    def test_values_follow_the_slave_both_ways(self):
+        s = self.Mixed(instance_name="m")
+        s.mirror_to_python_logging = False
+        _, m = self.attach(s)
+        vr = {v.name: v.vr for v in s._slots}
+        start(s)
+        assert m.header.active == 1 and m.real[vr["k"]] == 2.0
+        # what the shim does for a mirrored set: store and mark dirty
+        m.real[vr["u"]], m.ints[vr["on"]], m.ints[vr["n"]] = 0.5, 0, 3
+        m.header.dirty = 1
+        assert s.do_step(0.0, 0.01)
+        assert (s.u, s.on, s.n) == (0.5, False, 3) and type(s.on) is bool and m.header.dirty == 0
+        assert m.real[vr["y"]] == s.y == 4.0 and m.ints[vr["count"]] == 1
+        s.terminate()
+        assert m.header.active == 0
+
+
 class TestInProcessState:
     def test_get_set_state_bit_for_bit(self):
         s = make(sigma=0.2, seed=7)
