@@ -358,6 +358,15 @@ _MIRROR_SET = {"Real": 2, "Integer": 8, "Boolean": 32}
 _MIRROR_CLAIM = "gacpp_shim_claim_mirror"
 
 
+def _ctypes_dlclose(handle: int) -> None:
+    try:
+        import _ctypes
+
+        _ctypes.dlclose(handle)
+    except (ImportError, AttributeError, OSError):
+        pass
+
+
 def _values_getter(names: Sequence[str]) -> Callable[[Any], tuple]:
     """``f(obj)`` -> the attributes ``names`` of ``obj`` as a tuple, in one C call."""
     if not names:
@@ -379,7 +388,8 @@ class _Mirror:
 
     A get or set through pythonfmu costs a few microseconds of Python per call; a communication
     step of the walking loop makes six of them and three doSteps. The FMI shim therefore keeps a
-    mirror of the Integer, Real and Boolean inputs, outputs and parameters. While ``active`` (the
+    mirror of the Integer, Real and Boolean inputs, parameters and outputs (those declared
+    without direct feedthrough, ``depends_on=()``). While ``active`` (the
     instance is in the state stepComplete) it answers fmi2GetXXX of mirrored variables from it
     and stores fmi2SetXXX of inputs that need no check beyond "finite" into it (setting
     ``dirty``), without calling Python. Any other call (another state, another variable, a NaN,
@@ -451,6 +461,9 @@ class _Mirror:
             claim.restype = ctypes.c_void_p
             claim.argtypes = [ctypes.c_size_t]
             address = claim(len(slave._slots))
+            # the importer keeps the binary loaded; give back the reference RTLD_NOLOAD took, so
+            # that the importer's dlclose unloads it
+            _ctypes_dlclose(shim._handle)
             if address:
                 return cls(address, slave._slots)
         return None
@@ -482,14 +495,14 @@ def _entry(method):
     """An FMI entry point other than doStep: inputs from the mirror first, every value back after."""
 
     @functools.wraps(method)
-    def wrapper(self, *args):
+    def wrapper(self, *args, **kwargs):
         mirror = self._mirror
         if mirror is None:
-            return method(self, *args)
+            return method(self, *args, **kwargs)
         try:
             if mirror.header.dirty:
                 mirror.pull(self)
-            return method(self, *args)
+            return method(self, *args, **kwargs)
         finally:
             mirror.push(self, mirror.all_slots)
 

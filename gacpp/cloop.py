@@ -4,7 +4,8 @@
 the FMI header and the compiler) into the cache directory and returns the library, or None when
 it cannot: not a POSIX system, no C compiler, fmpy's FMI headers missing, or the compiler
 failing. The master then runs its Python loop, which makes the same FMI calls in the same order
-and gives the same results; only slower (``python benchmarks/fmu_step.py`` prints both).
+and gives the same results, only slower (``summary.json`` and ``python benchmarks/fmu_step.py``
+say which loop ran; ``GACPP_MASTER_LOOP=python`` measures the other).
 
 ``GACPP_MASTER_LOOP=python`` forces the Python loop, ``=c`` makes a failure to compile an error.
 The cache is ``$GACPP_CACHE_DIR``, else ``$XDG_CACHE_HOME/gacpp``, else ``~/.cache/gacpp``; the
@@ -19,6 +20,7 @@ import hashlib
 import logging
 import os
 import platform
+import stat
 import subprocess
 import sys
 import tempfile
@@ -27,12 +29,14 @@ from pathlib import Path
 from typing import Optional
 
 __all__ = ["GacppOp", "GacppRecord", "OP_GET", "OP_SET", "OP_STEP", "OP_RECORD", "KIND_REAL", "KIND_INT",
+           "STOP_NONE", "STOP_STATUS", "STOP_RECORD_FULL", "STOP_UNKNOWN_OP",
            "load", "loop_choice", "cache_dir", "library_name"]
 
 logger = logging.getLogger(__name__)
 
 OP_GET, OP_SET, OP_STEP, OP_RECORD = 0, 1, 2, 3
 KIND_REAL, KIND_INT = 0, 1
+STOP_NONE, STOP_STATUS, STOP_RECORD_FULL, STOP_UNKNOWN_OP = 0, 1, 2, 3  # why gacpp_cosim_steps returned
 
 _SOURCE = Path(__file__).resolve().parent / "csrc" / "cosim_steps.c"
 _ENV_LOOP = "GACPP_MASTER_LOOP"
@@ -98,6 +102,9 @@ def load() -> Optional[ctypes.CDLL]:
                     raise RuntimeError(f"{_ENV_LOOP}=c but the C loop is unavailable: {exc}") from None
                 logger.info("the master runs its Python loop: %s", exc)
                 _loaded["lib"] = None
+                _loaded["why"] = str(exc)
+        if _loaded["lib"] is None and choice == "c":  # failed before, under "auto"
+            raise RuntimeError(f"{_ENV_LOOP}=c but the C loop is unavailable: {_loaded.get('why')}")
         return _loaded["lib"]
 
 
@@ -120,12 +127,17 @@ def _compile_and_load() -> ctypes.CDLL:
         raise _Unavailable(f"{_SOURCE} is missing")
     name = library_name(compiler, headers)
     target = None
-    for directory in (cache_dir(), Path(tempfile.gettempdir()) / f"gacpp-cache-{os.getuid()}"):
+    for directory, private in ((cache_dir(), False), (Path(tempfile.gettempdir()) / f"gacpp-cache-{os.getuid()}", True)):
         candidate = directory / name
-        if candidate.is_file():
-            target = candidate
-            break
         try:
+            if private:  # in a shared directory: only a directory of ours that no one else can write
+                directory.mkdir(mode=0o700, exist_ok=True)
+                info = directory.lstat()
+                if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid() or info.st_mode & 0o022:
+                    raise OSError(f"{directory} is not a private directory of this user")
+            if candidate.is_file():
+                target = candidate
+                break
             directory.mkdir(parents=True, exist_ok=True)
             _compile(compiler, headers, directory, candidate)
             target = candidate
@@ -143,7 +155,8 @@ def _compile_and_load() -> ctypes.CDLL:
     fn = lib.gacpp_cosim_steps
     fn.restype = ctypes.c_int
     fn.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_long, ctypes.c_long,
-                   ctypes.c_double, ctypes.POINTER(ctypes.c_long), ctypes.POINTER(ctypes.c_size_t)]
+                   ctypes.c_double, ctypes.POINTER(ctypes.c_long), ctypes.POINTER(ctypes.c_size_t),
+                   ctypes.POINTER(ctypes.c_int)]
     return lib
 
 

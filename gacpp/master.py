@@ -16,16 +16,20 @@ value changed), the three doSteps, and the recording of a row. The C loop of
 pointers, 500 steps per call from Python, with the GIL held (PyDLL), so that a pythonfmu FMU does
 not release and re-take it around every call. Without a C compiler the same program runs in
 Python (``info["loop"]`` says which); both make the same calls in the same order and give the
-same result bit for bit (tests/test_master_loop.py). Ctrl-C is seen between two blocks of steps.
+same result bit for bit (tests/test_master_loop.py). Ctrl-C is raised between two blocks of
+steps (see _interrupt_between_blocks).
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import logging
 import math
 import shutil
+import signal
 import tempfile
+import threading
 import time
 import zipfile
 from dataclasses import dataclass, field
@@ -389,11 +393,15 @@ class CoSimulation:
         error = None
         t0 = time.perf_counter()
         try:
-            chunk = 500
-            for k0 in range(0, n, chunk):
-                runner.run(k0, min(k0 + chunk, n), h)
-                if progress is not None:
-                    progress(k0, n)
+            with _interrupt_between_blocks() as interrupted:
+                chunk = 500
+                for k0 in range(0, n, chunk):
+                    k1 = min(k0 + chunk, n)
+                    runner.run(k0, k1, h)
+                    if interrupted():
+                        raise KeyboardInterrupt
+                    if progress is not None:
+                        progress(k1, n)
         except FmuError as exc:
             error = str(exc)
         wall = time.perf_counter() - t0
@@ -412,6 +420,29 @@ class CoSimulation:
         info = {"engine": "fmu", "master": self.master, "step_size": h, "wall_s": wall, "steps": runner.count,
                 "error": error, "loop": runner.name}
         return data, {k2: units.get(k2.split(".")[-1], "1") for k2 in data}, info
+
+
+@contextlib.contextmanager
+def _interrupt_between_blocks():
+    """Ctrl-C is raised between two blocks of steps, never inside an FMU.
+
+    The slaves of pythonfmu FMUs run Python in this thread; a KeyboardInterrupt raised there
+    would reach pythonfmu, which turns it into fmi2Fatal and frees the instance. So while the
+    loop runs, SIGINT only sets a flag (when this is the main thread and SIGINT has Python's
+    default handler; a host's own handler is left alone), and the loop raises KeyboardInterrupt
+    itself after the block in which the signal came.
+    """
+    flag = []
+    installed = False
+    if threading.current_thread() is threading.main_thread() \
+            and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, lambda signum, frame: flag.append(signum))
+        installed = True
+    try:
+        yield lambda: bool(flag)
+    finally:
+        if installed:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 class _Op:
@@ -523,20 +554,21 @@ class _CLoop:
                                       rows.ctypes.data, rows.shape[0], 0)
         self._k = ctypes.c_long()
         self._i = ctypes.c_size_t()
+        self._st = ctypes.c_int()
 
     @property
     def count(self) -> int:
         return self._rec.count
 
     def run(self, k0: int, k1: int, h: float) -> None:
-        st = self._fn(self._ops, len(self.program), ctypes.byref(self._rec), k0, k1, h,
-                      ctypes.byref(self._k), ctypes.byref(self._i))
-        if st == 0:
+        why = self._fn(self._ops, len(self.program), ctypes.byref(self._rec), k0, k1, h,
+                       ctypes.byref(self._k), ctypes.byref(self._i), ctypes.byref(self._st))
+        if why == cloop.STOP_NONE:
             return
-        if st < 0:
-            raise RuntimeError(f"gacpp_cosim_steps failed with code {st} at step {self._k.value}")
+        if why != cloop.STOP_STATUS:  # a bug of the master, not of an FMU
+            raise RuntimeError(f"gacpp_cosim_steps stopped with code {why} at step {self._k.value}")
         op = self.program[self._i.value]
-        op.rf.check(st, op.what(self._k.value * h, h))
+        op.rf.check(self._st.value, op.what(self._k.value * h, h))
 
 
 def _element(buf, i: int) -> int:

@@ -3,6 +3,12 @@ is, never what it computes."""
 
 import ctypes
 import gc
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -200,6 +206,8 @@ def test_unloadable_cached_loop_falls_back_to_python(tmp_path, monkeypatch, capl
         assert cloop.load() is None
     assert "Python loop" in caplog.text and "cannot load" in caplog.text
     monkeypatch.setenv("GACPP_MASTER_LOOP", "c")
+    with pytest.raises(RuntimeError, match="GACPP_MASTER_LOOP=c but the C loop is unavailable: cannot load"):
+        cloop.load()  # the failure remembered under "auto"
     monkeypatch.setattr(cloop, "_loaded", {})
     with pytest.raises(RuntimeError, match="GACPP_MASTER_LOOP=c but the C loop is unavailable"):
         cloop.load()
@@ -216,3 +224,46 @@ def test_unwritable_cache_uses_the_temporary_directory(tmp_path, monkeypatch):
     assert cloop.load() is not None
     built = list((tmp_path / "tmp").glob("gacpp-cache-*/cosim_steps-*.so"))
     assert len(built) == 1
+
+
+def test_shared_temporary_cache_must_be_private(tmp_path, monkeypatch):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv("GACPP_CACHE_DIR", str(blocker / "cache"))
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr(cloop.tempfile, "tempdir", None)
+    shared = tmp_path / f"gacpp-cache-{os.getuid()}"
+    shared.mkdir()
+    shared.chmod(0o777)  # anyone could have put a library there
+    monkeypatch.setattr(cloop, "_loaded", {})
+    assert cloop.load() is None  # the Python loop, not a library from that directory
+    assert list(shared.iterdir()) == []
+
+
+def test_ctrl_c_is_raised_between_blocks_not_inside_an_fmu(project_fmus, monkeypatch):
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        pytest.skip("SIGINT has a handler other than Python's default here")
+    monkeypatch.setenv("GACPP_MASTER_LOOP", "c")
+    cs = CoSimulation(_roles(project_fmus), {"controller": {"mode": 3}, "plant": {"scenario": 1}})
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            cs.run(600.0)  # far longer than the timer
+    finally:
+        timer.cancel()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    # no FMU saw the interrupt (pythonfmu would have made it fmi2Fatal): the same FMUs run on
+    _, _, info = cs.run(0.2)
+    assert info["error"] is None and info["steps"] == 200
+
+
+def test_cli_ctrl_c_exits_130(project_fmus, tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "gacpp.cli", "simulate", "--duration", "900", "--no-plot",
+                             "--build-dir", str(project_fmus["dir"]), "--out", str(tmp_path / "out")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(6.0)  # the command starts in about 2 s; the loop of 900 s then takes about 30 s
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (out, err)
+    assert "interrupted" in err and "Fatal" not in err + out

@@ -6,7 +6,7 @@
  * (Gauss-Seidel or Jacobi), each with the FMU's own function pointer, value references and
  * exchange buffers. This file runs that program for a range of steps. It makes exactly the FMI
  * calls the Python loop of the master makes, in the same order, with the same arguments, so the
- * two loops give the same results bit for bit (tests/test_master_cloop.py).
+ * two loops give the same results bit for bit (tests/test_master_loop.py).
  *
  * Why C: a call from Python through ctypes costs about 1 us, and the Python glue of a step
  * (copying outputs to inputs, recording a row) about as much as the nine FMI calls themselves;
@@ -92,6 +92,7 @@ static int set_inputs(GacppOp *op)
     return fmi2OK;
 }
 
+/* 0, or -1 when the record is full */
 static int record_row(GacppRecord *rec)
 {
     size_t j;
@@ -104,11 +105,15 @@ static int record_row(GacppRecord *rec)
     return fmi2OK;
 }
 
-/* Run steps k0 <= k < k1. Returns 0 when every call returned fmi2OK or fmi2Warning; otherwise
-   the status of the call that stopped the loop (-1: the record is full, -2: an unknown
-   operation), with the step in *k_failed and the operation's index in *op_failed. */
+enum { STOP_NONE = 0, STOP_STATUS = 1, STOP_RECORD_FULL = 2, STOP_UNKNOWN_OP = 3 };
+
+/* Run steps k0 <= k < k1. Returns STOP_NONE when every FMI call returned a status of at most
+   fmi2Warning (like the Python loop, any other value counts as a failure only when it is above
+   fmi2Warning); STOP_STATUS when a call returned more, with that status in *status; otherwise
+   a fault of the master (STOP_RECORD_FULL, STOP_UNKNOWN_OP). The step is in *k_failed and the
+   operation's index in *op_failed. */
 GACPP_EXPORT int gacpp_cosim_steps(GacppOp *ops, size_t nops, GacppRecord *rec, long k0, long k1, double h,
-                                   long *k_failed, size_t *op_failed)
+                                   long *k_failed, size_t *op_failed, int *status)
 {
     long k;
     size_t i;
@@ -116,7 +121,7 @@ GACPP_EXPORT int gacpp_cosim_steps(GacppOp *ops, size_t nops, GacppRecord *rec, 
         double t = (double)k * h;
         for (i = 0; i < nops; i++) {
             GacppOp *op = &ops[i];
-            int st;
+            int st, why = STOP_STATUS;
             switch (op->op) {
             case OP_GET:
                 if (op->kind == KIND_REAL)
@@ -131,17 +136,20 @@ GACPP_EXPORT int gacpp_cosim_steps(GacppOp *ops, size_t nops, GacppRecord *rec, 
                 st = ((fmi2DoStepTYPE *)op->fn)(op->c, t, h, fmi2True);
                 break;
             case OP_RECORD:
-                st = record_row(rec);
+                st = record_row(rec) ? fmi2Error : fmi2OK;
+                why = STOP_RECORD_FULL;
                 break;
             default:
-                st = -2;
+                st = fmi2Error;
+                why = STOP_UNKNOWN_OP;
             }
-            if (st > fmi2Warning || st < 0) {
+            if (st > fmi2Warning) {
                 *k_failed = k;
                 *op_failed = i;
-                return st;
+                *status = st;
+                return why;
             }
         }
     }
-    return 0;
+    return STOP_NONE;
 }
