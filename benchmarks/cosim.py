@@ -2,7 +2,8 @@
 wall time to the in-process engine's, measured side by side (alternating, median of repeats).
 
 Two figures each: the whole command as a user runs it (process start, FMU loading, simulation,
-writing result.csv, summary.json and the plot) and the simulation loop alone.
+writing result.csv, summary.json and the plot) and the simulation loop alone; then what the
+command spends beyond its loop (``fmu_command_fixed_s``) and three parts of it.
 Targets on the reference machine: real-time factor >= 20, ratio <= 2.5.
 
 In the same run, the cost of one plant step through fmpy's FMU2Slave (``setReal`` of tau, then
@@ -137,6 +138,27 @@ def plant_step_figures(build_dir: str, steps: int, repeats: int) -> dict[str, fl
             "plant_step_theta_difference_rad": abs(finals["c"] - finals["python"])}
 
 
+def fixed_cost_figures(build_dir: str, duration: float) -> dict[str, float]:
+    """Parts of a command's time beyond its loop: importing scipy.signal in a fresh interpreter,
+    and writing the outputs of one FMU run (result.csv and summary.json; then the plot, with
+    matplotlib's import when this process has not imported it yet)."""
+    code = "import time; t = time.perf_counter(); import scipy.signal; print(time.perf_counter() - t)"
+    scipy_s = float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                                   text=True).stdout)
+    from gacpp.cosim import run_cosimulation
+    from gacpp.simulate import write_outputs
+
+    result = run_cosimulation(duration=duration, build_dir=build_dir)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        write_outputs(result, Path(tmp) / "a", plot=False)
+        t1 = time.perf_counter()
+        write_outputs(result, Path(tmp) / "b", plot=True)
+        t2 = time.perf_counter()
+    return {"import_scipy_signal_s": scipy_s, "write_csv_and_summary_s": t1 - t0,
+            "write_plot_s": (t2 - t1) - (t1 - t0)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=20.0)
@@ -163,6 +185,9 @@ def main() -> None:
     print(f"inprocess_command_wall_s: {med['inprocess'][0]:.3f}")
     print(f"ratio_command_fmu_to_inprocess: {med['fmu'][0] / med['inprocess'][0]:.2f}")
     print(f"ratio_loop_fmu_to_inprocess: {med['fmu'][1] / med['inprocess'][1]:.2f}")
+    print(f"fmu_command_fixed_s: {statistics.median(w - l for w, l in res['fmu']):.3f}")
+    for name, seconds in fixed_cost_figures(args.build_dir, d).items():
+        print(f"{name}: {seconds:.3f}")
     _print_plant(plant_step_figures(args.build_dir, args.plant_steps, max(args.repeats, 3)))
 
 

@@ -6,7 +6,12 @@ the medians and their ratio (target on the reference machine: <= 2.5), and the r
 fastest runs of each engine (the least disturbed pair on a noisy machine). ``master_loop`` says
 whether the master's C loop ran (gacpp/cloop.py) or its Python fallback.
 
-Then the cost of each of the nine FMI calls of a Gauss-Seidel step, each timed from Python
+Then where a step of the FMU loop goes, from inside: the slaves run in this interpreter (fmpy
+loads pythonfmu FMUs in-process), so the time inside each slave's ``do_step`` during the loop
+(``inside_do_step_us``) and of its ``step()`` alone, the computation, on the same objects
+afterwards (``slave_step_us``); their difference is what the slave base adds per doStep.
+
+Last, the cost of each of the nine FMI calls of a Gauss-Seidel step, each timed from Python
 through ctypes (so each includes about 1 us of ctypes call; the C loop does not pay it). With
 the shim's value mirror, a get or set in step mode is that ctypes call alone.
 
@@ -16,9 +21,10 @@ the shim's value mirror, a get or set in step mode is that ctypes call alone.
 from __future__ import annotations
 
 import argparse
-import statistics
-
 import ctypes
+import gc
+import statistics
+import sys
 import time
 
 from gacpp.cosim import project_fmus, run_cosimulation
@@ -68,6 +74,51 @@ def per_call_us(roles: dict, n: int) -> dict[str, float]:
     return {name: v / n * 1e6 for name, v in total.items()}
 
 
+_SLAVES = {"controller": "GacppControllerSlave", "plant": "ExoKneePlantSlave", "pattern": "GaitPatternSlave"}
+
+
+def inside_figures(roles: dict, duration: float) -> dict[str, dict[str, float]]:
+    """Per role: microseconds per step inside the slave's do_step during the loop, and in its
+    step() alone (called afterwards on the same slave object)."""
+    cs = CoSimulation(roles, {"controller": {"mode": 3}, "plant": {"scenario": 1}})
+    clock = time.perf_counter
+    with cs:
+        cs.run(0.01)  # loads the slave modules
+        base_module = sys.modules.get("fmu_src.fmu_base")
+        if base_module is None:
+            return {}
+        base = base_module.FmuSlaveBase
+        plain = base.do_step
+        spent: dict[str, float] = {}
+
+        def timed(self, t, h):
+            t0 = clock()
+            ok = plain(self, t, h)
+            name = type(self).__name__
+            spent[name] = spent.get(name, 0.0) + clock() - t0
+            return ok
+
+        base.do_step = timed  # the instances of the next run (after fmi2Reset) use it
+        try:
+            _, _, info = cs.run(duration)
+        finally:
+            base.do_step = plain
+        n = info["steps"]
+        out = {}
+        # the instances of that run: the earlier ones (before fmi2Reset) may linger in cycles
+        slaves = {type(o).__name__: o for o in gc.get_objects()
+                  if type(o).__name__ in spent and o.step_count == n}
+        for role, cls in _SLAVES.items():
+            slave = slaves.get(cls)
+            if slave is None or cls not in spent:
+                continue
+            t0 = clock()
+            for k in range(n):
+                slave.step(duration + k * 1e-3, 1e-3)
+            out[role] = {"inside": spent[cls] / n * 1e6, "step": (clock() - t0) / n * 1e6}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=5.0)
@@ -93,6 +144,10 @@ def main() -> None:
     print(f"ratio_fmu_to_inprocess: {f / i:.2f}")
     print(f"ratio_fastest_runs: {min(fmu_us) / min(inproc_us):.2f}")
     print(f"master_loop: {loop}")
+    for role, fig in inside_figures(roles, min(args.duration, 5.0)).items():
+        print(f"inside_do_step_us[{role}]: {fig['inside']:.2f}")
+        print(f"slave_step_us[{role}]: {fig['step']:.2f}")
+        print(f"base_overhead_us[{role}]: {fig['inside'] - fig['step']:.2f}")
     calls = per_call_us(roles, min(n, 3000))
     for name, us in calls.items():
         print(f"call_us[{name}]: {us:.2f}")

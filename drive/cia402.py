@@ -44,7 +44,7 @@ import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from . import profile as P
-from .od import DEFAULT_EDS
+from .od import DEFAULT_EDS, has_entry
 from .pdo import PdoLayout
 from .transport import open_bus
 
@@ -259,11 +259,7 @@ class Cia402Drive:
                                      f"within {self.config.sdo_timeout} s ({exc})") from None
 
     def _has(self, index: int, sub: int = 0) -> bool:
-        od = self.node.object_dictionary
-        if index not in od:
-            return False
-        obj = od[index]
-        return sub in obj if hasattr(obj, "subindices") else sub == 0
+        return has_entry(self.node.object_dictionary, index, sub)
 
     def _state(self) -> P.DriveState:
         self._sw = self._sdo_read(P.STATUSWORD, 0, "H")

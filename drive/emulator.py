@@ -52,7 +52,7 @@ from canopen.sdo import SdoAbortedError
 from plants import KneePlant, KneePlantConfig, scenario
 
 from . import profile as P
-from .od import DEFAULT_EDS
+from .od import DEFAULT_EDS, has_entry
 from .pdo import PdoLayout, split_mapping_entry
 
 __all__ = ["EmulatorConfig", "EmulatedDrive", "EMULATOR_OPTION_KEYS", "parse_options"]
@@ -376,11 +376,7 @@ class EmulatedDrive:
         return obj.decode_raw(self.node.get_data(index, sub))
 
     def _has(self, index: int, sub: int = 0) -> bool:
-        od = self.node.object_dictionary
-        if index not in od:
-            return False
-        obj = od[index]
-        return sub in obj if hasattr(obj, "subindices") else sub == 0
+        return has_entry(self.node.object_dictionary, index, sub)
 
     def _refresh_params(self) -> None:
         period_us = self._param(P.CYCLE_PERIOD) if self._has(P.CYCLE_PERIOD) else 0

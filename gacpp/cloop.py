@@ -21,7 +21,6 @@ import logging
 import os
 import platform
 import stat
-import subprocess
 import sys
 import tempfile
 import threading
@@ -39,6 +38,7 @@ KIND_REAL, KIND_INT = 0, 1
 STOP_NONE, STOP_STATUS, STOP_RECORD_FULL, STOP_UNKNOWN_OP = 0, 1, 2, 3  # why gacpp_cosim_steps returned
 
 _SOURCE = Path(__file__).resolve().parent / "csrc" / "cosim_steps.c"
+_CFLAGS = ("-O2", "-fPIC", "-shared")
 _ENV_LOOP = "GACPP_MASTER_LOOP"
 
 
@@ -126,7 +126,7 @@ def _compile_and_load() -> ctypes.CDLL:
     if not _SOURCE.is_file():
         raise _Unavailable(f"{_SOURCE} is missing")
     name = library_name(compiler, headers)
-    target = None
+    target = data = None
     for directory, private in ((cache_dir(), False), (Path(tempfile.gettempdir()) / f"gacpp-cache-{os.getuid()}", True)):
         candidate = directory / name
         try:
@@ -139,7 +139,9 @@ def _compile_and_load() -> ctypes.CDLL:
                 target = candidate
                 break
             directory.mkdir(parents=True, exist_ok=True)
-            _compile(compiler, headers, directory, candidate)
+            if data is None:
+                data = _compile(compiler, headers)
+            _write_atomically(data, directory, candidate)
             target = candidate
             break
         except OSError as exc:  # a read-only cache: try the next place
@@ -170,14 +172,21 @@ def library_name(compiler: str, headers: Path) -> str:
     return f"cosim_steps-{digest.hexdigest()[:16]}.so"
 
 
-def _compile(compiler: str, headers: Path, directory: Path, target: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=".cosim_steps-", suffix=".so", dir=directory)
-    os.close(fd)
+def _compile(compiler: str, headers: Path) -> bytes:
+    from .fmubuild import FmuBuildError, compile_shared_library
+
     try:
-        cmd = [compiler, "-O2", "-fPIC", "-shared", f"-I{headers}", str(_SOURCE), "-o", tmp]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise _Unavailable(f"`{' '.join(cmd)}` failed: {(proc.stderr or proc.stdout).strip()[:500]}")
+        return compile_shared_library(compiler, headers, _SOURCE.name, _SOURCE.read_bytes(), _CFLAGS,
+                                      what="the master's C loop")
+    except FmuBuildError as exc:
+        raise _Unavailable(str(exc)[:800]) from None
+
+
+def _write_atomically(data: bytes, directory: Path, target: Path) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=".cosim_steps-", suffix=".so", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
         os.replace(tmp, target)
     finally:
         if os.path.exists(tmp):

@@ -21,17 +21,14 @@ from __future__ import annotations
 
 import hashlib
 import html
-import importlib.util
 import logging
 import os
-import subprocess
 import sys
-import tempfile
 import uuid
 import zipfile
 from pathlib import Path
 
-from .fmubuild import fmi2_header_dir, find_c_compiler
+from .fmubuild import compile_shared_library, fmi2_header_dir, find_c_compiler, fmu_src_candidates
 
 __all__ = ["MODEL_NAME", "FMU_NAME", "SOURCE_NAME", "TEMPLATE_NAME", "build_c_plant", "c_plant_dir",
            "compile_flags", "guid_of"]
@@ -57,14 +54,7 @@ _DATE = (1980, 1, 1, 0, 0, 0)  # fixed zip timestamps: reproducible archives
 def c_plant_dir() -> Path:
     """``fmu_src/c_plant`` (the C source, the model description template, the readme);
     :class:`gacpp.fmubuild.MissingFileError` when it is not there."""
-    candidates = []
-    try:
-        spec = importlib.util.find_spec("fmu_src")
-    except (ImportError, ValueError):
-        spec = None
-    if spec is not None and spec.submodule_search_locations:
-        candidates += [Path(p) / "c_plant" for p in spec.submodule_search_locations]
-    candidates.append(Path(__file__).resolve().parent.parent / "fmu_src" / "c_plant")
+    candidates = fmu_src_candidates("c_plant")
     for c in candidates:
         if (c / SOURCE_NAME).is_file() and (c / TEMPLATE_NAME).is_file():
             return c
@@ -86,23 +76,8 @@ def guid_of(template: str, source: str) -> str:
 
 
 def _compile(compiler: str, headers: Path, source: str) -> bytes:
-    from .fmubuild import FmuBuildError
-
-    with tempfile.TemporaryDirectory(prefix="gacpp_cplant_") as tmp:
-        # relative names in a fresh directory: no path of this machine enters the binary
-        (Path(tmp) / SOURCE_NAME).write_text(source, encoding="utf-8")
-        out_name = f"{MODEL_NAME}.so"
-        cmd = [compiler, *_CFLAGS, "-I", str(headers), SOURCE_NAME, "-o", out_name, *_LIBS]
-        try:
-            proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=120)
-        except (OSError, subprocess.SubprocessError) as exc:
-            raise FmuBuildError(f"{SOURCE_NAME} could not be compiled with {compiler}: {exc}") from exc
-        if proc.returncode != 0:
-            raise FmuBuildError(f"{SOURCE_NAME} could not be compiled ({' '.join(cmd)}):\n"
-                                f"{(proc.stderr or proc.stdout).strip()}")
-        if proc.stderr.strip():
-            logger.warning("compiler messages for %s:\n%s", SOURCE_NAME, proc.stderr.strip())
-        return (Path(tmp) / out_name).read_bytes()
+    return compile_shared_library(compiler, headers, SOURCE_NAME, source.encode("utf-8"), _CFLAGS, _LIBS,
+                                  what=SOURCE_NAME)
 
 
 def _documentation(readme: str) -> dict[str, bytes]:

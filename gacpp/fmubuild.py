@@ -53,6 +53,10 @@ __all__ = [
     "SHIM_INNER_BINARY",
     "SHIM_LIBPYTHON_RESOURCE",
     "build_fmu",
+    "compile_shared_library",
+    "find_c_compiler",
+    "fmi2_header_dir",
+    "fmu_src_candidates",
     "finalize_model_description",
     "write_reference_files",
 ]
@@ -417,16 +421,23 @@ def _stage(project_files: Sequence[Path], include_base: bool, stage: Path) -> li
     return out
 
 
-def _locate_fmu_base() -> Path:
-    # locate without importing fmu_src (find_spec of a top-level name does not execute it)
+def fmu_src_candidates(*relative: str) -> list[Path]:
+    """Where ``fmu_src/<relative>`` may be: in the installed ``fmu_src`` package, then beside
+    this package (a source checkout). Found without importing fmu_src (find_spec of a top-level
+    name does not execute it)."""
     try:
         spec = importlib.util.find_spec("fmu_src")
     except (ImportError, ValueError):
         spec = None
     candidates = []
     if spec is not None and spec.submodule_search_locations:
-        candidates += [Path(p) / "fmu_base.py" for p in spec.submodule_search_locations]
-    candidates.append(Path(__file__).resolve().parent.parent / "fmu_src" / "fmu_base.py")
+        candidates += [Path(p).joinpath(*relative) for p in spec.submodule_search_locations]
+    candidates.append(Path(__file__).resolve().parent.parent.joinpath("fmu_src", *relative))
+    return candidates
+
+
+def _locate_fmu_base() -> Path:
+    candidates = fmu_src_candidates("fmu_base.py")
     for c in candidates:
         if c.is_file():
             return c
@@ -541,15 +552,7 @@ def fmi2_header_dir() -> Optional[Path]:
 
 
 def _locate_shim_source() -> Optional[Path]:
-    try:
-        spec = importlib.util.find_spec("fmu_src")
-    except (ImportError, ValueError):
-        spec = None
-    candidates = []
-    if spec is not None and spec.submodule_search_locations:
-        candidates += [Path(p) / "shim" / _SHIM_SOURCE_NAME for p in spec.submodule_search_locations]
-    candidates.append(Path(__file__).resolve().parent.parent / "fmu_src" / "shim" / _SHIM_SOURCE_NAME)
-    return next((c for c in candidates if c.is_file()), None)
+    return next((c for c in fmu_src_candidates("shim", _SHIM_SOURCE_NAME) if c.is_file()), None)
 
 
 def _libpython_candidates() -> list[str]:
@@ -616,20 +619,34 @@ def _compile_shim(compiler: str, headers: Path, source: Path) -> bytes:
     cached = _SHIM_CACHE.get(key)
     if cached is not None:
         return cached
-    with tempfile.TemporaryDirectory(prefix="gacpp_shim_") as tmp:
-        # relative names in a fresh directory: nothing machine-specific enters the binary
-        (Path(tmp) / _SHIM_SOURCE_NAME).write_bytes(code)
-        cmd = [compiler, *_SHIM_CFLAGS, "-I", str(headers), _SHIM_SOURCE_NAME, "-o", "shim.so", *_SHIM_LIBS]
-        try:
-            out = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=120)
-        except (OSError, subprocess.SubprocessError) as exc:
-            raise FmuBuildError(f"the FMI shim could not be compiled with {compiler}: {exc}") from exc
-        if out.returncode != 0:
-            raise FmuBuildError(f"the FMI shim could not be compiled ({' '.join(cmd)} in {source.parent}):\n"
-                                f"{(out.stderr or out.stdout).strip()}")
-        data = (Path(tmp) / "shim.so").read_bytes()
+    data = compile_shared_library(compiler, headers, _SHIM_SOURCE_NAME, code, _SHIM_CFLAGS, _SHIM_LIBS,
+                                  what="the FMI shim")
     _SHIM_CACHE[key] = data
     return data
+
+
+def compile_shared_library(compiler: str, headers: Path, name: str, code: bytes, flags: Sequence[str],
+                           libs: Sequence[str] = (), *, what: str) -> bytes:
+    """Compile one C source (``code``, file name ``name``) against the FMI headers into a shared
+    library and return its bytes.
+
+    The compiler runs in a fresh directory on relative names, so that no path of this machine
+    enters the binary. FmuBuildError naming ``what`` and the command on failure; compiler
+    warnings are logged.
+    """
+    with tempfile.TemporaryDirectory(prefix="gacpp_cc_") as tmp:
+        (Path(tmp) / name).write_bytes(code)
+        cmd = [compiler, *flags, "-I", str(headers), name, "-o", "out.so", *libs]
+        try:
+            proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=120)
+        except (OSError, subprocess.SubprocessError) as exc:
+            raise FmuBuildError(f"{what} could not be compiled with {compiler}: {exc}") from exc
+        if proc.returncode != 0:
+            raise FmuBuildError(f"{what} could not be compiled ({' '.join(cmd)}):\n"
+                                f"{(proc.stderr or proc.stdout).strip()}")
+        if proc.stderr.strip():
+            logger.warning("compiler messages for %s:\n%s", name, proc.stderr.strip())
+        return (Path(tmp) / "out.so").read_bytes()
 
 
 def _install_shim(entries: dict[str, bytes], identifier: str, shim_binary: bytes) -> None:

@@ -84,9 +84,11 @@ def test_compiled_loop_is_cached_per_source(tmp_path, monkeypatch):
     assert cloop.load() is not None
     built = sorted(p.name for p in tmp_path.iterdir())
     assert len(built) == 1 and built[0].startswith("cosim_steps-") and built[0].endswith(".so")
+    inode = (tmp_path / built[0]).stat().st_ino
     monkeypatch.setattr(cloop, "_loaded", {})
     assert cloop.load() is not None
-    assert sorted(p.name for p in tmp_path.iterdir()) == built  # no second compile, no temporary left
+    assert sorted(p.name for p in tmp_path.iterdir()) == built  # no temporary left
+    assert (tmp_path / built[0]).stat().st_ino == inode  # not compiled and replaced again
 
 
 # --------------------------------------------------------------------------------------------
