@@ -11,6 +11,8 @@ __all__ = ["build_drive_fmu", "MODEL_NAME", "SLAVE_SCRIPT"]
 
 MODEL_NAME = "CanopenDrive"
 SLAVE_SCRIPT = "gacpp_drive_fmu.py"
+#: what the slave imports besides its resources (drive, plants, fmu_src, pythonfmu)
+REQUIREMENTS = ("numpy", "canopen", "python-can")
 
 
 def _project_dirs() -> list[Path]:
@@ -63,4 +65,5 @@ def build_drive_fmu(out_dir: str | Path, *, shim: bool | None = None) -> Path:
     with tempfile.TemporaryDirectory(prefix="gacpp-drive-build-") as tmp:
         first = build_fmu(script, tmp, project_files=projects, model_name=MODEL_NAME, **kw)
         readme = _readme(script, first)
-    return build_fmu(script, Path(out_dir), project_files=projects, model_name=MODEL_NAME, readme=readme, **kw)
+    return build_fmu(script, Path(out_dir), project_files=projects, model_name=MODEL_NAME, readme=readme,
+                     requirements=REQUIREMENTS, **kw)

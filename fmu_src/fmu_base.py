@@ -380,7 +380,13 @@ def _values_getter(names: Sequence[str]) -> Callable[[Any], tuple]:
 class _MirrorHeader(ctypes.Structure):
     # must match ShimMirror in fmu_src/shim/gacpp_fmi2_shim.c
     _fields_ = [("active", ctypes.c_int), ("dirty", ctypes.c_int), ("n", ctypes.c_size_t),
-                ("real", ctypes.c_void_p), ("ints", ctypes.c_void_p), ("flags", ctypes.c_void_p)]
+                ("real", ctypes.c_void_p), ("ints", ctypes.c_void_p), ("flags", ctypes.c_void_p),
+                ("reason", ctypes.c_char * 512)]
+
+
+# bits of _MirrorHeader.dirty (DIRTY_INPUTS, DIRTY_REFUSED in the shim)
+_DIRTY_INPUTS = 1
+_DIRTY_REFUSED = 2
 
 
 class _Mirror:
@@ -402,7 +408,7 @@ class _Mirror:
 
     __slots__ = ("header", "real", "ints", "pull_slots", "step_slots", "all_slots", "active")
 
-    def __init__(self, address: int, slots: Sequence[_Slot]):
+    def __init__(self, address: int, slots: Sequence[_Slot], serve: bool = True):
         n = len(slots)
         self.header = _MirrorHeader.from_address(address)
         self.real = (ctypes.c_double * n).from_address(self.header.real)
@@ -415,7 +421,7 @@ class _Mirror:
             # an output is served only if declared without direct feedthrough (depends_on=()):
             # one that follows its inputs between two doSteps must be read from the slave
             servable = s.causality in ("input", "parameter") or (s.causality == "output" and s.depends_on == ())
-            if s.type in _MIRROR_GET and servable:
+            if serve and s.type in _MIRROR_GET and servable:
                 flag |= _MIRROR_GET[s.type]
                 every.append(s)
                 if s.causality != "parameter":
@@ -446,7 +452,11 @@ class _Mirror:
 
     @classmethod
     def claim(cls, slave: "FmuSlaveBase") -> Optional["_Mirror"]:
-        """The mirror the shim made for this instance, or None (no shim, or an older one)."""
+        """The mirror the shim made for this instance, or None (no shim, or an older one).
+
+        Every slave claims it, also one with ``value_mirror = False`` (then no variable is
+        flagged): the block is also how the shim hands over a call it refused itself.
+        """
         if not slave.resources or not hasattr(os, "RTLD_NOLOAD"):
             return None
         binaries = Path(slave.resources).parent / "binaries"
@@ -465,15 +475,20 @@ class _Mirror:
             # that the importer's dlclose unloads it
             _ctypes_dlclose(shim._handle)
             if address:
-                return cls(address, slave._slots)
+                return cls(address, slave._slots, slave.value_mirror)
         return None
 
     def pull(self, slave: "FmuSlaveBase") -> None:
-        """Take the inputs the shim stored."""
-        self.header.dirty = 0
-        real, ints = self.real, self.ints
-        for vr, name, pytype in self.pull_slots:
-            setattr(slave, name, real[vr] if pytype is float else pytype(ints[vr]))
+        """Take the inputs the shim stored, and a call the shim refused (the error state)."""
+        header = self.header
+        dirty = header.dirty
+        header.dirty = 0
+        if dirty & _DIRTY_INPUTS:
+            real, ints = self.real, self.ints
+            for vr, name, pytype in self.pull_slots:
+                setattr(slave, name, real[vr] if pytype is float else pytype(ints[vr]))
+        if dirty & _DIRTY_REFUSED:  # the shim logged the reason already
+            slave._fail(header.reason.decode("utf-8", "replace"), log=False)
 
     def push(self, slave: "FmuSlaveBase", runs) -> None:
         """Write values back and say whether the shim may serve calls (state stepComplete)."""
@@ -585,7 +600,7 @@ class FmuSlaveBase(Fmi2Slave):
         self._mirror: Optional[_Mirror] = None
         self._check_origin()
         try:
-            self._mirror = _Mirror.claim(self) if self.value_mirror else None
+            self._mirror = _Mirror.claim(self)
         except Exception as exc:  # never fatal: without the mirror every call goes through Python
             _pylog.debug("value mirror not used: %s", exc)
             self._mirror = None
@@ -749,14 +764,15 @@ class FmuSlaveBase(Fmi2Slave):
 
     # ---------------------------------------------------------------- error handling
     def _fail(self, msg: str, exc: Optional[BaseException] = None, *, force: bool = False,
-              status: Fmi2Status = Fmi2Status.error) -> None:
+              status: Fmi2Status = Fmi2Status.error, log: bool = True) -> None:
         """Log ``msg`` with ``status`` and enter the error state.
 
         ``status`` is fmi2Error for an illegal or refused call and fmi2Discard for a step that
         failed. With the FMI shim, that status is what the importer's call returns.
         The first reason is kept as :attr:`error_message` unless ``force`` (used when the
         instance's memory may have been changed half-way, e.g. a failed fmi2SetFMUstate).
-        A traceback is appended for unexpected exceptions.
+        A traceback is appended for unexpected exceptions. ``log=False``: the reason was logged
+        already (a call the FMI shim refused).
         """
         if exc is not None and not isinstance(exc, ValueError):
             tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
@@ -766,7 +782,8 @@ class FmuSlaveBase(Fmi2Slave):
             self._error = msg.split("\n", 1)[0]
             self._step_failed = status == Fmi2Status.discard and not force
             self._apply_safe_outputs()
-        self.log(msg, status)
+        if log:
+            self.log(msg, status)
 
     def _fail_step(self, msg: str, exc: Optional[BaseException] = None) -> None:
         """A step could not be computed: fmi2Discard (FMI "stepFailed"; fmi2Terminate stays legal)."""

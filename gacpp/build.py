@@ -41,6 +41,10 @@ FMUS = {
     "GaitPattern": "gacpp_pattern_fmu.py",
 }
 
+#: Distributions the slaves import besides the packages carried in their resources, pinned in
+#: each FMU's resources/requirements.txt (``pythonfmu deploy`` installs them)
+REQUIREMENTS = ("numpy", "scipy")
+
 REF_DURATION = 2.0
 
 #: File in the build folder with the digest of the sources the FMUs were built from.
@@ -163,7 +167,7 @@ def build_all(out_dir: str | Path = "build", *, references: bool = True, package
             first = build_fmu(script, tmp, project_files=packages, model_name=model, **kw)
             md = read_model_description(str(first), validate=False)
         built[model] = build_fmu(script, out, project_files=packages, model_name=model,
-                                 readme=_readme(script, md), **kw)
+                                 readme=_readme(script, md), requirements=REQUIREMENTS, **kw)
         logger.info("built %s", built[model])
     from .cplant import build_c_plant
 

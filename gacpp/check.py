@@ -96,7 +96,9 @@ def _host(path: Path, md) -> Check:
     if not python_slave:
         return Check(str(path), "host", True, "no embedded Python found: any FMI 2.0 host can load it")
     shim = any(n.endswith("gacpp_libpython.txt") for n in names)
-    text = ("pythonfmu FMU: the embedded interpreter imports numpy/scipy from the `python3` on PATH (or "
+    needs = ("the packages of resources/requirements.txt (`pythonfmu deploy -f FMU` installs them)"
+             if "resources/requirements.txt" in names else "the packages its slave imports")
+    text = (f"pythonfmu FMU: the embedded interpreter imports {needs} from the `python3` on PATH (or "
             "PYTHONHOME/PYTHONPATH); a non-Python host (C master, OMSimulator, Simulink) ")
     if shim:
         text += "finds libpython by itself (the binary loads it globally)"
@@ -347,11 +349,6 @@ def to_json(checks: list[Check]) -> str:
 
 if __name__ == "__main__":  # child process of the runtime checks
     if len(sys.argv) == 3 and sys.argv[1] == "--child":
-        code = _child(Path(sys.argv[2]))
-        # every result is printed: skip the interpreter finalisation, which can abort after
-        # pythonfmu FMUs were loaded (see README), so that the exit code is this one
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
+        sys.exit(_child(Path(sys.argv[2])))
     print("usage: python -m gacpp.check --child FMU (internal; use `gacpp check`)", file=sys.stderr)
     sys.exit(2)

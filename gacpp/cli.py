@@ -328,16 +328,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def entry() -> None:
-    """Console-script entry: run, then end without interpreter finalisation when FMUs were loaded
-    (pythonfmu's finalisation can abort the process at exit; the work is done by then)."""
-    import os
-
-    code = main()
-    if "pythonfmu" in sys.modules:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
-    sys.exit(code)
+    """Console-script entry."""
+    sys.exit(main())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -53,7 +53,9 @@ __all__ = [
     "SHIM_INNER_BINARY",
     "SHIM_LIBPYTHON_RESOURCE",
     "build_fmu",
+    "build_platform",
     "compile_shared_library",
+    "requirements_text",
     "find_c_compiler",
     "fmi2_header_dir",
     "fmu_src_candidates",
@@ -649,6 +651,50 @@ def compile_shared_library(compiler: str, headers: Path, name: str, code: bytes,
         return (Path(tmp) / "out.so").read_bytes()
 
 
+def build_platform() -> str:
+    """The FMI platform folder of this machine (``linux64``, ``darwin64``, ``win64``)."""
+    if sys.platform.startswith("linux"):
+        return "linux64"
+    return "darwin64" if sys.platform == "darwin" else "win64"
+
+
+def _keep_own_platform(entries: dict[str, bytes]) -> list[str]:
+    """Drop pythonfmu's stock binaries of other platforms; returns the folders dropped.
+
+    pythonfmu's wheel brings a win64 DLL beside the Linux binary. The FMI shim (and with it the
+    fmi2Error mapping, the value mirror, the libpython loading and the exit fix) is built only
+    for the machine that builds the FMU, so an FMU that kept the stock DLL would claim a
+    platform on which its documented behaviour does not hold. It carries its own platform only.
+    """
+    own = build_platform()
+    dropped = sorted({n.split("/")[1] for n in entries if n.startswith("binaries/") and n.count("/") >= 2
+                      and n.split("/")[1] != own})
+    for name in [n for n in entries if n.startswith("binaries/") and n.split("/")[1] in dropped]:
+        del entries[name]
+    return dropped
+
+
+def requirements_text(distributions: Sequence[str]) -> str:
+    """``resources/requirements.txt`` of an FMU: the distributions its slave imports, pinned to
+    the versions installed here (the versions the FMU is built and tested against).
+
+    ``pythonfmu deploy -f FMU`` installs them into the Python that runs it (pip).
+    """
+    from importlib import metadata
+
+    lines = ["# Python packages the slave of this FMU imports, at the versions it was built with.",
+             "# Install them into the Python the importer embeds: `pythonfmu deploy -f THIS.fmu`, or",
+             "# `pip install -r requirements.txt`. The FMU's binary needs libpython "
+             f"{sys.version_info.major}.{sys.version_info.minor} (resources/{SHIM_LIBPYTHON_RESOURCE})."]
+    for name in distributions:
+        try:
+            version = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            raise FmuBuildError(f"requirements: the distribution {name!r} is not installed here") from None
+        lines.append(f"{name}=={version}")
+    return "\n".join(lines) + "\n"
+
+
 def _install_shim(entries: dict[str, bytes], identifier: str, shim_binary: bytes) -> None:
     binary = f"binaries/linux64/{identifier}.so"
     if binary not in entries:
@@ -683,6 +729,7 @@ def build_fmu(
     require_units: bool = True,
     validate: bool = True,
     shim: bool | None = None,
+    requirements: Sequence[str] = (),
 ) -> Path:
     """Build ``<dest_dir>/<modelIdentifier>.fmu`` from a pythonfmu slave script.
 
@@ -724,6 +771,12 @@ def build_fmu(
         available, otherwise log a warning and keep the plain pythonfmu binary (illegal calls
         then return fmi2OK with a logged fmi2Error, and the next doStep fmi2Discard).
         ``True``: require it. ``False``: never.
+    requirements
+        Distributions the slave imports besides the packages in its resources (e.g.
+        ``("numpy", "scipy")``): written, pinned to the installed versions, to
+        ``resources/requirements.txt`` (:func:`requirements_text`), which ``pythonfmu deploy``
+        reads. The FMU carries binaries for the building platform only (see
+        :func:`_keep_own_platform`).
 
     Returns
     -------
@@ -791,8 +844,13 @@ def build_fmu(
                 p = Path(name)
                 if p.stem == old_identifier:
                     entries[(p.parent / f"{identifier}{p.suffix}").as_posix()] = entries.pop(name)
+        dropped = _keep_own_platform(entries)
+        if dropped:
+            logger.debug("%s: pythonfmu's binaries for %s left out (no FMI shim for them)", identifier, dropped)
         if shim_binary is not None:
             _install_shim(entries, identifier, shim_binary)
+        if requirements:
+            entries["resources/requirements.txt"] = requirements_text(requirements).encode("utf-8")
         for name, data in resources.items():
             if name in entries:
                 raise FmuBuildError(f"extra resource {name!r} collides with a file pythonfmu puts in the FMU")

@@ -673,23 +673,6 @@ class _WorkerSet:
 
 _SETS: dict[str, _WorkerSet] = {}
 _PLUGIN_CLASS = None
-_EXIT = {"hook": False, "closed": False}
-
-
-def _skip_finalization() -> None:
-    """atexit hook of a worker process: after the worker closed normally, end the process without
-    the interpreter's finalisation, where pythonfmu instances driven from a task thread can abort
-    the process ("free(): corrupted unsorted chunks"; see the README on the known exit crash).
-    Everything of the worker is closed by then; a worker that did not close normally exits as usual."""
-    if _EXIT["closed"]:
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except Exception:
-                pass
-        os._exit(0)
-
-
 def _install_set(key: str, blobs: dict, master: str, step_size: float | None, directory: str) -> None:
     # Load the compiled libraries here, in the worker's main thread, before a task thread does:
     # scipy's libgfortran first loaded from a task thread aborts the worker process at exit
@@ -710,11 +693,6 @@ def _install_set(key: str, blobs: dict, master: str, step_size: float | None, di
             tmp.write_bytes(data)
             os.replace(tmp, target)
         paths[role] = target
-    if not _EXIT["hook"]:
-        import atexit
-
-        atexit.register(_skip_finalization)
-        _EXIT["hook"] = True
     # FMU messages reach the table through the error text; keep them off the worker's stderr
     for name in ("fmu_src", "gacpp.master"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
@@ -746,7 +724,6 @@ def _plugin_class():
                 ws = _SETS.pop(self.key, None)
                 if ws is not None:
                     ws.close_all()
-                _EXIT["closed"] = True
 
         _PLUGIN_CLASS = FmuSetPlugin
     return _PLUGIN_CLASS

@@ -1,28 +1,8 @@
 """Shared fixtures: the project's FMUs built once per test session."""
 
-import os
 import sys
 
 import pytest
-
-_EXIT = {"status": None}
-
-
-def pytest_sessionfinish(session, exitstatus):
-    _EXIT["status"] = int(exitstatus)
-
-
-def pytest_unconfigure(config):
-    """End the process without interpreter finalisation once pytest has reported everything.
-
-    After pythonfmu FMUs have run in a process, the interpreter's finalisation at exit can abort
-    it ("corrupted double-linked list", inside pythonfmu's own finalisation and numpy's runtime
-    libraries; see README). The results are printed by then; the exit code must not be lost to it.
-    """
-    if _EXIT["status"] is not None and "pythonfmu" in sys.modules:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(_EXIT["status"])
 
 
 @pytest.fixture(scope="session")

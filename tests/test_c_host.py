@@ -3,7 +3,8 @@
 The host below is compiled with the machine's C compiler in a temporary folder. It dlopens an
 FMU's binary, instantiates it with a file:// resource URI, runs setupExperiment, sets parameters,
 enters and exits initialisation, then makes N doSteps with inputs read from a CSV file the test
-writes, reads the outputs after every step, terminates and frees the instance. It prints
+writes, reads the outputs after every step, terminates and frees the instance and returns from
+main normally (so exit() runs every library destructor, as in a real host). It prints
 every value with %.17g, so the text reads back as the same double. The test runs the same calling
 sequence through fmpy's FMU2Slave in this process and requires the same numbers, bit for bit.
 
@@ -31,154 +32,7 @@ pytestmark = [pytest.mark.integration,
 H = 1e-3
 N = 1200  # the pattern switches to swing at 1 s; the inputs below switch the phase every 0.4 s
 
-HOST = r"""
-/* Minimal FMI 2.0 co-simulation host: one FMU, one instance, inputs from a CSV file. */
-#include <dlfcn.h>
-#include <stdarg.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-#include <unistd.h>
-#include "fmi2Functions.h"
-
-#define MAXV 64
-
-typedef struct { char type; fmi2ValueReference vr; } Spec;
-
-static int parse_specs(const char *text, Spec *out)
-{
-    int n = 0;
-    const char *p = text;
-    while (*p && *p != '\n' && *p != '\r') {
-        char *end;
-        if (n == MAXV || (p[0] != 'R' && p[0] != 'B' && p[0] != 'I')) return -1;
-        out[n].type = p[0];
-        out[n].vr = (fmi2ValueReference)strtoul(p + 1, &end, 10);
-        if (end == p + 1) return -1;
-        n++;
-        p = end;
-        if (*p == ',') p++;
-    }
-    return n;
-}
-
-static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
-                   fmi2String category, fmi2String message, ...)
-{
-    char text[4096];
-    char *q;
-    va_list ap;
-    (void)env; (void)category;
-    va_start(ap, message);
-    vsnprintf(text, sizeof text, message, ap);
-    va_end(ap);
-    for (q = text; *q; q++) if (*q == '\n' || *q == '\r') *q = ' ';
-    printf("LOG %d %s %s\n", (int)status, instance, text);
-    fflush(stdout);
-}
-
-#define GET(sym) fmi2##sym##TYPE *sym = (fmi2##sym##TYPE *)dlsym(lib, "fmi2" #sym); \
-    if (!sym) { fprintf(stderr, "the binary has no fmi2" #sym "\n"); return 3; }
-
-int main(int argc, char **argv)
-{
-    /* so uri guid h n inputs.csv outputs params */
-    Spec in[MAXV], out[MAXV];
-    fmi2ValueReference rin[MAXV], bin[MAXV], rout[MAXV], bout[MAXV];
-    fmi2Real rval[MAXV], rres[MAXV];
-    fmi2Boolean bval[MAXV], bres[MAXV];
-    int nin, nout, nri = 0, nbi = 0, nro = 0, nbo = 0, i, k, n;
-    double h;
-    char line[65536];
-    FILE *csv;
-    void *lib;
-    fmi2Component c;
-    fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
-
-    if (argc != 9) { fprintf(stderr, "usage: host SO URI GUID H N INPUTS.csv OUTPUTS PARAMS\n"); return 1; }
-    h = strtod(argv[4], NULL);
-    n = atoi(argv[5]);
-    lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
-    if (!lib) { fprintf(stderr, "dlopen: %s\n", dlerror()); return 2; }
-    GET(Instantiate) GET(SetupExperiment) GET(EnterInitializationMode) GET(ExitInitializationMode)
-    GET(SetReal) GET(SetInteger) GET(SetBoolean) GET(GetReal) GET(GetBoolean) GET(DoStep)
-    GET(Terminate) GET(FreeInstance)
-
-    csv = fopen(argv[6], "r");
-    if (!csv || !fgets(line, sizeof line, csv)) { fprintf(stderr, "cannot read %s\n", argv[6]); return 1; }
-    nin = parse_specs(line, in);
-    nout = parse_specs(argv[7], out);
-    if (nin < 0 || nout < 0) { fprintf(stderr, "bad variable list\n"); return 1; }
-    for (i = 0; i < nin; i++) {
-        if (in[i].type == 'R') rin[nri++] = in[i].vr; else bin[nbi++] = in[i].vr;
-    }
-    for (i = 0; i < nout; i++) {
-        if (out[i].type == 'R') rout[nro++] = out[i].vr; else bout[nbo++] = out[i].vr;
-    }
-
-    c = Instantiate("chost", fmi2CoSimulation, argv[3], argv[2], &cb, fmi2False, fmi2True);
-    if (!c) { fprintf(stderr, "fmi2Instantiate returned NULL\n"); return 4; }
-    printf("INIT %d", (int)SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0));
-    if (strcmp(argv[8], "-") != 0) {  /* parameters: R3=0.5,I7=2,B1=1 */
-        char *spec = argv[8];
-        while (*spec) {
-            char type = spec[0], *end;
-            fmi2ValueReference vr = (fmi2ValueReference)strtoul(spec + 1, &end, 10);
-            if (*end != '=') { fprintf(stderr, "bad parameter list\n"); return 1; }
-            spec = end + 1;
-            if (type == 'R') {
-                fmi2Real v = strtod(spec, &end);
-                printf(" %d", (int)SetReal(c, &vr, 1, &v));
-            } else {
-                long v = strtol(spec, &end, 10);
-                fmi2Integer iv = (fmi2Integer)v;
-                fmi2Boolean bv = v ? fmi2True : fmi2False;
-                printf(" %d", type == 'I' ? (int)SetInteger(c, &vr, 1, &iv) : (int)SetBoolean(c, &vr, 1, &bv));
-            }
-            spec = end;
-            if (*spec == ',') spec++;
-        }
-    }
-    printf(" %d", (int)EnterInitializationMode(c));
-    printf(" %d\n", (int)ExitInitializationMode(c));
-
-    for (k = 0; k < n; k++) {
-        int s_set = 0, s_step, s_get = 0;
-        char *tok;
-        if (nin > 0) {
-            int ri = 0, bi = 0;
-            if (!fgets(line, sizeof line, csv)) { fprintf(stderr, "the CSV has fewer than %d rows\n", n); return 1; }
-            tok = strtok(line, ",\r\n");
-            for (i = 0; i < nin; i++) {
-                if (!tok) { fprintf(stderr, "row %d is short\n", k); return 1; }
-                if (in[i].type == 'R') rval[ri++] = strtod(tok, NULL);
-                else bval[bi++] = atoi(tok) ? fmi2True : fmi2False;
-                tok = strtok(NULL, ",\r\n");
-            }
-            if (nri) s_set |= SetReal(c, rin, (size_t)nri, rval);
-            if (nbi) s_set |= SetBoolean(c, bin, (size_t)nbi, bval);
-        }
-        s_step = DoStep(c, k * h, h, fmi2True);
-        if (nro) s_get |= GetReal(c, rout, (size_t)nro, rres);
-        if (nbo) s_get |= GetBoolean(c, bout, (size_t)nbo, bres);
-        printf("STEP %d %d %d %d", k, s_set, s_step, s_get);
-        for (i = 0; i < nro; i++) printf(" %.17g", rres[i]);
-        for (i = 0; i < nbo; i++) printf(" %d", (int)bres[i]);
-        printf("\n");
-    }
-    fclose(csv);
-    printf("END %d\n", (int)Terminate(c));
-    FreeInstance(c);
-    printf("DONE\n");
-    fflush(stdout);
-    /* pythonfmu finalizes the interpreter it started from a static destructor, on its worker
-       thread, while exit() runs the ELF destructors of numpy's libgfortran: the process then
-       aborts after all the work is done.  _exit skips the destructors (the OS frees
-       everything).  HOST_NORMAL_EXIT=1 returns normally instead (test_normal_exit...). */
-    if (getenv("HOST_NORMAL_EXIT") == NULL) _exit(0);
-    return 0;
-}
-"""
+HOST = Path(__file__).with_name("fmi2_host.c")  # the host's C source
 
 
 @pytest.fixture(scope="module")
@@ -186,7 +40,7 @@ def host(tmp_path_factory) -> Path:
     import fmpy
 
     d = tmp_path_factory.mktemp("chost")
-    (d / "host.c").write_text(HOST)
+    shutil.copy(HOST, d / "host.c")
     cc = cplant.find_c_compiler()
     proc = subprocess.run([cc, "-std=c99", "-D_DEFAULT_SOURCE", "-O1", "-Wall", "-Wextra", "-I", str(Path(fmpy.__file__).parent / "c-code"),
                            "host.c", "-o", "host", "-ldl"], cwd=d, capture_output=True, text=True, timeout=120)
@@ -282,14 +136,13 @@ class HostRun:
     def spec(self, names) -> str:
         return ",".join(f"{self.variables[n].type[0]}{self.variables[n].valueReference}" for n in names)
 
-    def run(self, host: Path, n: int = N, normal_exit: bool = False) -> subprocess.CompletedProcess:
+    def run(self, host: Path, n: int = N, python_bin: Path | None = None) -> subprocess.CompletedProcess:
+        """The host over this FMU; the embedded interpreter finds its packages through the
+        ``python3`` in ``python_bin`` (default: this test's venv), put first on PATH."""
         pspec = ",".join(f"{self.variables[k].type[0]}{self.variables[k].valueReference}={v!r}"
                          for k, v in self.params.items()) or "-"
-        env = {k: v for k, v in os.environ.items()
-               if k not in ("LD_PRELOAD", "PYTHONHOME", "PYTHONPATH", "HOST_NORMAL_EXIT")}
-        env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
-        if normal_exit:
-            env["HOST_NORMAL_EXIT"] = "1"
+        env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONHOME", "PYTHONPATH")}
+        env["PATH"] = str(python_bin or Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
         binary = self.unzip / "binaries" / "linux64" / f"{self.md.coSimulation.modelIdentifier}.so"
         return subprocess.run([str(host), str(binary), (self.unzip / "resources").as_uri(), self.md.guid, repr(H),
                                str(n), str(self.csv), self.spec(self.outputs), pspec],
@@ -324,23 +177,16 @@ def test_c_host_equals_fmpy_bit_for_bit(model, host, fmus, tmp_path):
 
 @pytest.mark.parametrize("model", ["GacppController", "ExoKneePlant", "GaitPattern", "ExoKneeIdealC"])
 def test_normal_exit_of_the_host(model, host, fmus, tmp_path):
-    """A host that returns from main() normally after fmi2FreeInstance.
-
-    Measured with the pythonfmu FMUs: the process often crashes after all its work is done
-    (SIGABRT "free(): corrupted unsorted chunks" in the ELF destructor of numpy's bundled
-    libgfortran, or SIGSEGV); which FMU crashes depends on the heap layout.  In a non-Python host pythonfmu 0.7.0
-    owns the interpreter: its PyState destructor runs Py_FinalizeEx on pythonfmu's worker
-    thread during exit(), while the dynamic loader runs the destructors of the libraries numpy
-    loaded.  Results and statuses are unaffected; the host above ends with _exit(0).  The
-    C plant has no such issue.  This test turns into a pass when the exit is clean."""
+    """The host returns from main() after fmi2FreeInstance and keeps the library loaded: exit()
+    runs the C++ exit handlers and then the ELF destructors of every library. Before the shim's
+    exit handler (fmu_src/README.md, "Exit"), pythonfmu's destructor released its interpreter
+    state a second time there, and the process aborted after its work was done ("free():
+    corrupted unsorted chunks", status 134) in most runs. Five runs per FMU, each must end with 0."""
     r = HostRun(fmus[model], tmp_path)
-    proc = r.run(host, n=10, normal_exit=True)
-    assert proc.stdout.splitlines()[-1] == "DONE" and "END 0" in proc.stdout, proc.stderr[-2000:]
-    if proc.returncode != 0 and model != "ExoKneeIdealC":
-        assert proc.returncode in (-6, -11), (proc.returncode, proc.stderr[-2000:])  # SIGABRT or SIGSEGV
-        pytest.xfail(f"{model}: the host crashed at exit (signal {-proc.returncode}) after its work was done: "
-                     "heap corruption during pythonfmu's interpreter finalisation")
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    for _ in range(5):
+        proc = r.run(host, n=10)
+        assert proc.stdout.splitlines()[-1] == "DONE" and "END 0" in proc.stdout, proc.stderr[-2000:]
+        assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
 
 
 def test_host_environment_has_no_preload(fmus):
@@ -351,3 +197,38 @@ def test_host_environment_has_no_preload(fmus):
     names = zipfile.ZipFile(fmus["ExoKneeIdealC"]).namelist()
     assert not any(n.startswith("resources/") for n in names)  # no Python inside at all
     assert shutil.which("cc") or shutil.which("gcc")
+
+
+@pytest.mark.slow
+def test_deployed_without_this_repository(host, fmus, tmp_path):
+    """README's recipe for a machine where this repository was never installed: a fresh venv of
+    the base interpreter with nothing but pythonfmu, `pythonfmu deploy -f FMU` (pip installs the
+    FMU's resources/requirements.txt), and a C host whose embedded interpreter uses that venv.
+    The results equal those of fmpy in the project's environment, bit for bit."""
+    import venv
+
+    env_dir = tmp_path / "fresh"
+    venv.EnvBuilder(with_pip=True).create(env_dir)
+    py = env_dir / "bin" / "python"
+    import pythonfmu
+
+    clean = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
+    pip = subprocess.run([str(py), "-m", "pip", "install", "-q", f"pythonfmu=={pythonfmu.__version__}"],
+                         capture_output=True, text=True, timeout=600, env=clean)
+    assert pip.returncode == 0, pip.stderr[-2000:]
+    for model in ("GacppController", "ExoKneePlant", "GaitPattern"):
+        deploy = subprocess.run([str(env_dir / "bin" / "pythonfmu"), "deploy", "-f", str(fmus[model])],
+                                capture_output=True, text=True, timeout=900, env=clean)
+        assert deploy.returncode == 0, deploy.stdout[-2000:] + deploy.stderr[-2000:]
+    probe = subprocess.run([str(py), "-c", "import gacpp"], capture_output=True, text=True, env=clean, cwd=tmp_path)
+    assert probe.returncode != 0  # nothing of this project in the fresh venv
+    for model in ("GacppController", "ExoKneePlant", "GaitPattern"):
+        (tmp_path / model).mkdir()
+        r = HostRun(fmus[model], tmp_path / model)
+        proc = r.run(host, n=300, python_bin=env_dir / "bin")
+        assert proc.returncode == 0, proc.stderr[-2000:] + proc.stdout[-2000:]
+        steps = [ln.split()[1:] for ln in proc.stdout.splitlines() if ln.startswith("STEP ")]
+        assert len(steps) == 300 and all(st[1:4] == ["0", "0", "0"] for st in steps)
+        rows = [[float(x) for x in st[4:4 + r.n_real]] + [int(x) for x in st[4 + r.n_real:]] for st in steps]
+        ref = _fmpy_run(r.unzip, r.md, r.inputs, r.outputs, r.params)[:300]
+        assert rows == ref, model

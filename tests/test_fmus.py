@@ -36,6 +36,24 @@ def test_validate_clean_and_documented(project_fmus, model):
             assert f"`{v.name}`" in doc
 
 
+@pytest.mark.parametrize("model", [*MODELS, "CanopenDrive"])
+def test_platforms_and_requirements(project_fmus, model):
+    """A pythonfmu FMU carries the binaries of the platform the shim was built for and nothing
+    else (no stock win64 DLL without the shim), and its requirements, pinned as installed."""
+    import zipfile
+    from importlib import metadata
+
+    with zipfile.ZipFile(project_fmus[model]) as z:
+        names = z.namelist()
+        requirements = z.read("resources/requirements.txt").decode()
+    assert {n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2} == {"linux64"}
+    assert "binaries/linux64/pythonfmu-export.so" in names  # behind the shim
+    pins = dict(line.split("==") for line in requirements.splitlines() if line and not line.startswith("#"))
+    assert "numpy" in pins and pins["numpy"] == metadata.version("numpy")
+    assert ("canopen" in pins) == (model == "CanopenDrive") and ("scipy" in pins) == (model != "CanopenDrive")
+    assert all(pins[name] == metadata.version(name) for name in pins)
+
+
 def test_controller_default_experiment_step_is_Ts(project_fmus):
     md = read_model_description(str(project_fmus["GacppController"]))
     ts = next(v for v in md.modelVariables if v.name == "Ts")

@@ -412,7 +412,12 @@ def test_null_arrays_are_refused_not_dereferenced(slave):
     assert get_real(s.fmu.component, None, 1, None) == 3
     assert "nvr = 1 but a NULL array was passed" in s.messages(3)[0]
     assert s.fmu._functions["fmi2SetFMUstate"](s.fmu.component, None) == 3
-    s.fmu.doStep(0.0, H)  # the instance itself is fine
+    # a refused call starts the error state, like every refusal of the slave; reset ends it
+    assert s.fmu._functions["fmi2DoStep"](s.fmu.component, 0.0, H, 1) == 3
+    assert "NULL array" in s.messages(3)[-1]
+    s.fmu.reset()
+    s.init()
+    s.fmu.doStep(0.0, H)
 
 
 def chatty_fmu(tmp_path) -> Path:

@@ -81,8 +81,27 @@
  *
  * Threads: every instance has its own state. One instance per thread is safe. Several threads on
  * one instance need the host's serialisation, as FMI 2.0 says. The only globals are the library
- * handles and the inner function table, loaded once under a mutex. Nothing is ever dlclosed:
- * pythonfmu's binary finalises the interpreter from a destructor at process exit.
+ * handles and the inner function table, loaded once under a mutex.
+ *
+ * Process exit (the fix of a use-after-free in pythonfmu 0.7.0; fmu_src/README.md, "Exit")
+ * ------------------------------------------------------------------------------------------
+ * pythonfmu keeps its interpreter owner in a C++ global `std::shared_ptr<PyState> pyState`. Its
+ * destructor is registered with the C++ exit handlers, and the library's
+ * `__attribute__((destructor)) onLibraryUnload` calls `finalizePythonInterpreter()`, which does
+ * `pyState = nullptr`. A host that keeps the library loaded until exit() (fmpy's container, the
+ * FMU Compliance Checker's FMI Library, a C host returning from main) runs the exit handlers
+ * first: the shared_ptr is destroyed, its control block freed. Then the ELF destructors run and
+ * onLibraryUnload resets the destroyed shared_ptr: it decrements and releases the freed control
+ * block a second time. The heap is corrupted, and glibc aborts later ("free(): corrupted
+ * unsorted chunks" in libgfortran's or OpenBLAS's destructor). The fix: after the first inner
+ * fmi2Instantiate (by then pythonfmu's handler is registered, whether its global is made at load
+ * or at first use), the shim registers its own exit handler, which calls the inner library's
+ * finalizePythonInterpreter(). Registered later, it runs earlier: pyState is released while it
+ * is alive, and both of pythonfmu's later resets see an empty pointer. The handler's code must
+ * still be mapped at exit, so the shim pins itself (RTLD_NODELETE) and never dlcloses the inner
+ * binary: a host's dlclose then unloads nothing, and an FMU loaded again in the same process
+ * reuses the same libraries (and the same interpreter; a second Py_Initialize after a
+ * Py_Finalize would not work with numpy).
  *
  * Build: cc -O2 -fPIC -shared -fvisibility=hidden -I<fmpy>/c-code gacpp_fmi2_shim.c -ldl -pthread
  * (done by gacpp.fmubuild; the headers are those of the installed fmpy, not copied here).
@@ -108,14 +127,13 @@
 /* the inner (pythonfmu) binary                                                                */
 /* ------------------------------------------------------------------------------------------ */
 
+/* the functions the shim forwards (the others it answers itself) */
 #define SHIM_INNER_FUNCTIONS(X)                                                                \
     X(Instantiate) X(FreeInstance) X(SetupExperiment) X(EnterInitializationMode)               \
     X(ExitInitializationMode) X(Terminate) X(Reset) X(GetReal) X(GetInteger) X(GetBoolean)     \
     X(GetString) X(SetReal) X(SetInteger) X(SetBoolean) X(SetString) X(GetFMUstate)            \
     X(SetFMUstate) X(FreeFMUstate) X(SerializedFMUstateSize) X(SerializeFMUstate)              \
-    X(DeSerializeFMUstate) X(GetDirectionalDerivative) X(SetRealInputDerivatives)              \
-    X(GetRealOutputDerivatives) X(DoStep) X(CancelStep) X(GetStatus) X(GetRealStatus)          \
-    X(GetIntegerStatus) X(GetBooleanStatus) X(GetStringStatus)
+    X(DeSerializeFMUstate) X(DoStep) X(GetRealStatus) X(GetBooleanStatus)
 
 typedef struct {
 #define SHIM_DECLARE(name) fmi2##name##TYPE *name;
@@ -127,6 +145,9 @@ static pthread_mutex_t g_lock = PTHREAD_MUTEX_INITIALIZER;
 static int g_ready;          /* set once, under g_lock, after every handle below is valid */
 static void *g_libpython;    /* NULL when the process already had the Python C API */
 static void *g_inner;
+static void *g_self;         /* this binary, pinned (RTLD_NODELETE) */
+static void (*g_finalize)(void); /* the inner binary's finalizePythonInterpreter, or NULL */
+static int g_exit_handler;   /* 1 once finalize_at_exit is registered, under g_lock */
 static InnerApi g_api;
 static __thread struct Shim_ *g_creating; /* the instance whose slave is being created */
 
@@ -143,12 +164,16 @@ typedef struct {
     double *real;             /* Real values by value reference */
     int *ints;                /* Integer and Boolean values by value reference */
     unsigned char *flags;     /* MIRROR_* bits by value reference, written by the slave */
+    char reason[512];         /* with DIRTY_REFUSED: why the shim refused a call */
 } ShimMirror;
 
 enum {
     MIRROR_GET_REAL = 1, MIRROR_SET_REAL = 2, MIRROR_GET_INTEGER = 4, MIRROR_SET_INTEGER = 8,
     MIRROR_GET_BOOLEAN = 16, MIRROR_SET_BOOLEAN = 32
 };
+
+/* bits of ShimMirror.dirty */
+enum { DIRTY_INPUTS = 1, DIRTY_REFUSED = 2 };
 
 typedef struct Shim_ {
     fmi2Component inner;
@@ -287,7 +312,32 @@ static void instance_log(Shim *s, fmi2Status status, const char *fmt, ...)
     send_to_host(&s->host, s->name, status, category_of(status), text, 0);
 }
 
-#define refuse(s, ...) (instance_log((s), fmi2Error, __VA_ARGS__), fmi2Error)
+/* A call the shim refuses itself (a NULL argument, a string that is not UTF-8, fmi2CancelStep, a
+   function this FMU does not provide): fmi2Error with the reason logged, and the error state of
+   FMI 2.0, like every refusal of the slave. The slave holds the state machine, so it is told
+   through the mirror block (DIRTY_REFUSED and the reason) and takes it at once, in an empty
+   fmi2GetReal: from then on it refuses every change and serves its safe outputs, until fmi2Reset
+   or fmi2SetFMUstate. A slave that claimed no block (not made with the project's slave base)
+   is not told, and for it such a refusal is not sticky. */
+static fmi2Status shim_refuse(Shim *s, const char *fmt, ...)
+{
+    char text[1024];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(text, sizeof text, fmt, ap);
+    va_end(ap);
+    if (s->logging_on && category_enabled(s, category_of(fmi2Error)))
+        send_to_host(&s->host, s->name, fmi2Error, category_of(fmi2Error), text, 0);
+    if (s->mirror != NULL && !s->dead) {
+        s->mirror->active = 0;
+        snprintf(s->mirror->reason, sizeof s->mirror->reason, "%s", text);
+        s->mirror->dirty |= DIRTY_REFUSED;
+        (void)g_api.GetReal(s->inner, NULL, 0, NULL);
+    }
+    return fmi2Error;
+}
+
+#define refuse(s, ...) shim_refuse((s), __VA_ARGS__)
 
 /* Common entry of every forwarded call: the instance, unless it is unusable. */
 #define SHIM_ENTER(c, call)                                                                    \
@@ -448,11 +498,35 @@ static int load_libraries(const char *resources, char *err, size_t errsize)
             SHIM_INNER_FUNCTIONS(SHIM_LOOKUP)
 #undef SHIM_LOOKUP
         }
-        if (rc == 0) g_ready = 1;
+        if (rc == 0) {
+            Dl_info info;
+            /* pin this binary, so that the exit handler below stays mapped until exit */
+            if (dladdr(&shim_anchor, &info) != 0 && info.dli_fname != NULL)
+                g_self = dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE);
+            *(void **)(&g_finalize) = dlsym(g_inner, "finalizePythonInterpreter");
+            g_ready = 1;
+        }
         free(dir);
     }
     pthread_mutex_unlock(&g_lock);
     return rc;
+}
+
+/* See "Process exit" above: release pythonfmu's PyState before its own exit handler runs. */
+static void finalize_at_exit(void)
+{
+    if (g_finalize != NULL) g_finalize();
+}
+
+/* Called after each inner fmi2Instantiate (successful or not): registers finalize_at_exit once,
+   after pythonfmu has registered the destructor of its PyState. Without the pin the handler
+   could outlive this binary, so it is registered only when the pin holds. */
+static void register_exit_handler(void)
+{
+    pthread_mutex_lock(&g_lock);
+    if (!g_exit_handler && g_finalize != NULL && g_self != NULL && atexit(finalize_at_exit) == 0)
+        g_exit_handler = 1;
+    pthread_mutex_unlock(&g_lock);
 }
 
 /* The guid attribute of <resources>/../modelDescription.xml (malloc'ed), or NULL if unknown. */
@@ -537,6 +611,7 @@ __attribute__((visibility("default"))) void *gacpp_shim_claim_mirror(size_t n)
     }
     m->active = 0;
     m->dirty = 0;
+    m->reason[0] = '\0';
     memset(m->flags, 0, n);
     return m;
 }
@@ -627,6 +702,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     s->inner = g_api.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &s->own, visible,
                                  fmi2True);
     g_creating = NULL;
+    register_exit_handler();
     if (s->inner == NULL) {
         shim_log(functions, on, name, fmi2Error, "fmi2Instantiate: the Python slave could not be "
                  "instantiated (see the messages above)");
@@ -778,7 +854,7 @@ FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[
         for (i = 0; i < nvr && isfinite(value[i]); i++) {}
         if (i == nvr) { /* a NaN or infinity goes to the slave, which refuses it by name */
             for (i = 0; i < nvr; i++) s->mirror->real[vr[i]] = value[i];
-            s->mirror->dirty = 1;
+            s->mirror->dirty |= DIRTY_INPUTS;
             return fmi2OK;
         }
     }
@@ -793,7 +869,7 @@ FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference 
     if (mirrored(s->mirror, vr, nvr, MIRROR_SET_INTEGER)) {
         size_t i;
         for (i = 0; i < nvr; i++) s->mirror->ints[vr[i]] = value[i];
-        s->mirror->dirty = 1;
+        s->mirror->dirty |= DIRTY_INPUTS;
         return fmi2OK;
     }
     return settle(s, g_api.SetInteger(s->inner, vr, nvr, value));
@@ -807,20 +883,51 @@ FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference 
     if (mirrored(s->mirror, vr, nvr, MIRROR_SET_BOOLEAN)) {
         size_t i;
         for (i = 0; i < nvr; i++) s->mirror->ints[vr[i]] = value[i] != fmi2False;
-        s->mirror->dirty = 1;
+        s->mirror->dirty |= DIRTY_INPUTS;
         return fmi2OK;
     }
     return settle(s, g_api.SetBoolean(s->inner, vr, nvr, value));
+}
+
+/* Offset of the first byte of text that is not strict UTF-8 (as Python decodes it: no overlong
+   forms, no surrogates, nothing above U+10FFFF), or -1 when all of it is. pythonfmu converts a
+   string with Py_BuildValue("s") and turns the failure into fmi2Fatal, so such a string must not
+   reach it. */
+static long utf8_error(const char *text)
+{
+    const unsigned char *p = (const unsigned char *)text;
+    while (*p) {
+        unsigned cp, n, i;
+        if (*p < 0x80) { p++; continue; }
+        if (*p >= 0xC2 && *p <= 0xDF) { n = 1; cp = *p & 0x1F; }
+        else if (*p >= 0xE0 && *p <= 0xEF) { n = 2; cp = *p & 0x0F; }
+        else if (*p >= 0xF0 && *p <= 0xF4) { n = 3; cp = *p & 0x07; }
+        else return (long)(p - (const unsigned char *)text);
+        for (i = 1; i <= n; i++) {
+            if ((p[i] & 0xC0) != 0x80) return (long)(p - (const unsigned char *)text);
+            cp = (cp << 6) | (p[i] & 0x3F);
+        }
+        if ((n == 2 && (cp < 0x800 || (cp >= 0xD800 && cp <= 0xDFFF))) || (n == 3 && (cp < 0x10000 || cp > 0x10FFFF)))
+            return (long)(p - (const unsigned char *)text);
+        p += n + 1;
+    }
+    return -1;
 }
 
 FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                      const fmi2String value[])
 {
     size_t i;
+    long bad;
     SHIM_ENTER(c, "fmi2SetString");
     SHIM_NEED_ARRAYS("fmi2SetString", nvr, vr, value);
-    for (i = 0; i < nvr; i++)
+    for (i = 0; i < nvr; i++) {
         if (value[i] == NULL) return refuse(s, "fmi2SetString: value[%zu] is NULL", i);
+        if ((bad = utf8_error(value[i])) >= 0)
+            return refuse(s, "fmi2SetString: value[%zu] (value reference %u) is not valid UTF-8 (byte %ld "
+                          "is 0x%02x); nothing was set", i, (unsigned)vr[i], bad,
+                          (unsigned)(unsigned char)value[i][bad]);
+    }
     return settle(s, g_api.SetString(s->inner, vr, nvr, value));
 }
 
@@ -911,8 +1018,9 @@ FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2V
                                                     size_t nKnown, const fmi2Real dvKnown[], fmi2Real dvUnknown[])
 {
     SHIM_ENTER(c, "fmi2GetDirectionalDerivative");
-    return settle(s, g_api.GetDirectionalDerivative(s->inner, vUnknown_ref, nUnknown, vKnown_ref, nKnown,
-                                                    dvKnown, dvUnknown));
+    (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown; (void)dvUnknown;
+    return refuse(s, "fmi2GetDirectionalDerivative: not provided by this FMU "
+                  "(providesDirectionalDerivative is false)");
 }
 
 /* ------------------------------------------------------------------------------------------ */
@@ -923,14 +1031,16 @@ FMI2_Export fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2Va
                                                    const fmi2Integer order[], const fmi2Real value[])
 {
     SHIM_ENTER(c, "fmi2SetRealInputDerivatives");
-    return settle(s, g_api.SetRealInputDerivatives(s->inner, vr, nvr, order, value));
+    (void)vr; (void)nvr; (void)order; (void)value;
+    return refuse(s, "fmi2SetRealInputDerivatives: not provided by this FMU (canInterpolateInputs is false)");
 }
 
 FMI2_Export fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                                     const fmi2Integer order[], fmi2Real value[])
 {
     SHIM_ENTER(c, "fmi2GetRealOutputDerivatives");
-    return settle(s, g_api.GetRealOutputDerivatives(s->inner, vr, nvr, order, value));
+    (void)vr; (void)nvr; (void)order; (void)value;
+    return refuse(s, "fmi2GetRealOutputDerivatives: not provided by this FMU (maxOutputDerivativeOrder is 0)");
 }
 
 FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
@@ -941,17 +1051,28 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunication
                                   noSetFMUStatePriorToCurrentPoint));
 }
 
+/* fmi2CancelStep is legal only while an asynchronous doStep is pending; this FMU never returns
+   fmi2Pending (canRunAsynchronuously is false), so every call is refused like any illegal call. */
 FMI2_Export fmi2Status fmi2CancelStep(fmi2Component c)
 {
     SHIM_ENTER(c, "fmi2CancelStep");
-    return settle(s, g_api.CancelStep(s->inner));
+    return refuse(s, "fmi2CancelStep refused: no fmi2DoStep is pending (this FMU never returns fmi2Pending)");
+}
+
+/* A status inquiry this FMU cannot answer (fmi2DoStepStatus and fmi2PendingStatus exist only for
+   an asynchronous doStep; no Integer status is defined): fmi2Discard, "not available", with the
+   reason logged. An inquiry changes nothing, so it does not start the error state. */
+static fmi2Status no_status(Shim *s, const char *call, int kind)
+{
+    instance_log(s, fmi2Discard, "%s: status kind %d is not available from this FMU", call, kind);
+    return fmi2Discard;
 }
 
 FMI2_Export fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Status *value)
 {
     SHIM_ENTER(c, "fmi2GetStatus");
     if (value == NULL) return refuse(s, "fmi2GetStatus: value is NULL");
-    return settle(s, g_api.GetStatus(s->inner, kind, value));
+    return no_status(s, "fmi2GetStatus", (int)kind);
 }
 
 FMI2_Export fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Real *value)
@@ -965,7 +1086,7 @@ FMI2_Export fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKin
 {
     SHIM_ENTER(c, "fmi2GetIntegerStatus");
     if (value == NULL) return refuse(s, "fmi2GetIntegerStatus: value is NULL");
-    return settle(s, g_api.GetIntegerStatus(s->inner, kind, value));
+    return no_status(s, "fmi2GetIntegerStatus", (int)kind);
 }
 
 FMI2_Export fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Boolean *value)
@@ -979,7 +1100,7 @@ FMI2_Export fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind
 {
     SHIM_ENTER(c, "fmi2GetStringStatus");
     if (value == NULL) return refuse(s, "fmi2GetStringStatus: value is NULL");
-    return settle(s, g_api.GetStringStatus(s->inner, kind, value));
+    return no_status(s, "fmi2GetStringStatus", (int)kind);
 }
 
 /* ------------------------------------------------------------------------------------------ */
