@@ -14,8 +14,8 @@ import math
 import statistics
 import time
 
-from gacpp.controller import MODES, GacppController
-from plants import GaitPattern, KneePlant, scenario
+from gacpp.core.controller import MODES, GacppController
+from gacpp.plants import GaitPattern, KneePlant, scenario
 
 
 def _per_call_us(make, n: int, repeats: int) -> float:

@@ -29,8 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from gacpp.cosim import project_fmus
-from plants import KneePlantConfig
+from gacpp.cosim.fmu_engine import project_fmus
+from gacpp.plants import KneePlantConfig
 
 
 def _run(engine: str, duration: float, build_dir: str, out: Path) -> tuple[float, float]:
@@ -106,7 +106,7 @@ class _PlantStepper:
 def plant_step_figures(build_dir: str, steps: int, repeats: int) -> dict[str, float] | None:
     """Microseconds per plant step (setReal tau + doStep + getReal theta, omega through fmpy's
     FMU2Slave): the C plant against the Python plant (ideal scenario), alternating."""
-    from gacpp.cplant import build_c_plant
+    from gacpp.fmu.native import build_c_plant
 
     paths = project_fmus(build_dir)
     with tempfile.TemporaryDirectory(prefix="gacpp-bench-") as tmp:
@@ -145,8 +145,8 @@ def fixed_cost_figures(build_dir: str, duration: float) -> dict[str, float]:
     code = "import time; t = time.perf_counter(); import scipy.signal; print(time.perf_counter() - t)"
     scipy_s = float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                                    text=True).stdout)
-    from gacpp.cosim import run_cosimulation
-    from gacpp.simulate import write_outputs
+    from gacpp.cosim.fmu_engine import run_cosimulation
+    from gacpp.cosim.inprocess import write_outputs
 
     result = run_cosimulation(duration=duration, build_dir=build_dir)
     with tempfile.TemporaryDirectory() as tmp:

@@ -50,10 +50,10 @@ def main() -> None:
     ap.add_argument("--scenario", choices=("walkon", "ideal"), default="walkon")
     args = ap.parse_args()
 
-    from drive import AdapterConfig, DriveAdapter, DriveConfig, EmulatorConfig
-    from gacpp.controller import GacppController
-    from gacpp.simulate import make_setup
-    from plants import GaitPattern
+    from gacpp.drive import AdapterConfig, DriveAdapter, DriveConfig, EmulatorConfig
+    from gacpp.core.controller import GacppController
+    from gacpp.cosim.inprocess import make_setup
+    from gacpp.plants import GaitPattern
 
     setup = make_setup("gacpp", args.scenario, 1.0)
     h = setup.Ts

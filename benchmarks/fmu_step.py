@@ -27,9 +27,9 @@ import statistics
 import sys
 import time
 
-from gacpp.cosim import project_fmus, run_cosimulation
-from gacpp.master import CoSimulation
-from gacpp.simulate import make_setup, simulate_inprocess
+from gacpp.cosim.fmu_engine import project_fmus, run_cosimulation
+from gacpp.cosim.master import CoSimulation
+from gacpp.cosim.inprocess import make_setup, simulate_inprocess
 
 
 def per_call_us(roles: dict, n: int) -> dict[str, float]:
@@ -84,7 +84,7 @@ def inside_figures(roles: dict, duration: float) -> dict[str, dict[str, float]]:
     clock = time.perf_counter
     with cs:
         cs.run(0.01)  # loads the slave modules
-        base_module = sys.modules.get("fmu_src.fmu_base")
+        base_module = sys.modules.get("gacpp.fmu_src.fmu_base")
         if base_module is None:
             return {}
         base = base_module.FmuSlaveBase

@@ -28,12 +28,12 @@ from pathlib import Path
 
 import numpy as np
 
-from gacpp.analysis import analyze, stability_table
-from gacpp.compare import VARIANTS, format_table, run_comparison, write_comparison
-from gacpp.figures import fig3_pole_zero, fig8_adaptation, fig10_switching, fig_sweep, sweep
-from gacpp.identify import identify
-from gacpp.plotting import plot_run
-from gacpp.simulate import make_setup, simulate_inprocess
+from gacpp.core.analysis import analyze, stability_table
+from gacpp.study.compare import VARIANTS, format_table, run_comparison, write_comparison
+from gacpp.study.figures import fig3_pole_zero, fig8_adaptation, fig10_switching, fig_sweep, sweep
+from gacpp.core.identify import identify
+from gacpp.study.plotting import plot_run
+from gacpp.cosim.inprocess import make_setup, simulate_inprocess
 
 DOB_VARIANTS = ("dob-mean", "hybrid", "gacpp", "gacpp-dc")
 ABLATION = ("actuator", "compliance", "quantization", "delay", "variation", "disturbance")
@@ -67,7 +67,7 @@ def main() -> int:
 
     runner = _inproc
     if args.engine == "fmu":
-        from gacpp.cosim import run_cosimulation
+        from gacpp.cosim.fmu_engine import run_cosimulation
 
         def runner(mode, scenario, duration, sets):
             return run_cosimulation(mode=mode, scenario=scenario, duration=duration, sets=sets).summary

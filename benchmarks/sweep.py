@@ -60,7 +60,7 @@ runs = {runs}
 
 
 def _spec(fmus, runs, duration, seed):
-    from gacpp.sweep import bind, parse_spec
+    from gacpp.study.sweep import bind, parse_spec
 
     return bind(parse_spec(SPEC.format(runs=runs, duration=duration, seed=seed), source="benchmark"), fmus=fmus)
 
@@ -74,8 +74,8 @@ def _plain(args) -> tuple[float, float, int]:
     """In a plain process: (wall of the runs, sum of their loops, runs) without Dask; ``start``
     0 or 1 takes half of the runs (two processes share a sweep), None all of them."""
     fmus, runs, duration, seed, start = args
-    from gacpp.master import CoSimulation
-    from gacpp.sweep import _metrics
+    from gacpp.cosim.master import CoSimulation
+    from gacpp.study.sweep import _metrics
 
     spec = _spec(fmus, runs, duration, seed=seed)
     plan = spec.plan()
@@ -93,7 +93,7 @@ def _plain(args) -> tuple[float, float, int]:
 
 
 def _sweep_round(client, fmus, runs, duration, seed, folder: Path) -> dict:
-    from gacpp.sweep import run_sweep
+    from gacpp.study.sweep import run_sweep
 
     r = run_sweep(_spec(fmus, runs, duration, seed), folder, client=client, progress=False)
     t = _timing(folder)
@@ -103,8 +103,8 @@ def _sweep_round(client, fmus, runs, duration, seed, folder: Path) -> dict:
 
 
 def main() -> None:
-    from gacpp.cosim import project_fmus
-    from gacpp.sweep import run_sweep, start_local_cluster
+    from gacpp.cosim.fmu_engine import project_fmus
+    from gacpp.study.sweep import run_sweep, start_local_cluster
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=40, help="runs per sweep (even; default 40)")

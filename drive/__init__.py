@@ -8,8 +8,9 @@ See ``drive/README.md``.
 """
 
 from .adapter import AdapterConfig, DriveAdapter
-from .cia402 import (DEFAULT_RESOLUTION, Cia402Drive, DriveConfig, DriveConfigError, DriveError, DriveFaultError,
-                     DriveNotFoundError, Sample)
+from gacpp.errors import DriveConfigError, DriveError, DriveFaultError, DriveNotFoundError
+
+from .cia402 import DEFAULT_RESOLUTION, Cia402Drive, DriveConfig, Sample
 from .emulator import EmulatedDrive, EmulatorConfig, parse_options
 from .od import DEFAULT_EDS
 from .transport import LoopbackMulticastBus, open_bus

@@ -1,4 +1,4 @@
-"""``python -m drive drive-emulator ...`` (the same command as ``gacpp drive-emulator``)."""
+"""``python -m gacpp.drive drive-emulator ...`` (the same command as ``gacpp drive-emulator``)."""
 
 import sys
 

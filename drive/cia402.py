@@ -43,6 +43,8 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
+from gacpp.errors import DriveConfigError, DriveError, DriveFaultError, DriveNotFoundError
+
 from . import profile as P
 from .od import DEFAULT_EDS, has_entry
 from .pdo import PdoLayout
@@ -62,22 +64,6 @@ _FAULTS = (S.FAULT, S.FAULT_REACTION_ACTIVE)
 _STATE_TIMEOUT = 0.5   # s for one transition of the state machine by SDO
 _NOTIFIER_CYCLE = 0.02  # s: the receive thread's poll period (how long stopping it may take)
 _MAX_PATIENCE = 10.0    # s: the longest wait for the TPDOs of a lock-step emulated drive
-
-
-class DriveError(RuntimeError):
-    """A CiA 402 drive could not be used; the message names node, interface and channel."""
-
-
-class DriveNotFoundError(DriveError):
-    """No drive answered (no boot-up, no SDO), or the CAN interface could not be opened."""
-
-
-class DriveConfigError(DriveError):
-    """The drive answered but cannot be used as configured (profile, modes, mapping, scaling)."""
-
-
-class DriveFaultError(DriveError):
-    """The drive is in fault at initialisation and no explicit fault reset was asked for."""
 
 
 @dataclass

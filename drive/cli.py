@@ -2,7 +2,7 @@
 
 ``add_drive_commands(subparsers)`` adds the subcommands to an argparse parser and returns
 ``{name: handler}`` (each ``handler(args) -> int``); ``gacpp`` wires them in, and
-``python -m drive`` runs them on their own.
+``python -m gacpp.drive`` runs them on their own.
 """
 
 from __future__ import annotations
@@ -13,6 +13,11 @@ import signal
 import sys
 import threading
 import time
+
+from gacpp.plants import SCENARIOS
+
+from .emulator import EmulatedDrive, EmulatorConfig, parse_options
+from .transport import DEFAULT_GROUP, DEFAULT_PORT, open_bus
 
 __all__ = ["add_drive_commands", "main"]
 
@@ -50,16 +55,13 @@ def _code(text: str) -> int:
     return v
 
 
-def add_drive_commands(subparsers) -> dict:
-    """Add ``drive-emulator`` to an argparse subparsers object; returns ``{name: handler(args) -> int}``."""
-    from plants import SCENARIOS
-
-    from .transport import DEFAULT_GROUP, DEFAULT_PORT
-
+def add_drive_commands(subparsers, parents=()) -> dict:
+    """Add ``drive-emulator`` to an argparse subparsers object (with the ``parents`` parsers'
+    options); returns ``{name: handler(args) -> int}``."""
     e = subparsers.add_parser(
         "drive-emulator", help="run the emulated CiA 402 knee drive as a separate process (udp_multicast, loopback)",
         description="The emulated CiA 402 knee drive (canopen LocalNode + plants.KneePlant) on a CAN bus.",
-        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter, parents=list(parents))
     e.add_argument("--interface", default="udp_multicast",
                    help="python-can interface (default udp_multicast, confined to the loopback interface)")
     e.add_argument("--channel", default=f"{DEFAULT_GROUP}:{DEFAULT_PORT}",
@@ -81,9 +83,6 @@ def add_drive_commands(subparsers) -> dict:
 
 
 def _cmd_emulator(args) -> int:
-    from .emulator import EmulatedDrive, EmulatorConfig, parse_options
-    from .transport import open_bus
-
     name = "drive-emulator"
     try:
         _, plant = parse_options(";".join(args.sets))
@@ -129,8 +128,8 @@ def _cmd_emulator(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m drive COMMAND ...``."""
-    parser = argparse.ArgumentParser(prog="python -m drive", description="Drive adapter commands.")
+    """``python -m gacpp.drive COMMAND ...``."""
+    parser = argparse.ArgumentParser(prog="python -m gacpp.drive", description="Drive adapter commands.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log details")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     handlers = add_drive_commands(sub)

@@ -49,7 +49,7 @@ from typing import Any, Optional, Union
 import canopen
 from canopen.sdo import SdoAbortedError
 
-from plants import KneePlant, KneePlantConfig, scenario
+from gacpp.plants import KneePlant, KneePlantConfig, scenario
 
 from . import profile as P
 from .od import DEFAULT_EDS, has_entry

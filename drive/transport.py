@@ -157,7 +157,7 @@ def open_bus(interface: str, channel: str, bitrate: int | None = None) -> can.Bu
     return can.Bus(**kwargs)
 
 
-def _selftest() -> None:  # pragma: no cover - manual check: python -m drive.transport
+def _selftest() -> None:  # pragma: no cover - manual check: python -m gacpp.drive.transport
     a, b = open_bus("udp_multicast", DEFAULT_GROUP), open_bus("udp_multicast", DEFAULT_GROUP)
     a.send(can.Message(arbitration_id=0x123, data=b"\x01\x02", is_extended_id=False))
     print(b.recv(1.0), a.recv(0.1))

@@ -28,20 +28,17 @@ see ``drive/README.md``.
 import weakref
 from pathlib import Path
 
-from fmu_src.fmu_base import FmuSlaveBase, Mode, Var, in_range, positive
+from gacpp.fmu_src.fmu_base import FmuSlaveBase, Mode, Var, in_range, positive
 from pythonfmu import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
-from drive import DEFAULT_EDS, DEFAULT_RESOLUTION, AdapterConfig, DriveAdapter, DriveConfig, DriveError, EmulatorConfig
-from drive.emulator import parse_options
-from plants import DEFAULT_INITIAL_ANGLE, SCENARIOS
+from gacpp.drive import DEFAULT_EDS, DEFAULT_RESOLUTION, AdapterConfig, DriveAdapter, DriveConfig, DriveError, EmulatorConfig
+from gacpp.drive.emulator import parse_options
+from gacpp.errors import DriveUnavailable
+from gacpp.plants import DEFAULT_INITIAL_ANGLE, SCENARIOS
 
 _SWITCHES = ("actuator", "compliance", "quantization", "delay", "variation", "disturbance")
 PACING_CODES = ("auto", "lockstep", "wallclock")
-
-
-class DriveUnavailable(ValueError):
-    """A drive error at initialisation (logged without a traceback: the message says it all)."""
 
 
 def _close(holder: list) -> None:
@@ -150,9 +147,9 @@ class CanopenDriveSlave(FmuSlaveBase):
     def _object_dictionary(self) -> str:
         text = self.object_dictionary.strip()
         if not text:
-            # this FMU's own copy: the loaded `drive` module may come from another (extracted, maybe
+            # this FMU's own copy: the loaded `gacpp.drive` may come from another (extracted, maybe
             # already deleted) FMU, since every FMU in a process shares one interpreter
-            own = Path(self.resources) / "drive" / "od" / DEFAULT_EDS.name if self.resources else None
+            own = Path(self.resources) / "gacpp" / "drive" / "od" / DEFAULT_EDS.name if self.resources else None
             return str(own if own is not None and own.is_file() else DEFAULT_EDS)
         path = Path(text)
         if not path.is_absolute() and self.resources:

@@ -13,8 +13,8 @@ integrated by an exponential integrator exact for the linear part (see ``plants/
 The algorithm is ``plants.KneePlant``.
 """
 
-from fmu_src.fmu_base import FmuSlaveBase, Var
-from plants import KneePlant, KneePlantConfig, scenario
+from gacpp.fmu_src.fmu_base import FmuSlaveBase, Var
+from gacpp.plants import KneePlant, KneePlantConfig, scenario
 from pythonfmu import DefaultExperiment
 
 _D = KneePlantConfig()

@@ -1,4 +1,11 @@
-"""Command line: ``gacpp simulate | compare | analyze | identify | build | check``."""
+"""Command line: ``gacpp simulate | build | compare | check | analyze | identify | sweep | ...``.
+
+This is the one place that both builds FMUs and runs them, and that plots: a command that runs
+the project's FMUs first makes sure they are built from the current sources
+(:func:`gacpp.fmu.registry.is_current`), with a line on stderr when it builds; the engines never
+build. Every command exits 0 on success and non-zero with one line on stderr on error. Nothing
+imports this module (``python -m gacpp`` runs :func:`entry`).
+"""
 
 from __future__ import annotations
 
@@ -6,32 +13,80 @@ import argparse
 import json
 import logging
 import sys
+import time
 from pathlib import Path
 
-from . import __version__
+from gacpp import __version__
+from gacpp.core.controller import MODES, ControllerConfig
+from gacpp.core.paper import TABLE2
+from gacpp.cosim.params import parse_assignment
+from gacpp.cosim.roles import ROLES, default_fmus
+from gacpp.errors import GacppError
+from gacpp.plants import SCENARIOS
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "entry"]
 
-EXAMPLES = """\
+EXAMPLES = {
+    "gacpp": """\
 examples:
-  gacpp build                                  the FMUs (and SSP, container) into build/
+  gacpp simulate                               GACPP FMUs on the hardware-like plant, 10 s, into out/
+  gacpp build                                  every FMU (and SSP, container) into build/
+  gacpp compare --scenario ideal               every controller variant, one table and figure
+  gacpp check build/*.fmu                      compliance checks beyond fmpy validate
+  gacpp analyze --json                         sampling zeros, Ga zeros and |Zd/G| per phase
+  gacpp identify out/walk/result.csv           per-phase RLS estimates of J and B
+  gacpp sweep examples/sweep_ci.toml           a robustness sweep on Dask
+""",
+    "simulate": """\
+examples:
   gacpp simulate                               GACPP FMUs on the hardware-like plant, 10 s, into out/
   gacpp simulate --controller hybrid --scenario ideal --duration 20 --out out/hybrid
   gacpp simulate --set controller.allowance=dc --set plant.seed=3
   gacpp simulate --plant my_modelica_knee.fmu  another FMU in the plant role
   gacpp simulate --engine inprocess            the same loop without FMUs
-  gacpp compare --scenario ideal               every controller variant, one table and figure
+""",
+    "build": """\
+examples:
+  gacpp build                                  every FMU, the container and the SSP into build/
+  gacpp build --out /tmp/fmus                  ... into another folder (then --build-dir /tmp/fmus)
+""",
+    "compare": """\
+examples:
+  gacpp compare --scenario ideal               every controller variant on the ideal plant
+  gacpp compare --seeds 1,2,3,4 --set plant.delay=false --out out/nodelay
+""",
+    "check": """\
+examples:
   gacpp check build/*.fmu                      compliance checks beyond fmpy validate
   gacpp check --role plant my_plant.fmu        ... and the plant role contract
-  gacpp analyze --json                         sampling zeros, Ga zeros and |Zd/G| per phase
-  gacpp identify log.csv --json                per-phase RLS estimates of J and B
-"""
+  gacpp check --json build/GacppController.fmu
+""",
+    "analyze": """\
+examples:
+  gacpp analyze                                sampling zeros, zeros of Ga, |Zd/G| per phase
+  gacpp analyze --set controller.Ts=0.0005 --json
+""",
+    "identify": """\
+examples:
+  gacpp identify out/walk/result.csv           per-phase RLS estimates of J and B from a run
+  gacpp identify log.csv --json                a log with columns time, theta, tau, stance
+""",
+    "sweep": """\
+examples:
+  gacpp sweep examples/sweep_ci.toml --out out/sweep-ci          a LocalCluster, one worker per core
+  gacpp sweep examples/sweep_montecarlo.toml --workers 2 --out out/mc
+  gacpp sweep examples/sweep_montecarlo.toml --out out/mc --resume   continue a stopped sweep
+  gacpp sweep SPEC --scheduler tcp://10.0.0.5:8786 --out out/big     an existing Dask cluster
+""",
+    "sweep-report": """\
+examples:
+  gacpp sweep-report out/mc                    summary table and figures into out/mc
+  gacpp sweep-report out/mc --x plant.J_stance --y controller.q_cutoff_hz
+""",
+}
 
 
-_EXTRA: dict = {}  # subcommands defined by other modules: name -> handler(args) -> int
-
-
-class CliError(Exception):
+class CliError(GacppError):
     """An error reported as one line on stderr with exit code 2."""
 
 
@@ -45,22 +100,41 @@ def _positive_float(text: str) -> float:
     return v
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from .controller import MODES
-    from plants import SCENARIOS
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return v
 
+
+def _common() -> argparse.ArgumentParser:
+    """-v/-q, accepted before and after the subcommand."""
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                        help="log progress and details (the FMUs' messages too)")
+    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                        help="print errors only")
+    return common
+
+
+def _command(sub, name: str, help: str, common, **kw) -> argparse.ArgumentParser:
+    return sub.add_parser(name, help=help, parents=[common], epilog=EXAMPLES.get(name),
+                          formatter_class=argparse.RawDescriptionHelpFormatter, **kw)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = _common()
     p = argparse.ArgumentParser(
-        prog="gacpp",
+        prog="gacpp", parents=[common],
         description="GACPP knee-exoskeleton controller, knee plant and gait pattern: simulation, analysis, FMUs.",
-        epilog=EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+        epilog=EXAMPLES["gacpp"], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"gacpp {__version__}")
-    p.add_argument("-v", "--verbose", action="store_true", help="log progress and details")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    s = sub.add_parser("simulate", help="run the walking closed loop; write result.csv, summary.json, plot.png",
-                       epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    s = _command(sub, "simulate", "run the walking closed loop; write result.csv, summary.json, plot.png", common)
     s.add_argument("--controller", default="gacpp", choices=MODES, help="controller mode (default gacpp)")
     s.add_argument("--scenario", default="walkon", choices=SCENARIOS, help="plant scenario (default walkon)")
     s.add_argument("--duration", type=_positive_float, default=10.0, help="simulated time in s (default 10)")
@@ -71,65 +145,84 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fmu: co-simulation of FMUs (default); inprocess: the libraries without FMUs")
     s.add_argument("--master", default="gauss-seidel", choices=("gauss-seidel", "jacobi"),
                    help="co-simulation scheme (fmu engine; default gauss-seidel)")
-    s.add_argument("--controller-fmu", metavar="FMU", help="FMU for the controller role (default build/GacppController.fmu)")
-    s.add_argument("--plant", metavar="FMU", help="FMU for the plant role (default build/ExoKneePlant.fmu)")
-    s.add_argument("--pattern", metavar="FMU", help="FMU for the pattern role (default build/GaitPattern.fmu)")
+    s.add_argument("--controller-fmu", metavar="FMU", help="FMU for the controller role (default BUILD/GacppController.fmu)")
+    s.add_argument("--plant", metavar="FMU", help="FMU for the plant role (default BUILD/ExoKneePlant.fmu)")
+    s.add_argument("--pattern", metavar="FMU", help="FMU for the pattern role (default BUILD/GaitPattern.fmu)")
     s.add_argument("--build-dir", default="build", help="where the project FMUs are (built when missing)")
     s.add_argument("--step-size", type=_positive_float, help="communication step in s (default: the controller's stepSize)")
     s.add_argument("--no-plot", action="store_true", help="do not write plot.png")
 
-    b = sub.add_parser("build", help="build the FMUs and their reference results")
-    b.add_argument("--out", default="build", help="output folder (default build/)")
+    b = _command(sub, "build", "build the FMUs and their reference results", common)
+    b.add_argument("--out", "--build-dir", dest="out", default="build", help="output folder (default build/)")
 
-    c = sub.add_parser("compare", help="every controller variant on the same plant: comparison.csv and a figure")
+    c = _command(sub, "compare", "every controller variant on the same plant: comparison.csv and a figure", common)
     c.add_argument("--scenario", default="walkon", choices=SCENARIOS)
     c.add_argument("--out", default="out/compare", help="output folder (default out/compare)")
     c.add_argument("--duration", type=_positive_float, default=10.0, help="simulated time per run in s")
     c.add_argument("--seeds", default="1,2,3", help="comma-separated seeds of the plant's random effects")
     c.add_argument("--engine", default="fmu", choices=("fmu", "inprocess"))
-    c.add_argument("--build-dir", default="build")
+    c.add_argument("--build-dir", default="build", help="where the project FMUs are (built when missing)")
     c.add_argument("--set", dest="sets", action="append", default=[], metavar="ROLE.NAME=VALUE",
                    help="applied to every run (e.g. plant.delay=false)")
 
-    a = sub.add_parser("analyze", help="print sampling zeros, zeros of Ga and |Zd/G| per phase")
+    k = _command(sub, "check", "FMU compliance checks beyond fmpy validate (one line per check)", common)
+    k.add_argument("fmus", nargs="+", metavar="FMU")
+    k.add_argument("--role", choices=ROLES, help="also check this role's contract")
+    k.add_argument("--json", action="store_true", help="machine-readable output")
+
+    a = _command(sub, "analyze", "print sampling zeros, zeros of Ga and |Zd/G| per phase", common)
     a.add_argument("--json", action="store_true", help="machine-readable output")
     a.add_argument("--set", dest="sets", action="append", default=[], metavar="controller.NAME=VALUE",
                    help="override a controller parameter (e.g. controller.Ts=0.0005)")
 
-    k = sub.add_parser("check", help="FMU compliance checks beyond fmpy validate (one line per check)")
-    k.add_argument("fmus", nargs="+", metavar="FMU")
-    k.add_argument("--role", choices=("pattern", "controller", "plant"), help="also check this role's contract")
-    k.add_argument("--json", action="store_true", help="machine-readable output")
-
-    from drive.cli import add_drive_commands
-    from .sweep import add_sweep_commands
-
-    _EXTRA.update(add_drive_commands(sub))
-    _EXTRA.update(add_sweep_commands(sub))
-
-    i = sub.add_parser("identify", help="per-phase RLS identification of J and B from a log")
-    i.add_argument("log", help="CSV with columns time,theta,tau,stance (s, rad, N m, 1/0)")
+    i = _command(sub, "identify", "per-phase RLS identification of J and B from a log", common)
+    i.add_argument("log", help="CSV with columns time, theta, tau (or tau_applied), stance (s, rad, N m, 1/0)")
     i.add_argument("--json", action="store_true", help="machine-readable output")
-    i.add_argument("--m-stance", type=_positive_float, default=70.5, help="stance gravity mass in kg (default 70.5)")
-    i.add_argument("--l-stance", type=_positive_float, default=0.457, help="stance lever arm in m (default 0.457)")
-    i.add_argument("--m-swing", type=_positive_float, default=11.0, help="swing gravity mass in kg (default 11.0)")
-    i.add_argument("--l-swing", type=_positive_float, default=0.237, help="swing lever arm in m (default 0.237)")
+    for phase in ("stance", "swing"):
+        m, l_ = TABLE2[phase]["m"], TABLE2[phase]["l"]
+        i.add_argument(f"--m-{phase}", type=_positive_float, default=m, help=f"{phase} gravity mass in kg (default {m})")
+        i.add_argument(f"--l-{phase}", type=_positive_float, default=l_, help=f"{phase} lever arm in m (default {l_})")
+
+    w = _command(sub, "sweep", "robustness sweep of many co-simulations on Dask: results.csv", common,
+                 description="Run the runs of a sweep SPEC (TOML) on a Dask cluster; one row per run in "
+                             "OUT/results.csv, written as runs finish.")
+    w.add_argument("spec", metavar="SPEC", help="sweep spec (TOML); see examples/*.toml")
+    where = w.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_positive_int, metavar="N",
+                       help="worker processes of a LocalCluster (default: one per core)")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="use the Dask cluster at ADDRESS (tcp://host:8786)")
+    w.add_argument("--out", metavar="DIR", help="output folder (default out/sweep/<spec name>)")
+    w.add_argument("--resume", action="store_true", help="continue the sweep in DIR, skipping finished runs")
+    w.add_argument("--overwrite", action="store_true", help="discard the sweep in DIR and start again")
+    w.add_argument("--limit", type=_positive_int, metavar="N", help="run at most N new runs now (continue with --resume)")
+    w.add_argument("--build-dir", default="build", help="where the project FMUs are (built when missing)")
+
+    r = _command(sub, "sweep-report", "summary table and figures of a sweep, written into its folder", common)
+    r.add_argument("dir", metavar="DIR", help="folder of a sweep (results.csv, sweep.json)")
+    r.add_argument("--x", metavar="COLUMN", help="x axis of the stability map (default: spec [report] or first varied)")
+    r.add_argument("--y", metavar="COLUMN", help="y axis of the stability map")
+    r.add_argument("--by", metavar="COLUMN", help="group column (default controller.mode when present)")
+
+    from gacpp.drive.cli import add_drive_commands  # the drive needs the [drive] extra (canopen)
+
+    _EXTRA.update(add_drive_commands(sub, parents=[common]))
     return p
+
+
+_EXTRA: dict = {}  # subcommands defined by other modules: name -> handler(args) -> int
 
 
 class _Progress:
     """A one-line progress bar on stderr, shown only on a terminal and for runs over 2 s."""
 
     def __init__(self, label: str, enabled: bool):
-        import time
-
-        self.label, self.enabled, self.t0, self._time = label, enabled and sys.stderr.isatty(), None, time.monotonic
+        self.label, self.enabled, self.t0 = label, enabled and sys.stderr.isatty(), None
         self.shown = False
 
     def __call__(self, k: int, n: int) -> None:
         if not self.enabled:
             return
-        now = self._time()
+        now = time.monotonic()
         if self.t0 is None:
             self.t0 = now
         if now - self.t0 < 2.0 and k < n:
@@ -146,55 +239,62 @@ class _Progress:
             sys.stderr.flush()
 
 
-def _fmu_errors():
-    from .contract import ContractError
-    from .fmubuild import FmuBuildError
-    from .master import FmuError
+def _ensure_fmus(build_dir: str | Path, args) -> dict[str, Path]:
+    """The project FMUs in ``build_dir``, built first when missing or built from other sources."""
+    from gacpp.fmu.registry import build_all, is_current
 
-    return (ContractError, FmuError, FmuBuildError, ValueError, FileNotFoundError)
+    if not is_current(build_dir):
+        # announced like the progress bar: on a terminal (and with -v), not in a script's stderr
+        text = f"building the FMUs into {build_dir}/ (missing, or built from other sources) ..."
+        if getattr(args, "verbose", False) or (sys.stderr.isatty() and not getattr(args, "quiet", False)):
+            print(f"gacpp: {text}", file=sys.stderr, flush=True)
+        build_all(build_dir)
+    return default_fmus(build_dir)
 
 
 def _cmd_simulate(args) -> int:
-    from .simulate import make_setup, simulate_inprocess, write_outputs
+    from gacpp.cosim.results import write_results
+    from gacpp.study.plotting import plot_run
 
-    progress = _Progress("simulate", True)
+    progress = _Progress("simulate", not getattr(args, "quiet", False))
     try:
         if args.engine == "inprocess":
+            from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+
             if args.plant or args.controller_fmu or args.pattern:
                 raise CliError("--plant/--controller-fmu/--pattern need --engine fmu")
             result = simulate_inprocess(make_setup(args.controller, args.scenario, args.duration, args.sets),
                                         progress=progress)
         else:
-            from .cosim import run_cosimulation
+            from gacpp.cosim.fmu_engine import run_cosimulation
 
             fmus = {r: p for r, p in (("controller", args.controller_fmu), ("plant", args.plant),
                                        ("pattern", args.pattern)) if p}
+            if len(fmus) < len(ROLES):
+                _ensure_fmus(args.build_dir, args)
             result = run_cosimulation(mode=args.controller, scenario=args.scenario, duration=args.duration,
                                       sets=args.sets, fmus=fmus, build_dir=args.build_dir, master=args.master,
                                       step_size=args.step_size, progress=progress)
-    except _fmu_errors() as exc:
-        raise CliError(str(exc)) from None
     finally:
         progress.close()
-    paths = write_outputs(result, args.out, plot=not args.no_plot)
+    paths = write_results(result, args.out)
+    if not args.no_plot:
+        paths["plot"] = plot_run(result.data, result.summary, Path(args.out) / "plot.png")
     _print_summary(result.summary, paths)
     return 0 if "error" not in result.summary else 1
 
 
 def _cmd_build(args) -> int:
-    from .build import build_all
+    from gacpp.fmu.registry import build_all
 
-    try:
-        paths = build_all(args.out)
-    except _fmu_errors() as exc:
-        raise CliError(str(exc)) from None
+    paths = build_all(args.out)
     for name, path in paths.items():
         print(f"{name:<16} {path}")
     return 0
 
 
 def _cmd_compare(args) -> int:
-    from .compare import format_table, run_comparison, write_comparison
+    from gacpp.study.compare import format_table, run_comparison, write_comparison
 
     try:
         seeds = tuple(int(s) for s in args.seeds.split(",") if s.strip())
@@ -204,7 +304,9 @@ def _cmd_compare(args) -> int:
         raise CliError("--seeds: give at least one seed")
     runner = None
     if args.engine == "fmu":
-        from .cosim import run_cosimulation
+        from gacpp.cosim.fmu_engine import run_cosimulation
+
+        _ensure_fmus(args.build_dir, args)
 
         def runner(mode, scenario, duration, sets):
             return run_cosimulation(mode=mode, scenario=scenario, duration=duration, sets=sets,
@@ -212,11 +314,8 @@ def _cmd_compare(args) -> int:
 
     if args.scenario == "ideal":
         seeds = seeds[:1]  # nothing random in the ideal plant
-    try:
-        rows = run_comparison(args.scenario, seeds=seeds, duration=args.duration, extra_sets=args.sets, runner=runner,
-                              progress=lambda text: logging.getLogger("gacpp.compare").info("%s", text))
-    except _fmu_errors() as exc:
-        raise CliError(str(exc)) from None
+    rows = run_comparison(args.scenario, seeds=seeds, duration=args.duration, extra_sets=args.sets, runner=runner,
+                          progress=lambda text: logging.getLogger("gacpp.study.compare").info("%s", text))
     paths = write_comparison(rows, args.out)
     print(format_table(rows))
     for name, path in paths.items():
@@ -237,7 +336,7 @@ def _print_summary(summary: dict, paths: dict) -> None:
 
 
 def _cmd_check(args) -> int:
-    from .check import check_fmu, format_report, to_json
+    from gacpp.cosim.check import check_fmu, format_report, to_json
 
     checks = []
     for path in args.fmus:
@@ -250,9 +349,8 @@ def _cmd_check(args) -> int:
 
 
 def _cmd_analyze(args) -> int:
-    from .analysis import analyze
-    from .controller import ControllerConfig
-    from .simulate import _apply, parse_assignment
+    from gacpp.core.analysis import analyze
+    from gacpp.cosim.inprocess import apply_assignments
 
     assignments = {}
     for text in args.sets:
@@ -260,11 +358,8 @@ def _cmd_analyze(args) -> int:
         if role != "controller":
             raise CliError(f"--set {text!r}: analyze takes controller parameters only")
         assignments[name] = value
-    try:
-        cfg = _apply(ControllerConfig(), "controller", assignments)
-        cfg.validate()
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
+    cfg = apply_assignments(ControllerConfig(), "controller", assignments)
+    cfg.validate()
     result = analyze(cfg)
     if args.json:
         print(json.dumps(result, indent=2))
@@ -282,45 +377,71 @@ def _cmd_analyze(args) -> int:
 
 
 def _cmd_identify(args) -> int:
-    from .identify import format_table, identify_log, result_to_dict
+    from gacpp.core.identify import format_table, identify_log, result_to_dict
 
     path = Path(args.log)
     if not path.is_file():
         raise CliError(f"log file not found: {path}")
+    result = identify_log(path, m_stance=args.m_stance, l_stance=args.l_stance,
+                          m_swing=args.m_swing, l_swing=args.l_swing)
+    print(json.dumps(result_to_dict(result), indent=2) if args.json else format_table(result))
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    from gacpp.study.sweep import RESULTS, load_spec, read_results, run_sweep  # needs the [sweep] extra (dask)
+
+    spec_path = Path(args.spec)
+    if not spec_path.is_file():
+        raise CliError(f"sweep spec not found: {spec_path}")
+    _ensure_fmus(args.build_dir, args)
+    spec = load_spec(spec_path, build_dir=args.build_dir)
+    out = Path(args.out) if args.out else Path("out") / "sweep" / spec_path.stem
     try:
-        result = identify_log(path, m_stance=args.m_stance, l_stance=args.l_stance,
-                              m_swing=args.m_swing, l_swing=args.l_swing)
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
-    if args.json:
-        print(json.dumps(result_to_dict(result), indent=2))
-    else:
-        print(format_table(result))
+        res = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                        overwrite=args.overwrite, limit=args.limit)
+    except KeyboardInterrupt:
+        done = len(read_results(out)[1]) if (out / RESULTS).is_file() else 0
+        print(f"sweep interrupted: {done} runs in {out / RESULTS}; continue with --resume", file=sys.stderr)
+        return 130
+    rate = f", {res.runs_per_s:.2f} runs/s on {res.workers} workers" if res.new else ""
+    print(f"{spec.name}: {res.done} of {res.total} runs in {out / RESULTS} ({res.new} new{rate}); "
+          f"{res.failed} with an error")
+    if not res.complete:
+        print(f"not complete: continue with gacpp sweep {args.spec} --out {out} --resume")
+    return 0
+
+
+def _cmd_sweep_report(args) -> int:
+    from gacpp.study.sweep_report import write_report
+
+    for name, path in write_report(args.dir, x=args.x, y=args.y, by=args.by).items():
+        print(f"wrote {name}: {path}")
     return 0
 
 
 COMMANDS = {"simulate": _cmd_simulate, "build": _cmd_build, "compare": _cmd_compare, "check": _cmd_check,
-            "analyze": _cmd_analyze, "identify": _cmd_identify}
+            "analyze": _cmd_analyze, "identify": _cmd_identify, "sweep": _cmd_sweep,
+            "sweep-report": _cmd_sweep_report}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    if not args.verbose:  # FMU messages reach the user in the one error line; -v shows them all
-        logging.getLogger("fmu_src").setLevel(logging.CRITICAL)
+    verbose, quiet = getattr(args, "verbose", False), getattr(args, "quiet", False)
+    logging.basicConfig(level=logging.INFO if verbose else (logging.ERROR if quiet else logging.WARNING),
+                        format="%(levelname)s %(name)s: %(message)s")
+    if not verbose:  # FMU messages reach the user in the one error line; -v shows them all
+        logging.getLogger("gacpp.fmu_src").setLevel(logging.CRITICAL)
     if not args.command:
         parser.print_help()
         return 2
+    handler = COMMANDS.get(args.command) or _EXTRA[args.command]
     try:
-        if args.command in _EXTRA:
-            try:
-                return _EXTRA[args.command](args)
-            except (ValueError, FileNotFoundError) as exc:
-                raise CliError(str(exc)) from None
-        return COMMANDS[args.command](args)
-    except CliError as exc:
-        print(f"gacpp {args.command}: error: {exc}", file=sys.stderr)
+        return handler(args)
+    except (GacppError, ValueError, FileNotFoundError, OSError) as exc:
+        print(f"gacpp {args.command}: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"gacpp {args.command}: interrupted", file=sys.stderr)
@@ -328,7 +449,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def entry() -> None:
-    """Console-script entry."""
+    """Console-script entry (``gacpp``, ``python -m gacpp``)."""
     sys.exit(main())
 
 

@@ -49,10 +49,11 @@ import math
 import operator
 from dataclasses import dataclass
 from fractions import Fraction
-from types import MappingProxyType
 from typing import Any, Sequence
 
 import numpy as np
+
+from gacpp.core import paper as _paper
 
 from .gait import DEFAULT_INITIAL_ANGLE, GaitPattern
 
@@ -60,15 +61,8 @@ __all__ = ["KneePlantConfig", "KneePlant", "TABLE2", "required_torque", "STATE_V
 
 logger = logging.getLogger(__name__)
 
-#: Table 2 of the paper (identified over 40 steps): per phase, (mean, max, min) of J (kg m^2)
-#: and B (N m s/rad), in the paper's column order (as ``gacpp.models.TABLE2``), and the human
-#: factors m (kg) and l (m) of Sec. 4.2.
-TABLE2 = MappingProxyType({
-    "stance": MappingProxyType({"J": (0.036548, 0.037462, 0.035649),
-                                "B": (76.587, 84.397, 65.541), "m": 70.5, "l": 0.457}),
-    "swing": MappingProxyType({"J": (0.0049783, 0.0069679, 0.0036194),
-                               "B": (4.9100, 5.7227, 4.4496), "m": 11.0, "l": 0.237}),
-})
+#: Table 2 of the paper and its human factors (``gacpp.core.paper.TABLE2``).
+TABLE2 = _paper.TABLE2
 _MEAN, _MAX, _MIN = 0, 1, 2
 
 #: Version of the dictionary layout returned by :meth:`KneePlant.get_state`.
@@ -169,8 +163,8 @@ class KneePlantConfig:
     B_swing: float = _SW["B"][_MEAN]
     m_swing: float = _SW["m"]
     l_swing: float = _SW["l"]
-    g: float = 9.81
-    tau_max: float = 115.0
+    g: float = _paper.G
+    tau_max: float = _paper.TAU_MAX
     theta0: float = DEFAULT_INITIAL_ANGLE
     omega0: float = 0.0
     t0: float = 0.0

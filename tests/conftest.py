@@ -8,7 +8,7 @@ import pytest
 @pytest.fixture(scope="session")
 def project_fmus(tmp_path_factory):
     """Build the three project FMUs (with reference files) into a temporary folder."""
-    from gacpp.build import build_all
+    from gacpp.fmu.registry import build_all
 
     out = tmp_path_factory.mktemp("build")
     paths = build_all(out)

@@ -4,7 +4,7 @@ import control
 import numpy as np
 import pytest
 
-from gacpp.analysis import (
+from gacpp.core.analysis import (
     GRAVITY,
     actual_plant,
     analyze,
@@ -14,9 +14,9 @@ from gacpp.analysis import (
     stability_table,
     zd_over_g,
 )
-from gacpp.controller import ControllerConfig
-from gacpp.design import dob_filters, pd_filter, q_filter
-from gacpp.models import phase_models
+from gacpp.core.controller import ControllerConfig
+from gacpp.core.design import dob_filters, pd_filter, q_filter
+from gacpp.core.models import phase_models
 
 TS = 1e-3
 MODELS = phase_models(TS)

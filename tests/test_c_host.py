@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from gacpp import cplant
+from gacpp.fmu import native as cplant
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(cplant.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]

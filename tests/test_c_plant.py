@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gacpp import cplant
-from gacpp.cosim import run_cosimulation
+from gacpp.fmu import native as cplant
+from gacpp.cosim.fmu_engine import run_cosimulation
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(cplant.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
@@ -194,7 +194,7 @@ def test_validates_and_is_a_source_fmu(c_fmu, unzipped):
 def test_parameters_match_the_python_plant_ideal_scenario(unzipped):
     from fmpy import read_model_description
 
-    from plants import KneePlantConfig
+    from gacpp.plants import KneePlantConfig
 
     cfg = KneePlantConfig()
     md = read_model_description(str(unzipped))
@@ -229,14 +229,14 @@ def test_build_is_reproducible(c_fmu, tmp_path):
 
 def test_no_compiler_means_skip(tmp_path, monkeypatch, caplog):
     monkeypatch.setattr(cplant, "find_c_compiler", lambda: None)
-    with caplog.at_level(logging.WARNING, logger="gacpp.cplant"):
+    with caplog.at_level(logging.WARNING, logger="gacpp.fmu.native"):
         assert cplant.build_c_plant(tmp_path / "out") is None
     assert any("no C compiler" in r.getMessage() and "ExoKneeIdealC.fmu" in r.getMessage() for r in caplog.records)
     assert not (tmp_path / "out").exists()
 
 
 def test_compile_error_is_a_build_error(tmp_path, monkeypatch):
-    from gacpp.fmubuild import FmuBuildError
+    from gacpp.fmu.builder import FmuBuildError
 
     bad = tmp_path / "src"
     bad.mkdir()
@@ -309,7 +309,7 @@ def test_c_plant_accuracy_against_dop853(loops):
     3 s is 4.9e-12 rad and 1.9e-10 rad/s (the Python plant: 3.6e-10 rad, 7.4e-9 rad/s)."""
     from scipy.integrate import solve_ivp
 
-    from plants import KneePlantConfig
+    from gacpp.plants import KneePlantConfig
 
     cfg = KneePlantConfig()
     _, c = loops

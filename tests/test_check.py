@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from gacpp.check import check_fmu
-from gacpp.fmubuild import build_fmu
+from gacpp.cosim.check import check_fmu
+from gacpp.fmu.builder import build_fmu
 
 pytestmark = pytest.mark.integration
 

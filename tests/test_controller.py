@@ -7,11 +7,11 @@ import pickle
 import numpy as np
 import pytest
 
-from gacpp.analysis import actual_plant, freqresp, zu_zd
-from gacpp.controller import MODES, ControllerConfig, ControllerError, GacppController
-from gacpp.design import pd_filter
-from gacpp.filters import Filter
-from gacpp.models import phase_models
+from gacpp.core.analysis import actual_plant, freqresp, zu_zd
+from gacpp.core.controller import MODES, ControllerConfig, ControllerError, GacppController
+from gacpp.core.design import pd_filter
+from gacpp.core.filters import Filter
+from gacpp.core.models import phase_models
 
 TS = 1e-3
 

@@ -6,8 +6,8 @@ import control
 import numpy as np
 import pytest
 
-from gacpp.analysis import freqresp
-from gacpp.design import (
+from gacpp.core.analysis import freqresp
+from gacpp.core.design import (
     allowance_filter,
     allowance_numerator,
     dob_filters,
@@ -17,7 +17,7 @@ from gacpp.design import (
     q_filter,
     relative_degree,
 )
-from gacpp.models import phase_models
+from gacpp.core.models import phase_models
 
 TS = 1e-3
 MODELS = phase_models(TS)

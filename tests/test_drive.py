@@ -22,15 +22,15 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # until `drive*` is in the package list of the editable install
     sys.path.insert(0, str(ROOT))
 
-import can  # noqa: E402
-import canopen  # noqa: E402
+import can # noqa: E402
+import canopen # noqa: E402
 
-from drive import (AdapterConfig, Cia402Drive, DriveAdapter, DriveConfig, DriveConfigError,  # noqa: E402
+from gacpp.drive import (AdapterConfig, Cia402Drive, DriveAdapter, DriveConfig, DriveConfigError,  # noqa: E402
                    DriveFaultError, DriveNotFoundError, EmulatedDrive, EmulatorConfig, open_bus, parse_options)
-from drive import profile as P  # noqa: E402
-from drive.od import DEFAULT_EDS  # noqa: E402
-from drive.pdo import PdoLayout, mapping_entry, split_mapping_entry  # noqa: E402
-from drive.transport import LoopbackMulticastBus, parse_multicast_channel  # noqa: E402
+from gacpp.drive import profile as P  # noqa: E402
+from gacpp.drive.od import DEFAULT_EDS  # noqa: E402
+from gacpp.drive.pdo import PdoLayout, mapping_entry, split_mapping_entry  # noqa: E402
+from gacpp.drive.transport import LoopbackMulticastBus, parse_multicast_channel  # noqa: E402
 
 S = P.DriveState
 Q14 = 2 * math.pi / 16384  # one count of the walkon plant's 14-bit encoder
@@ -145,8 +145,8 @@ def _adapter(**kw) -> DriveAdapter:
 
 def _closed_loop(adapter, setup):
     """The in-process loop of gacpp.simulate with the plant replaced by the drive."""
-    from gacpp.controller import GacppController
-    from plants import GaitPattern
+    from gacpp.core.controller import GacppController
+    from gacpp.plants import GaitPattern
 
     ctrl, pattern = GacppController(setup.controller), GaitPattern(setup.gait)
     theta = adapter.sample().theta
@@ -170,7 +170,7 @@ def _plant_overrides(setup) -> dict:
 
 
 def test_lockstep_loop_equals_inprocess_simulation_count_for_count():
-    from gacpp.simulate import make_setup, simulate_inprocess
+    from gacpp.cosim.inprocess import make_setup, simulate_inprocess
 
     setup = make_setup("gacpp", "walkon", 2.0)
     ref = simulate_inprocess(setup).data
@@ -190,7 +190,7 @@ def test_lockstep_loop_equals_inprocess_simulation_count_for_count():
 def test_permille_torque_quantises_within_a_drive_increment_on_the_ideal_plant():
     """A real drive gets 0x6071 only (per mille of 4 N m here): the loop then differs from the CAN-free
     one by what that quantisation does to the plant."""
-    from gacpp.simulate import make_setup, simulate_inprocess
+    from gacpp.cosim.inprocess import make_setup, simulate_inprocess
 
     sets = ["plant.quantization=true", "plant.encoder_counts=524288"]  # the plant's encoder = the drive's
     setup = make_setup("gacpp", "ideal", 2.0, sets)
@@ -380,7 +380,7 @@ def test_two_adapters_in_one_process_do_not_hear_each_other():
 # ============================================================================================
 
 def _emulator_process(*args):
-    cmd = [sys.executable, "-m", "drive", "drive-emulator", *args]
+    cmd = [sys.executable, "-m", "gacpp.drive", "drive-emulator", *args]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     if "ready" not in line:
@@ -396,11 +396,11 @@ def _stop(proc) -> tuple[int, str, str]:
 
 
 def test_cli_emulator_bad_arguments_give_one_line():
-    out = subprocess.run([sys.executable, "-m", "drive", "drive-emulator", "--channel", "10.1.1.1"], cwd=ROOT,
+    out = subprocess.run([sys.executable, "-m", "gacpp.drive", "drive-emulator", "--channel", "10.1.1.1"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and out.stderr.strip().count("\n") == 0
     assert "drive-emulator: error: udp_multicast channel '10.1.1.1'" in out.stderr
-    help_text = subprocess.run([sys.executable, "-m", "drive", "drive-emulator", "--help"], cwd=ROOT,
+    help_text = subprocess.run([sys.executable, "-m", "gacpp.drive", "drive-emulator", "--help"], cwd=ROOT,
                                capture_output=True, text=True, timeout=60).stdout
     assert "examples:" in help_text and "--fault-at" in help_text
 
@@ -432,9 +432,10 @@ def test_cli_emulator_serves_a_client_in_another_process():
 @pytest.fixture(scope="module")
 def drive_fmu(tmp_path_factory, project_fmus):
     # built after the project FMUs: the session fixture imports fmu_src from the source tree first
-    from drive.build import build_drive_fmu
+    from gacpp.fmu.registry import PYTHON_FMUS, build_python_fmu
 
-    return build_drive_fmu(tmp_path_factory.mktemp("drive"))
+    spec = next(f for f in PYTHON_FMUS if f.model == "CanopenDrive")
+    return build_python_fmu(spec, tmp_path_factory.mktemp("drive"))
 
 
 def _roles(p, plant=None):
@@ -500,7 +501,7 @@ def test_drive_fmu_validates_fills_the_plant_role_and_is_documented(drive_fmu):
     from fmpy import read_model_description
     from fmpy.validation import validate_fmu
 
-    from gacpp.contract import check_role
+    from gacpp.cosim.roles import check_role
 
     assert validate_fmu(str(drive_fmu)) == []
     md = read_model_description(str(drive_fmu))
@@ -520,7 +521,7 @@ def test_drive_fmu_validates_fills_the_plant_role_and_is_documented(drive_fmu):
     with zipfile.ZipFile(drive_fmu) as z:
         files = z.namelist()
         doc = z.read("documentation/index.html").decode()
-    assert "resources/drive/od/knee_drive.eds" in files and "resources/plants/knee.py" in files
+    assert "resources/gacpp/drive/od/knee_drive.eds" in files and "resources/gacpp/plants/knee.py" in files
     for v in md.modelVariables:
         assert v.description and f"`{v.name}`" in doc, v.name
 
@@ -531,7 +532,7 @@ def test_drive_fmu_validates_fills_the_plant_role_and_is_documented(drive_fmu):
     ("ideal", ["plant.quantization=1", "plant.emulator_options=encoder_counts=524288"]),
 ])
 def test_controller_with_drive_fmu_equals_controller_with_plant_fmu(project_fmus, drive_fmu, scenario, sets):
-    from gacpp.cosim import run_cosimulation
+    from gacpp.cosim.fmu_engine import run_cosimulation
 
     plant_sets = [s.replace("plant.emulator_options=", "plant.") for s in sets]
     ref = run_cosimulation(mode="gacpp", scenario=scenario, duration=2.0, fmus=_roles(project_fmus), sets=plant_sets)
@@ -589,7 +590,7 @@ def test_drive_fmu_silent_drive_holds_then_errors(drive_fmu):
 
 @pytest.mark.integration
 def test_drive_fmu_without_a_drive_fails_initialisation_naming_node_and_channel(project_fmus, drive_fmu):
-    from gacpp.master import CoSimulation, FmuError
+    from gacpp.cosim.master import CoSimulation, FmuError
 
     params = {"plant": {"emulate": False, "channel": "nobody-home", "node_id": 9, "boot_timeout": 0.1,
                         "sdo_timeout": 0.05}}
@@ -628,7 +629,7 @@ def test_drive_fmu_state_restores_bit_for_bit(drive_fmu):
 
 @pytest.mark.integration
 def test_two_process_emulator_runs_the_walking_loop(project_fmus, drive_fmu):
-    from gacpp.cosim import run_cosimulation
+    from gacpp.cosim.fmu_engine import run_cosimulation
 
     channel = f"239.74.163.2:{_port()}"
     proc, _ = _emulator_process("--channel", channel, "--scenario", "walkon", "--set", "seed=1")

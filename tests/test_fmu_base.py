@@ -27,23 +27,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_src.fmu_base import FmuSlaveBase, Mode, Var, positive
-from gacpp import fmubuild
-from gacpp.fmubuild import (
-    FmuBuildError,
-    FmuValidationError,
-    MissingFileError,
-    PythonFmuNotFoundError,
-    SI_UNITS,
-    build_fmu,
-    finalize_model_description,
-    write_reference_files,
-)
+from gacpp.errors import FmuBuildError, FmuValidationError, MissingFileError, PythonFmuNotFoundError
+from gacpp.fmu import builder as fmubuild
+from gacpp.fmu.builder import build_fmu
+from gacpp.fmu.description import SI_UNITS, finalize_model_description
+from gacpp.fmu.references import write_reference_files
+from gacpp.fmu.sources import stage_gacpp
+from gacpp.fmu_src.fmu_base import FmuSlaveBase, Mode, Var, positive
+from gacpp.toolchain import find_c_compiler
 
 ROOT = Path(__file__).resolve().parents[1]
 TOY_DIR = Path(__file__).resolve().parent / "toy_slave"
 TOY_SCRIPT = TOY_DIR / "gacpp_toy_slave.py"
-PROJECT = [ROOT / "gacpp", ROOT / "plants"]
+PROJECT = ("core", "plants")  # the gacpp subpackages the toy FMUs carry
 
 if str(TOY_DIR) not in sys.path:
     sys.path.insert(0, str(TOY_DIR))
@@ -362,7 +358,7 @@ class TestValueMirror:
     def attach(slave):
         import ctypes
 
-        from fmu_src.fmu_base import _Mirror, _MirrorHeader
+        from gacpp.fmu_src.fmu_base import _Mirror, _MirrorHeader
 
         n = len(slave._slots)
         block = (ctypes.c_char * (ctypes.sizeof(_MirrorHeader) + n * 13))()
@@ -466,7 +462,7 @@ class TestInProcessState:
         assert "empty or invalid" in errors(s)[-1]
 
     def test_numpy_float_memory_is_converted(self):
-        from fmu_src.fmu_base import _plain
+        from gacpp.fmu_src.fmu_base import _plain
         assert type(_plain({"a": (np.float64(1.5),)}, "m")["a"][0]) is float
         with pytest.raises(TypeError, match=r"m\['b'\]\[0\] has type numpy.int64"):
             _plain({"b": [np.int64(1)]}, "m")
@@ -710,10 +706,11 @@ class TestBuildErrors:
         script = tmp_path / f"{stem}.py"
         script.write_text(TOY_SCRIPT.read_text())
         with pytest.raises(FmuBuildError, match=match):
-            build_fmu(script, tmp_path / "out", project_files=PROJECT)
+            build_fmu(script, tmp_path / "out", packages=PROJECT)
 
     def test_import_does_not_load_pythonfmu_or_fmu_src(self):
-        code = "import sys, gacpp.fmubuild; print(sorted(m for m in sys.modules if m.split('.')[0] in ('pythonfmu', 'fmu_src')))"
+        code = ("import sys, gacpp.fmu.builder; print(sorted(m for m in sys.modules "
+                "if m.split('.')[0] == 'pythonfmu' or m.startswith('gacpp.fmu_src')))")
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd="/")
         assert out.stdout.strip() == "[]"
 
@@ -817,17 +814,17 @@ class Host:
 
 @pytest.fixture(scope="module")
 def toy_fmu(tmp_path_factory) -> Path:
-    if fmubuild.find_c_compiler() is None:
+    if find_c_compiler() is None:
         pytest.skip("no C compiler (cc/gcc): the FMI shim cannot be built")
     out = tmp_path_factory.mktemp("fmu")
-    return build_fmu(TOY_SCRIPT, out, project_files=PROJECT, readme="# GacppToy\n\nfirst-order lag\n",
+    return build_fmu(TOY_SCRIPT, out, packages=PROJECT, readme="# GacppToy\n\nfirst-order lag\n",
                      extra_resources={"data/table.csv": TOY_SCRIPT}, shim=True)
 
 
 @pytest.fixture(scope="module")
 def plain_toy_fmu(tmp_path_factory) -> Path:
     """The toy FMU with pythonfmu's own binary (no FMI shim)."""
-    return build_fmu(TOY_SCRIPT, tmp_path_factory.mktemp("plain"), project_files=PROJECT, shim=False)
+    return build_fmu(TOY_SCRIPT, tmp_path_factory.mktemp("plain"), packages=PROJECT, shim=False)
 
 
 @pytest.fixture
@@ -852,8 +849,8 @@ class TestBuiltFmu:
         with zipfile.ZipFile(toy_fmu) as zf:
             names = set(zf.namelist())
             md = ET.fromstring(zf.read("modelDescription.xml"))
-        assert {"documentation/index.html", "resources/gacpp/__init__.py", "resources/plants/__init__.py",
-                "resources/fmu_src/fmu_base.py", "resources/gacpp_toy_slave.py", "resources/data/table.csv",
+        assert {"documentation/index.html", "resources/gacpp/__init__.py", "resources/gacpp/plants/__init__.py",
+                "resources/gacpp/fmu_src/fmu_base.py", "resources/gacpp_toy_slave.py", "resources/data/table.csv",
                 "binaries/linux64/GacppToy.so", "binaries/linux64/pythonfmu-export.so",
                 "resources/gacpp_libpython.txt"} <= names
         assert not any("__pycache__" in n or n.endswith(".pyc") for n in names)
@@ -1088,7 +1085,7 @@ PACKAGING_SCRIPT = textwrap.dedent("""
     f.instantiate()
     vr = {v.name: v.valueReference for v in md.modelVariables}
     version = f.getString([vr["gacpp_version"]])[0].decode()
-    origin = {m: sys.modules[m].__file__ for m in ("gacpp", "fmu_src.fmu_base", "pythonfmu", "gacpp_toy_slave")}
+    origin = {m: sys.modules[m].__file__ for m in ("gacpp", "gacpp.fmu_src.fmu_base", "pythonfmu", "gacpp_toy_slave")}
     f.freeInstance()
     print(json.dumps({"unzip": str(unzip), "version": version, "origin": origin}))
     import shutil
@@ -1118,7 +1115,7 @@ def test_two_fmus_with_different_module_names_in_one_process(toy_fmu, tmp_path):
     script.write_text(TOY_SCRIPT.read_text().replace('model_name = "GacppToy"', 'model_name = "GacppToyB"')
                       .replace("return self.y, self.y + self.sigma * noise",
                                "return self.y, -self.y"))
-    fmu_b = build_fmu(script, tmp_path, project_files=PROJECT)
+    fmu_b = build_fmu(script, tmp_path, packages=PROJECT)
     assert fmu_b.name == "GacppToyB.fmu"
     a, b = Host(toy_fmu, "a"), Host(fmu_b, "b")
     try:
@@ -1144,7 +1141,7 @@ def test_same_module_name_with_other_code_is_refused(tmp_path, monkeypatch):
     other.parent.mkdir()
     other.write_text(TOY_SCRIPT.read_text().replace('model_name = "GacppToy"', 'model_name = "GacppToyC"'))
     monkeypatch.setattr(sys, "path", [p for p in sys.path if Path(p or ".").resolve() != TOY_DIR])
-    fmu = build_fmu(other, tmp_path, project_files=PROJECT)
+    fmu = build_fmu(other, tmp_path, packages=PROJECT)
     assert "gacpp_toy_slave" in sys.modules  # loaded by this test module from tests/toy_slave
     h = Host(fmu, "c", instantiate=False)
     try:
@@ -1154,7 +1151,7 @@ def test_same_module_name_with_other_code_is_refused(tmp_path, monkeypatch):
         assert "already loaded in this process" in h.errors()[0] and "issue 228" in h.errors()[0]
     finally:
         h.close()
-    plain = build_fmu(other, tmp_path / "plain", project_files=PROJECT, shim=False)
+    plain = build_fmu(other, tmp_path / "plain", packages=PROJECT, shim=False)
     h = Host(plain, "p")
     try:
         assert h.errors() == []  # held back until the first call (see FmuSlaveBase.log)
@@ -1169,7 +1166,7 @@ def test_same_module_name_with_other_code_is_refused(tmp_path, monkeypatch):
 FREE_SCRIPT = textwrap.dedent("""
     import sys
     sys.path.insert(0, sys.argv[2])
-    import gacpp_toy_slave  # the module name is taken: the FMU logs an error in __init__
+    import gacpp_toy_slave # the module name is taken: the FMU logs an error in __init__
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
     md = read_model_description(sys.argv[1])
@@ -1196,9 +1193,9 @@ def test_free_right_after_instantiation_with_an_init_error(tmp_path, monkeypatch
     other.parent.mkdir()
     other.write_text(TOY_SCRIPT.read_text().replace('model_name = "GacppToy"', 'model_name = "GacppToyD"'))
     monkeypatch.setattr(sys, "path", [p for p in sys.path if Path(p or ".").resolve() != TOY_DIR])
-    if shim and fmubuild.find_c_compiler() is None:
+    if shim and find_c_compiler() is None:
         pytest.skip("no C compiler for the FMI shim")
-    fmu = build_fmu(other, tmp_path, project_files=PROJECT, shim=shim)
+    fmu = build_fmu(other, tmp_path, packages=PROJECT, shim=shim)
     script = tmp_path / "free.py"
     script.write_text(FREE_SCRIPT)
     out = subprocess.run([sys.executable, str(script), str(fmu), str(TOY_DIR)], capture_output=True, text=True,
@@ -1213,44 +1210,42 @@ def test_free_right_after_instantiation_with_an_init_error(tmp_path, monkeypatch
 @pytest.mark.integration
 class TestBuildProperties:
     def test_repeatable_and_deterministic(self, tmp_path, monkeypatch):
-        frozen = []  # a snapshot: the packages may be edited while the test runs
-        for pkg in PROJECT:
-            frozen.append(tmp_path / "src" / pkg.name)
-            shutil.copytree(pkg, frozen[-1], ignore=shutil.ignore_patterns("__pycache__"))
-        project = frozen
+        # a snapshot of the gacpp tree: the packages may be edited while the test runs
+        project = [stage_gacpp(tmp_path / "src", PROJECT)]
+        kw = dict(project_files=project, include_base=False, readme="# r\n")
         monkeypatch.setenv("SOURCE_DATE_EPOCH", "1700000000")
-        one = build_fmu(TOY_SCRIPT, tmp_path / "one", project_files=project, readme="# r\n")
-        two = build_fmu(TOY_SCRIPT, tmp_path / "two", project_files=project, readme="# r\n")
+        one = build_fmu(TOY_SCRIPT, tmp_path / "one", **kw)
+        two = build_fmu(TOY_SCRIPT, tmp_path / "two", **kw)
         assert one.read_bytes() == two.read_bytes()
         md = ET.fromstring(zipfile.ZipFile(one).read("modelDescription.xml"))
         assert md.get("generationDateAndTime") == "2023-11-14T22:13:20Z"
         monkeypatch.delenv("SOURCE_DATE_EPOCH")
-        three = build_fmu(TOY_SCRIPT, tmp_path / "three", project_files=project, readme="# r\n")
+        three = build_fmu(TOY_SCRIPT, tmp_path / "three", **kw)
         md3 = ET.fromstring(zipfile.ZipFile(three).read("modelDescription.xml"))
         assert md3.get("guid") == md.get("guid")  # the GUID follows the content, not the clock
-        four = build_fmu(TOY_SCRIPT, tmp_path / "four", project_files=project, readme="# other\n")
+        four = build_fmu(TOY_SCRIPT, tmp_path / "four", **{**kw, "readme": "# other\n"})
         md4 = ET.fromstring(zipfile.ZipFile(four).read("modelDescription.xml"))
         assert md4.get("guid") != md.get("guid")
 
     def test_failed_rebuild_leaves_the_old_fmu(self, tmp_path, monkeypatch):
-        fmu = build_fmu(TOY_SCRIPT, tmp_path, project_files=PROJECT)
+        fmu = build_fmu(TOY_SCRIPT, tmp_path, packages=PROJECT)
         digest = hashlib.sha256(fmu.read_bytes()).hexdigest()
         monkeypatch.setattr(fmubuild, "_validate", lambda path: ["injected problem"])
         with pytest.raises(FmuValidationError, match="injected problem") as info:
-            build_fmu(TOY_SCRIPT, tmp_path, project_files=PROJECT)
+            build_fmu(TOY_SCRIPT, tmp_path, packages=PROJECT)
         assert info.value.problems == ["injected problem"]
         script = tmp_path / "src" / "gacpp_badunit_slave.py"  # same model name, an unknown unit
         script.parent.mkdir()
         script.write_text(TOY_SCRIPT.read_text().replace('unit="s", min=0.0', 'unit="furlong", min=0.0'))
         with pytest.raises(FmuBuildError, match=r"unknown unit\(s\) \['furlong'\]"):
-            build_fmu(script, tmp_path, project_files=PROJECT)
+            build_fmu(script, tmp_path, packages=PROJECT)
         assert sorted(p.name for p in tmp_path.iterdir()) == ["GacppToy.fmu", "src"]  # no leftovers
         assert hashlib.sha256(fmu.read_bytes()).hexdigest() == digest
 
     def test_model_name_override_and_module_state_restored(self, tmp_path):
         before = sys.modules.get("gacpp_toy_slave")
         path_before = sys.path[:]
-        fmu = build_fmu(TOY_SCRIPT, tmp_path, project_files=PROJECT, model_name="RenamedToy")
+        fmu = build_fmu(TOY_SCRIPT, tmp_path, packages=PROJECT, model_name="RenamedToy")
         assert fmu.name == "RenamedToy.fmu"
         assert sys.modules.get("gacpp_toy_slave") is before and sys.path == path_before
         with zipfile.ZipFile(fmu) as zf:
@@ -1266,6 +1261,6 @@ class TestBuildProperties:
         script = tmp_path / "gacpp_empty_slave.py"
         script.write_text("X = 1\n")
         with pytest.raises(FmuBuildError, match="pythonfmu could not build gacpp_empty_slave.py"):
-            build_fmu(script, tmp_path / "out", project_files=PROJECT)
+            build_fmu(script, tmp_path / "out", packages=PROJECT)
         assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
 

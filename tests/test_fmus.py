@@ -9,7 +9,7 @@ from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
-from gacpp.simulate import make_setup, simulate_inprocess
+from gacpp.cosim.inprocess import make_setup, simulate_inprocess
 
 pytestmark = pytest.mark.integration
 
@@ -43,14 +43,17 @@ def test_platforms_and_requirements(project_fmus, model):
     import zipfile
     from importlib import metadata
 
+    from gacpp.fmu.registry import PYTHON_FMUS
+
     with zipfile.ZipFile(project_fmus[model]) as z:
         names = z.namelist()
         requirements = z.read("resources/requirements.txt").decode()
     assert {n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2} == {"linux64"}
     assert "binaries/linux64/pythonfmu-export.so" in names  # behind the shim
     pins = dict(line.split("==") for line in requirements.splitlines() if line and not line.startswith("#"))
-    assert "numpy" in pins and pins["numpy"] == metadata.version("numpy")
-    assert ("canopen" in pins) == (model == "CanopenDrive") and ("scipy" in pins) == (model != "CanopenDrive")
+    spec = next(f for f in PYTHON_FMUS if f.model == model)
+    assert set(pins) == set(spec.requirements) and "numpy" in pins
+    assert ("canopen" in pins) == (model == "CanopenDrive") and ("scipy" in pins) == (model == "GacppController")
     assert all(pins[name] == metadata.version(name) for name in pins)
 
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from plants import (DEFAULT_INITIAL_ANGLE, GaitConfig, GaitPattern, KneePlantConfig,
+from gacpp.plants import (DEFAULT_INITIAL_ANGLE, GaitConfig, GaitPattern, KneePlantConfig,
                     required_torque)
 
 logger = logging.getLogger(__name__)

@@ -64,7 +64,7 @@ def test_python_script_loading_every_fmu_exits_0(project_fmus, tmp_path):
 
 LIBCOSIM = r"""
 import sys
-from gacpp.packaging import run_ssp_libcosim
+from gacpp.cosim.ssp import run_ssp_libcosim
 
 data = run_ssp_libcosim(sys.argv[1], stop_time=0.5)
 assert len(data["time"]) == 500

@@ -20,7 +20,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.signal import cont2discrete
 
-from gacpp.identify import (
+from gacpp.core.identify import (
     IdentificationResult,
     PhaseRLS,
     format_table,

@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gacpp import cloop
-from gacpp.fmubuild import build_fmu, find_c_compiler
-from gacpp.master import CoSimulation, FmuError
+from gacpp.cosim import cloop
+from gacpp.fmu.builder import build_fmu
+from gacpp.toolchain import find_c_compiler
+from gacpp.cosim.master import CoSimulation, FmuError
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(find_c_compiler() is None, reason="needs a C compiler")]
@@ -197,14 +198,14 @@ def test_state_saved_after_a_mirrored_set_holds_that_input(project_fmus, tmp_pat
 
 
 def test_unloadable_cached_loop_falls_back_to_python(tmp_path, monkeypatch, caplog):
-    from gacpp.fmubuild import fmi2_header_dir
+    from gacpp.toolchain import fmi2_header_dir
 
     # a file of the right name that is no library (e.g. a cache shared with another kind of
     # machine); never loaded in this process before, so dlopen really reads it
     monkeypatch.setenv("GACPP_CACHE_DIR", str(tmp_path))
     (tmp_path / cloop.library_name(find_c_compiler(), fmi2_header_dir())).write_bytes(b"not a library")
     monkeypatch.setattr(cloop, "_loaded", {})
-    with caplog.at_level("INFO", logger="gacpp.cloop"):
+    with caplog.at_level("INFO", logger="gacpp.cosim.cloop"):
         assert cloop.load() is None
     assert "Python loop" in caplog.text and "cannot load" in caplog.text
     monkeypatch.setenv("GACPP_MASTER_LOOP", "c")

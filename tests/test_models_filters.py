@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from gacpp.filters import Filter, SwitchedFilter, normalize
-from gacpp.models import TABLE2, PhaseModel, discretize, phase_models
+from gacpp.core.filters import Filter, SwitchedFilter, normalize
+from gacpp.core.models import TABLE2, PhaseModel, discretize, phase_models
 
 
 @pytest.mark.parametrize("phase", ["stance", "swing"])

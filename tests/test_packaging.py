@@ -28,8 +28,10 @@ from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
-from gacpp import packaging
-from gacpp.cosim import run_cosimulation
+from gacpp.cosim import roles
+from gacpp.cosim import ssp as ssp_tools
+from gacpp.fmu import packaging
+from gacpp.cosim.fmu_engine import run_cosimulation
 
 pytestmark = pytest.mark.integration
 
@@ -109,14 +111,14 @@ def jacobi_loop(fmus, n, *, steps=None, zero_start=False, parameters=None):
     False (fmpy.ssp) instead of the outputs after initialisation (the master, libcosim).
     parameters: {role: {name: value}}."""
     steps = steps or (lambda k: (k * H, H))
-    s = {role: _Slave(fmus[role], role) for role in packaging.ROLES}
+    s = {role: _Slave(fmus[role], role) for role in roles.ROLES}
     try:
         for role, x in s.items():
             x.fmu.setupExperiment(startTime=0.0)
             for name, value in (parameters or {}).get(role, {}).items():
                 x.set(name, value)
             x.fmu.enterInitializationMode()
-        exchange = [(s[a], o, s[b], i) for a, o, b, i in packaging.CONNECTIONS]
+        exchange = [(s[a], o, s[b], i) for a, o, b, i in roles.CONNECTIONS]
         if not zero_start:
             for a, o, b, i in exchange:
                 b.set(i, a.get(o))
@@ -211,7 +213,7 @@ def test_container_validates_and_is_documented(container, fmus):
             assert platforms <= {n.split("/")[1] for n in z.namelist() if n.startswith("binaries/")}
     assert "linux64" in platforms
     assert {c["variableType"] for c in config["connections"]} == {"Float64", "Boolean"}
-    assert len(config["connections"]) == len(packaging.CONNECTIONS)
+    assert len(config["connections"]) == len(roles.CONNECTIONS)
     assert config["fixedStepSize"] == H and config["parallelDoStep"] is False
 
 
@@ -276,7 +278,7 @@ def test_ssp_structure(ssp, fmus):
     assert ssp.name == "GacppWalkOn.ssp"
     ssd = read_ssd(str(ssp), validate=True)  # against the SSP 1.0 schema shipped with fmpy
     comps = {c.name: c for c in ssd.system.elements}
-    assert set(comps) == set(packaging.ROLES)
+    assert set(comps) == set(roles.ROLES)
     with zipfile.ZipFile(ssp) as z:
         names = set(z.namelist())
         root = ET.fromstring(z.read("SystemStructure.ssd"))
@@ -285,7 +287,7 @@ def test_ssp_structure(ssp, fmus):
     ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
           "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon"}
     conns = root.findall(".//ssd:Connections/ssd:Connection", ns)
-    assert len(conns) == len(packaging.CONNECTIONS)
+    assert len(conns) == len(roles.CONNECTIONS)
     for c in conns:
         assert c.get("startElement") in comps and c.get("endElement") in comps
     connectors = {(comp.get("name"), c.get("name")): c
@@ -295,12 +297,12 @@ def test_ssp_structure(ssp, fmus):
     assert connectors[("pattern", "stance")].find("ssc:Boolean", ns) is not None
     units = {u.name for u in ssd.units}
     assert {"rad", "N.m", "rad/s"} <= units
-    exp = packaging.read_ssp_experiment(ssp)
+    exp = ssp_tools.read_ssp_experiment(ssp)
     assert (exp["start_time"], exp["stop_time"], exp["step_size"]) == (0.0, packaging.STOP_TIME, H)
 
 
 def test_ssp_under_fmpy_is_jacobi_with_zero_start(ssp, fmus, master):
-    res = packaging.run_ssp_fmpy(ssp, stop_time=SSP_STEPS * H)
+    res = ssp_tools.run_ssp_fmpy(ssp, stop_time=SSP_STEPS * H)
     assert len(res) == SSP_STEPS  # run_ssp_fmpy works around the extra step of `while t < stop`
     assert_walking(res["plant.theta"], res["controller.tau"], res["pattern.stance"])
     # the scheme, reproduced bit for bit: Jacobi, connectors start at 0/False, t accumulated
@@ -322,22 +324,22 @@ def test_ssp_under_fmpy_is_jacobi_with_zero_start(ssp, fmus, master):
 
 def test_ssp_with_system_outputs_runs_in_fmpy_only(project_fmus, tmp_path):
     path = packaging.build_ssp(project_fmus, tmp_path, system_outputs=True)
-    res = packaging.run_ssp_fmpy(path, stop_time=0.05)
+    res = ssp_tools.run_ssp_fmpy(path, stop_time=0.05)
     for name in ("theta", "tau", "theta_ref", "stance", "d_hat"):
         role = {"theta": "plant", "tau": "controller", "theta_ref": "pattern", "stance": "pattern",
                 "d_hat": "controller"}[name]
         np.testing.assert_array_equal(res[name], res[f"{role}.{name}"])
     pytest.importorskip("libcosimpy")
     with pytest.raises(RuntimeError, match="endElement"):
-        packaging.run_ssp_libcosim(path, stop_time=0.01)
+        ssp_tools.run_ssp_libcosim(path, stop_time=0.01)
 
 
 def test_ssp_under_libcosim_is_jacobi_on_a_nanosecond_clock(ssp, fmus, master):
-    pytest.importorskip("libcosimpy", reason=f"needs {packaging.LIBCOSIMPY_REQUIREMENT}")
+    pytest.importorskip("libcosimpy", reason=f"needs {ssp_tools.LIBCOSIMPY_REQUIREMENT}")
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 
     log_output_level(CosimLogLevel.ERROR)
-    res = packaging.run_ssp_libcosim(ssp, stop_time=SSP_STEPS * H)
+    res = ssp_tools.run_ssp_libcosim(ssp, stop_time=SSP_STEPS * H)
     assert len(res["time"]) == SSP_STEPS
     np.testing.assert_allclose(res["time"], np.arange(1, SSP_STEPS + 1) * H, rtol=0, atol=1e-12)
     assert_walking(res["plant.theta"], res["controller.tau"], res["pattern.stance"])
@@ -362,14 +364,14 @@ def test_ssp_parameter_bindings_apply_in_both_tools(project_fmus, fmus, tmp_path
     fmpy.ssp ignores them and gets them from run_ssp_fmpy as its parameter_set."""
     n, off = 300, {"plant": {"delay": 0}}
     path = packaging.build_ssp(project_fmus, tmp_path, parameters=off, stop_time=n * H)
-    assert packaging.read_ssp_experiment(path)["parameters"] == {"plant.delay": ("Integer", "0")}
-    res = packaging.run_ssp_fmpy(path)
+    assert ssp_tools.read_ssp_experiment(path)["parameters"] == {"plant.delay": ("Integer", "0")}
+    res = ssp_tools.run_ssp_fmpy(path)
     ref = jacobi_loop(fmus, n, steps=fmpy_ssp_steps(), zero_start=True, parameters=off)
     np.testing.assert_array_equal(res["plant.tau_applied"], ref["plant.tau_applied"])
     assert not np.array_equal(ref["plant.tau_applied"],
                               jacobi_loop(fmus, n, steps=fmpy_ssp_steps(), zero_start=True)["plant.tau_applied"])
-    pytest.importorskip("libcosimpy", reason=f"needs {packaging.LIBCOSIMPY_REQUIREMENT}")
-    lc = packaging.run_ssp_libcosim(path, variables=["plant.tau_applied", "plant.theta"])
+    pytest.importorskip("libcosimpy", reason=f"needs {ssp_tools.LIBCOSIMPY_REQUIREMENT}")
+    lc = ssp_tools.run_ssp_libcosim(path, variables=["plant.tau_applied", "plant.theta"])
     ref = jacobi_loop(fmus, n, steps=libcosim_steps, parameters=off)
     np.testing.assert_array_equal(lc["plant.tau_applied"], ref["plant.tau_applied"])
     np.testing.assert_array_equal(lc["plant.theta"], ref["plant.theta"])

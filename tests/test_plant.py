@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from plants import (SCENARIOS, TABLE2, GaitPattern, KneePlant, KneePlantConfig, scenario)
+from gacpp.plants import (SCENARIOS, TABLE2, GaitPattern, KneePlant, KneePlantConfig, scenario)
 
 TS = 1e-3
 PAT = GaitPattern()
@@ -151,7 +151,7 @@ def _scipy_phis(L: np.ndarray, h: float) -> list[np.ndarray]:
 @pytest.mark.parametrize("name", ["ideal", "walkon"])
 @pytest.mark.parametrize("stance", [True, False])
 def test_phi_functions_match_scipy_expm(name, stance):
-    from plants.knee import phi_functions
+    from gacpp.plants.knee import phi_functions
     p = KneePlant(scenario(name))
     p.step(0.0, stance, TS)
     for gc in ((MGL_ST if stance else -MGL_SW) * math.cos(0.2), 0.0):
@@ -555,7 +555,7 @@ def test_ideal_step_is_fast():
 
 
 def test_table2_agrees_with_controller_models():
-    models = pytest.importorskip("gacpp.models")
+    models = pytest.importorskip("gacpp.core.models")
     for phase in ("stance", "swing"):
         for name in ("J", "B"):
             assert tuple(TABLE2[phase][name]) == tuple(models.TABLE2[phase][name])

@@ -21,16 +21,18 @@ from pathlib import Path
 
 import pytest
 
-from gacpp import fmubuild
-from gacpp.fmubuild import FmuBuildError, build_fmu
+from gacpp.errors import FmuBuildError
+from gacpp.fmu import shim as fmushim
+from gacpp.fmu.builder import build_fmu
+from gacpp.toolchain import find_c_compiler
 
 ROOT = Path(__file__).resolve().parents[1]
 TOY_DIR = Path(__file__).resolve().parent / "toy_slave"
 TOY_SCRIPT = TOY_DIR / "gacpp_toy_slave.py"
-PROJECT = [ROOT / "gacpp", ROOT / "plants"]
+PROJECT = ("core", "plants")  # the gacpp subpackages the toy FMUs carry
 H = 0.01
 
-needs_cc = pytest.mark.skipif(fmubuild.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")
+needs_cc = pytest.mark.skipif(find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")
 pytestmark = [pytest.mark.integration, needs_cc]
 
 
@@ -44,7 +46,7 @@ def _restore_sys_path():
 
 @pytest.fixture(scope="module")
 def shim_fmu(tmp_path_factory) -> Path:
-    return build_fmu(TOY_SCRIPT, tmp_path_factory.mktemp("shim"), project_files=PROJECT, shim=True)
+    return build_fmu(TOY_SCRIPT, tmp_path_factory.mktemp("shim"), packages=PROJECT, shim=True)
 
 
 @pytest.fixture(scope="module")
@@ -160,14 +162,14 @@ def test_fmu_layout_and_validation(shim_fmu, unzipped):
     from fmpy.validation import validate_fmu
     assert validate_fmu(str(shim_fmu)) == []
     binaries = unzipped / "binaries" / "linux64"
-    assert {p.name for p in binaries.iterdir()} == {"GacppToy.so", fmubuild.SHIM_INNER_BINARY}
+    assert {p.name for p in binaries.iterdir()} == {"GacppToy.so", fmushim.SHIM_INNER_BINARY}
     shim = (binaries / "GacppToy.so").read_bytes()
-    inner = (binaries / fmubuild.SHIM_INNER_BINARY).read_bytes()
+    inner = (binaries / fmushim.SHIM_INNER_BINARY).read_bytes()
     pythonfmu_binary = next((Path(__import__("pythonfmu").__file__).parent / "resources" / "binaries" /
                              "linux64").glob("*.so")).read_bytes()
     assert inner == pythonfmu_binary and shim != inner
     assert b"_Py_NoneStruct" not in shim  # the shim itself needs no Python symbols
-    lines = (unzipped / "resources" / fmubuild.SHIM_LIBPYTHON_RESOURCE).read_text().splitlines()
+    lines = (unzipped / "resources" / fmushim.SHIM_LIBPYTHON_RESOURCE).read_text().splitlines()
     candidates = [x for x in lines if x and not x.startswith("#")]
     assert candidates and any(Path(c).is_absolute() for c in candidates)
     assert any("libpython3" in c for c in candidates)
@@ -181,16 +183,16 @@ def test_fmu_layout_and_validation(shim_fmu, unzipped):
 
 
 def test_shim_compiles_deterministically():
-    toolchain = fmubuild._shim_toolchain(True, TOY_SCRIPT)
-    saved = dict(fmubuild._SHIM_CACHE)
+    toolchain = fmushim.shim_toolchain(True, TOY_SCRIPT)
+    saved = dict(fmushim._SHIM_CACHE)
     try:
-        fmubuild._SHIM_CACHE.clear()
-        one = fmubuild._compile_shim(*toolchain)
-        fmubuild._SHIM_CACHE.clear()
-        two = fmubuild._compile_shim(*toolchain)
+        fmushim._SHIM_CACHE.clear()
+        one = fmushim.compile_shim(*toolchain)
+        fmushim._SHIM_CACHE.clear()
+        two = fmushim.compile_shim(*toolchain)
     finally:
-        fmubuild._SHIM_CACHE.clear()
-        fmubuild._SHIM_CACHE.update(saved)
+        fmushim._SHIM_CACHE.clear()
+        fmushim._SHIM_CACHE.update(saved)
     assert one == two and one[:4] == b"\x7fELF"
 
 
@@ -426,7 +428,7 @@ def chatty_fmu(tmp_path) -> Path:
                       .replace('model_name = "GacppToy"', 'model_name = "GacppChatty"')
                       .replace("        self.steps += 1\n",
                                "        self.steps += 1\n        self.log(f'step {self.steps} done (100%)')\n"))
-    return build_fmu(script, tmp_path / "out", project_files=PROJECT, shim=True)
+    return build_fmu(script, tmp_path / "out", packages=PROJECT, shim=True)
 
 
 def test_logging_on_off_and_categories(tmp_path):
@@ -562,7 +564,7 @@ def test_c_host_without_ld_preload(shim_fmu, unzipped, slave, tmp_path):
     source.write_text(C_HOST)
     exe = tmp_path / "host"
     headers = Path(fmpy.__file__).parent / "c-code"
-    subprocess.run([fmubuild.find_c_compiler(), "-O1", "-I", str(headers), str(source), "-o", str(exe), "-ldl"],
+    subprocess.run([find_c_compiler(), "-O1", "-I", str(headers), str(source), "-o", str(exe), "-ldl"],
                    check=True, capture_output=True, text=True, timeout=60)
     s = slave("ref")
     n = 12
@@ -596,14 +598,14 @@ def test_c_host_without_ld_preload(shim_fmu, unzipped, slave, tmp_path):
 
 @pytest.mark.parametrize("shim", [None, True, False])
 def test_build_without_a_compiler(tmp_path, monkeypatch, caplog, shim):
-    monkeypatch.setattr(fmubuild, "find_c_compiler", lambda: None)
+    monkeypatch.setattr(fmushim, "find_c_compiler", lambda: None)
     if shim:
         with pytest.raises(FmuBuildError, match=r"shim=True: no C compiler: neither `cc` nor `gcc` is on PATH"):
-            build_fmu(TOY_SCRIPT, tmp_path, project_files=PROJECT, shim=True)
+            build_fmu(TOY_SCRIPT, tmp_path, packages=PROJECT, shim=True)
         assert list(tmp_path.iterdir()) == []
         return
-    with caplog.at_level(logging.WARNING, logger="gacpp.fmubuild"):
-        fmu = build_fmu(TOY_SCRIPT, tmp_path, project_files=PROJECT, shim=shim)
+    with caplog.at_level(logging.WARNING, logger="gacpp.fmu.shim"):
+        fmu = build_fmu(TOY_SCRIPT, tmp_path, packages=PROJECT, shim=shim)
     names = zipfile.ZipFile(fmu).namelist()
     assert "binaries/linux64/GacppToy.so" in names and "binaries/linux64/pythonfmu-export.so" not in names
     assert "resources/gacpp_libpython.txt" not in names
@@ -617,14 +619,14 @@ def test_build_without_a_compiler(tmp_path, monkeypatch, caplog, shim):
 def test_broken_shim_source_is_a_build_error(tmp_path, monkeypatch):
     bad = tmp_path / "gacpp_fmi2_shim.c"
     bad.write_text("#include \"fmi2Functions.h\"\nthis is not C;\n")
-    monkeypatch.setattr(fmubuild, "_locate_shim_source", lambda: bad)
+    monkeypatch.setattr(fmushim, "_locate_shim_source", lambda: bad)
     with pytest.raises(FmuBuildError, match="the FMI shim could not be compiled"):
-        build_fmu(TOY_SCRIPT, tmp_path / "out", project_files=PROJECT, shim=None)
+        build_fmu(TOY_SCRIPT, tmp_path / "out", packages=PROJECT, shim=None)
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
 
 
 def test_model_name_override_renames_the_shim(tmp_path):
-    fmu = build_fmu(TOY_SCRIPT, tmp_path, project_files=PROJECT, model_name="OtherToy", shim=True)
+    fmu = build_fmu(TOY_SCRIPT, tmp_path, packages=PROJECT, model_name="OtherToy", shim=True)
     from fmpy import extract
     unzip = Path(extract(str(fmu)))
     try:

@@ -7,12 +7,14 @@ import sys
 import numpy as np
 import pytest
 
-from gacpp.controller import ControllerConfig
-from gacpp.design import feedforward
-from gacpp.filters import SwitchedFilter
-from gacpp.models import phase_models
-from gacpp.simulate import make_setup, simulate_inprocess, write_outputs
-from plants import GaitPattern
+from gacpp.core.controller import ControllerConfig
+from gacpp.core.design import feedforward
+from gacpp.core.filters import SwitchedFilter
+from gacpp.core.models import phase_models
+from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.cosim.results import write_results
+from gacpp.study.plotting import plot_run
+from gacpp.plants import GaitPattern
 
 TS = 1e-3
 
@@ -53,7 +55,8 @@ def test_inprocess_run_summary_and_files(tmp_path):
     assert s["window_s"][0] == pytest.approx(2.0)
     assert len(result.data["time"]) == 3000
     np.testing.assert_array_equal(result.data["time"], np.arange(3000) * TS)
-    paths = write_outputs(result, tmp_path / "run")
+    paths = write_results(result, tmp_path / "run")
+    paths["plot"] = plot_run(result.data, result.summary, tmp_path / "run" / "plot.png")
     header = paths["csv"].read_text().splitlines()[0]
     assert header.startswith("time [s],theta_ref [rad],stance [1],theta [rad]")
     assert "tau [N.m]" in header

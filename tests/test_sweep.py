@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from gacpp import sweep
-from gacpp.sweep import (FAILURE_DEFAULTS, RESULTS, TIMING, add_sweep_commands, classify, load_spec, parse_spec,
+from gacpp.study import sweep
+from gacpp.study.sweep import (FAILURE_DEFAULTS, RESULTS, TIMING, add_sweep_commands, classify, load_spec, parse_spec,
                          run_sweep)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -199,8 +199,8 @@ def test_ci_sweep_on_two_workers(ci_sweep, client):
 @pytest.mark.integration
 def test_rows_equal_a_run_of_fresh_instances(ci_sweep):
     """A reset-and-reused worker instance gives what fresh instances give."""
-    from gacpp.master import CoSimulation
-    from gacpp.metrics import summarize
+    from gacpp.cosim.master import CoSimulation
+    from gacpp.cosim.metrics import summarize
 
     spec, out, _ = ci_sweep
     rows = _table(out)
@@ -332,7 +332,7 @@ def test_spec_checked_against_the_fmus(project_fmus, tmp_path):
 
 @pytest.mark.integration
 def test_report(ci_sweep, tmp_path):
-    from gacpp.sweep_report import write_report
+    from gacpp.study.sweep_report import write_report
 
     spec, out, _ = ci_sweep
     paths = write_report(out)

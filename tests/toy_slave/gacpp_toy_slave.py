@@ -17,7 +17,7 @@ import math
 import random
 
 import gacpp
-from fmu_src.fmu_base import FmuSlaveBase, Var, in_range, nonnegative, positive
+from gacpp.fmu_src.fmu_base import FmuSlaveBase, Var, in_range, nonnegative, positive
 from pythonfmu import DefaultExperiment
 
 

@@ -31,7 +31,9 @@ from typing import Callable
 
 import numpy as np
 
-from .simulate import _atomic_write, make_setup, simulate_inprocess
+from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.files import atomic_write
+from gacpp.study.plotting import _pyplot, save_figure
 
 __all__ = ["VARIANTS", "PAPER", "run_comparison", "write_comparison", "format_table", "METRICS"]
 
@@ -133,15 +135,13 @@ def write_comparison(rows: list[dict], out_dir: str | os.PathLike, *, figure: bo
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
 
     paths = {"csv": out / "comparison.csv"}
-    _atomic_write(paths["csv"], write)
+    atomic_write(paths["csv"], write)
     if figure:
         paths["figure"] = _figure(rows, out / "comparison.png")
     return paths
 
 
 def _figure(rows: list[dict], path: Path) -> Path:
-    from .plotting import _pyplot, save_figure
-
     plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
     names = [f"{r['variant']}\n{r['scenario']}" if len({x['scenario'] for x in rows}) > 1 else r["variant"] for r in rows]

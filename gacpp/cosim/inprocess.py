@@ -9,35 +9,22 @@ result holds every signal at ``t_k`` with the torque the controller issued there
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from plants import GaitConfig, GaitPattern, KneePlant, KneePlantConfig, scenario
+from gacpp.core.controller import ControllerConfig, GacppController
+from gacpp.cosim.metrics import summarize
+from gacpp.cosim.params import coerce_field, parse_assignment
+from gacpp.cosim.results import Result
+from gacpp.cosim.roles import ROLES
+from gacpp.errors import ControllerError
+from gacpp.plants import GaitConfig, GaitPattern, KneePlant, KneePlantConfig, scenario
 
-from .controller import ControllerConfig, ControllerError, GacppController
-from .metrics import summarize
-from .params import parse_bool, parse_float, parse_int
-
-__all__ = [
-    "Setup",
-    "Result",
-    "make_setup",
-    "parse_assignment",
-    "simulate_inprocess",
-    "write_outputs",
-    "UNITS",
-    "ROLES",
-]
-
-ROLES = ("pattern", "controller", "plant")
+__all__ = ["Setup", "make_setup", "apply_assignments", "simulate_inprocess", "UNITS"]
 
 #: Unit of every recorded signal (SI; "1" for dimensionless or Boolean).
 UNITS = {
@@ -88,40 +75,15 @@ class Setup:
         }
 
 
-def _coerce(role: str, name: str, text: str, current: Any) -> Any:
-    """Convert the text of ``--set`` to the type of the field it replaces."""
-    where = f"{role}.{name}"
-    if isinstance(current, bool):
-        return parse_bool(text, where)
-    if isinstance(current, int):
-        return parse_int(text, where)
-    if isinstance(current, float):
-        return parse_float(text, where)
-    if current is None:
-        return text
-    return type(current)(text)
-
-
-def parse_assignment(text: str) -> tuple[str, str, str]:
-    """Split ``ROLE.NAME=VALUE``; ValueError with the expected form otherwise."""
-    if "=" not in text or "." not in text.split("=", 1)[0]:
-        raise ValueError(f"--set {text!r}: expected ROLE.NAME=VALUE, e.g. controller.q_cutoff_hz=60")
-    lhs, value = text.split("=", 1)
-    role, name = lhs.split(".", 1)
-    role, name = role.strip(), name.strip()
-    if role not in ROLES:
-        raise ValueError(f"--set {text!r}: role {role!r} is not one of {ROLES}")
-    return role, name, value
-
-
-def _apply(obj, role: str, assignments: dict[str, str]):
-    names = {f.name for f in dataclasses.fields(obj)}
-    changes = {}
-    for name, text in assignments.items():
+def apply_assignments(config, role: str, assignments: dict[str, Any]):
+    """A copy of the configuration dataclass with ``{name: value}`` set, each value converted by
+    :func:`gacpp.cosim.params.coerce_field` (ValueError naming ``role.name``)."""
+    names = {f.name for f in dataclasses.fields(config)}
+    for name in assignments:
         if name not in names:
             raise ValueError(f"{role} has no parameter {name!r}; known: {', '.join(sorted(names))}")
-        changes[name] = _coerce(role, name, text, getattr(obj, name))
-    return dataclasses.replace(obj, **changes)
+    changes = {name: coerce_field(config, name, value, f"{role}.{name}") for name, value in assignments.items()}
+    return dataclasses.replace(config, **changes)
 
 
 def make_setup(
@@ -141,24 +103,13 @@ def make_setup(
     for text in sets:
         role, name, value = parse_assignment(text)
         by_role[role][name] = value
-    ctrl = _apply(ControllerConfig(mode=mode), "controller", by_role["controller"])
+    ctrl = apply_assignments(ControllerConfig(mode=mode), "controller", by_role["controller"])
     ctrl.validate()
-    plant = _apply(scenario(scenario_name), "plant", by_role["plant"])
+    plant = apply_assignments(scenario(scenario_name), "plant", by_role["plant"])
     plant.validate()
-    gait = _apply(GaitConfig(), "pattern", by_role["pattern"])
+    gait = apply_assignments(GaitConfig(), "pattern", by_role["pattern"])
     gait.validate()
     return Setup(controller=ctrl, plant=plant, gait=gait, duration=float(duration), scenario=scenario_name)
-
-
-@dataclass
-class Result:
-    """Recorded signals (one row per communication point), their units, the summary and the
-    configuration that produced them (plain data)."""
-
-    data: dict[str, np.ndarray]
-    units: dict[str, str]
-    summary: dict
-    config: dict
 
 
 def simulate_inprocess(setup: Setup, *, progress=None) -> Result:
@@ -212,53 +163,3 @@ def simulate_inprocess(setup: Setup, *, progress=None) -> Result:
         "realtime_factor": (len(rows) * Ts / wall) if wall > 0 else math.inf,
     })
     return Result(data=data, units={k: UNITS[k] for k in names}, summary=summary, config=setup.to_dict())
-
-
-def _atomic_write(path: Path, write) -> None:
-    """Write through a temporary file in the same folder and rename: never a half-written file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
-def write_outputs(result: Result, out_dir: str | os.PathLike, *, plot: bool = True) -> dict[str, Path]:
-    """Write ``result.csv`` (header ``name [unit]``), ``summary.json`` and ``plot.png``."""
-    out = Path(out_dir)
-    names = list(result.data)
-    cols = np.column_stack([result.data[k] for k in names]) if names else np.empty((0, 0))
-
-    def write_csv(fh):
-        fh.write(",".join(f"{k} [{result.units.get(k, '1')}]" for k in names) + "\n")
-        np.savetxt(fh, cols, delimiter=",", fmt="%.17g")
-
-    paths = {"csv": out / "result.csv", "summary": out / "summary.json"}
-    _atomic_write(paths["csv"], write_csv)
-    summary = {**result.summary, "setup": result.config}
-    _atomic_write(paths["summary"], lambda fh: json.dump(_jsonable(summary), fh, indent=2))
-    if plot:
-        from .plotting import plot_run
-
-        paths["plot"] = out / "plot.png"
-        plot_run(result.data, result.summary, paths["plot"])
-    return paths
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    return obj

@@ -56,7 +56,7 @@ from typing import Sequence
 import numpy as np
 from scipy import signal
 
-from .models import DiscreteModel, check_sampling_period
+from gacpp.core.models import DiscreteModel, check_sampling_period
 
 __all__ = [
     "ALLOWANCE_FORMS",

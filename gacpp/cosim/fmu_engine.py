@@ -1,56 +1,34 @@
-"""The FMU engine of ``gacpp simulate``: the walking loop of three FMUs under :mod:`gacpp.master`.
+"""The FMU engine of ``gacpp simulate``: the walking loop of three FMUs under :mod:`gacpp.cosim.master`.
 
-By default the roles are filled by the project's FMUs from ``build/`` (built when missing); any
-role can be given another FMU that meets the role contract.  ``--controller MODE`` and
+By default the roles are filled by the project's FMUs in ``build/``
+(:func:`gacpp.cosim.roles.default_fmus`; this engine never builds them, the command line does);
+any role can be given another FMU that meets the role contract. ``--controller MODE`` and
 ``--scenario NAME`` set the project FMUs' ``mode`` and ``scenario`` parameters (an FMU without
-such a parameter is left as it is); ``--set ROLE.NAME=VALUE`` sets any FMU parameter.  Integer
-parameters whose description lists codes (``0 = paper, 1 = dc``) also accept the names.
+such a parameter is left as it is); ``--set ROLE.NAME=VALUE`` sets any FMU parameter, converted
+once by :func:`gacpp.cosim.params.coerce_variable` (Integer parameters whose description lists
+codes, ``0 = paper, 1 = dc``, also accept the names).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import re
 from pathlib import Path
 
-from .master import CoSimulation, FmuError, load_model_description
-from .metrics import summarize
-from .params import parse_bool, parse_float, parse_int
-from .simulate import ROLES, Result, parse_assignment
+from gacpp.core.paper import TAU_MAX
+from gacpp.cosim.master import CoSimulation
+from gacpp.cosim.hosting import load_model_description
+from gacpp.cosim.metrics import summarize
+from gacpp.cosim.params import coerce_variable, parse_assignment
+from gacpp.cosim.results import Result
+from gacpp.cosim.roles import ROLES, default_fmus
+from gacpp.errors import FmuError
 
-__all__ = ["DEFAULT_BUILD", "project_fmus", "run_cosimulation", "resolve_parameters"]
+__all__ = ["DEFAULT_BUILD", "run_cosimulation", "resolve_parameters", "FmuError"]
 
 logger = logging.getLogger(__name__)
 
 DEFAULT_BUILD = Path("build")
-_FILES = {"controller": "GacppController.fmu", "plant": "ExoKneePlant.fmu", "pattern": "GaitPattern.fmu"}
-_CODE = re.compile(r"(-?\d+)\s*=\s*([A-Za-z][\w-]*)")
-
-
-def project_fmus(build_dir: str | Path = DEFAULT_BUILD, *, build_missing: bool = True) -> dict[str, Path]:
-    """Paths of the project's FMUs in ``build_dir``; (re)builds them when one is missing or they
-    were built from other sources than the installed ones (see :func:`gacpp.build.is_current`)."""
-    from .build import build_all, is_current
-
-    build_dir = Path(build_dir)
-    paths = {role: build_dir / name for role, name in _FILES.items()}
-    if build_missing and not is_current(build_dir):
-        logger.info("building the project FMUs into %s (missing or built from other sources)", build_dir)
-        build_all(build_dir)
-    return paths
-
-
-def _coerce(var, text: str, where: str):
-    """Text of --set -> value for the FMU variable (codes by name for documented Integers)."""
-    if var.type == "Integer":
-        codes = {name.lower(): int(code) for code, name in _CODE.findall(var.description or "")}
-        return parse_int(text, where, codes)
-    if var.type == "Real":
-        return parse_float(text, where)
-    if var.type == "Boolean":
-        return parse_bool(text, where)
-    return text
 
 
 def resolve_parameters(fmus: dict[str, Path], sets, *, mode: str | None = None, scenario: str | None = None) -> dict:
@@ -66,7 +44,7 @@ def resolve_parameters(fmus: dict[str, Path], sets, *, mode: str | None = None, 
     for role, name, text in implicit:
         var = next((v for v in mds[role].modelVariables if v.name == name and v.causality == "parameter"), None)
         if var is not None:
-            params[role][name] = _coerce(var, text, f"{role}.{name}")
+            params[role][name] = coerce_variable(var, text, f"{role}.{name}")
     for text in sets:
         role, name, value = parse_assignment(text)
         var = next((v for v in mds[role].modelVariables if v.name == name), None)
@@ -75,7 +53,7 @@ def resolve_parameters(fmus: dict[str, Path], sets, *, mode: str | None = None, 
             raise ValueError(f"the {role} FMU {fmus[role].name} has no parameter {name!r}; known: {known}")
         if var.causality != "parameter":
             raise ValueError(f"{role}.{name} has causality {var.causality}; only parameters can be set")
-        params[role][name] = _coerce(var, value, f"{role}.{name}")
+        params[role][name] = coerce_variable(var, value, f"{role}.{name}")
     return params
 
 
@@ -92,12 +70,12 @@ def run_cosimulation(
     progress=None,
 ) -> Result:
     """Run the walking loop of FMUs and summarise it like the in-process engine."""
-    paths = project_fmus(build_dir, build_missing=not fmus or len(fmus) < len(ROLES))
+    paths = default_fmus(build_dir)
     paths.update({r: Path(p) for r, p in (fmus or {}).items()})
     params = resolve_parameters(paths, sets, mode=mode, scenario=scenario)
     cosim = CoSimulation(paths, params, step_size=step_size, master=master)
     data, units, info = cosim.run(duration, progress=progress)
-    tau_max = float(params["controller"].get("tau_max", _start(cosim, "controller", "tau_max", 115.0)))
+    tau_max = float(params["controller"].get("tau_max", _start(cosim, "controller", "tau_max", TAU_MAX)))
     summary = summarize(data, cosim.h, tau_max) if len(data["time"]) else {"stable": False}
     if info["error"]:
         summary["stable"] = False
@@ -126,5 +104,3 @@ def _start(cosim: CoSimulation, role: str, name: str, default: float) -> float:
     except ValueError:
         return default
 
-
-__all__ += ["FmuError"]

@@ -21,6 +21,7 @@ as a failed check instead of taking the checker down.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import math
 import os
@@ -31,11 +32,15 @@ import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from fmpy.fmi1 import FMICallException
+
+from gacpp.cosim.hosting import HostedFmu, binary_path, extract_fmu, load_model_description, status_name
+from gacpp.cosim.roles import check_role
+from gacpp.errors import FmuError, UnsafeFmuError
+
 __all__ = ["Check", "check_fmu", "format_report", "CHECKS"]
 
 CHECKS = ("model-description", "binary", "sequence", "illegal-calls", "finite-outputs", "role", "host")
-_PLATFORM = "linux64" if sys.platform.startswith("linux") else ("darwin64" if sys.platform == "darwin" else "win64")
-_EXT = {"linux64": ".so", "darwin64": ".dylib", "win64": ".dll"}[_PLATFORM]
 
 
 @dataclass
@@ -80,8 +85,6 @@ def _model_description(path: Path) -> tuple[Check, object]:
 
 
 def _role(path: Path, md, role: str) -> Check:
-    from .contract import check_role
-
     problems = check_role(md, role)
     if problems:
         return Check(str(path), "role", False, f"cannot fill the {role} role: " + "; ".join(str(p) for p in problems))
@@ -112,7 +115,7 @@ def _host(path: Path, md) -> Check:
 # ------------------------------------------------------------------------------------------------
 def _runtime(path: Path, md) -> list[Check]:
     env = dict(os.environ)
-    cmd = [sys.executable, "-m", "gacpp.check", "--child", str(path)]
+    cmd = [sys.executable, "-m", "gacpp.cosim.check", "--child", str(path)]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     except subprocess.TimeoutExpired:
@@ -131,192 +134,178 @@ def _runtime(path: Path, md) -> list[Check]:
     return results
 
 
-class _Fail(Exception):
-    pass
+def _report(name: str, ok: bool, detail: str) -> None:
+    print("CHECK " + json.dumps({"name": name, "ok": bool(ok), "detail": detail}), flush=True)
 
 
 def _child(path: Path) -> int:
-    """Run the runtime checks and print one ``CHECK {json}`` line per check."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi1 import FMICallException
-    from fmpy.fmi2 import FMU2Slave
-
-    md = read_model_description(str(path), validate=False)
-
-    def report(name, ok, detail):
-        print("CHECK " + json.dumps({"name": name, "ok": bool(ok), "detail": detail}), flush=True)
-
-    cs = md.coSimulation
-    binary = f"binaries/{_PLATFORM}/{cs.modelIdentifier}{_EXT}"
-    with zipfile.ZipFile(path) as z:
-        if binary not in z.namelist():
-            report("binary", False, f"no binary for this platform: {binary} is missing")
-            return 0
-    unzip = extract(str(path))
+    """Run the runtime checks in this (child) process; one ``CHECK {json}`` line per check."""
+    md = load_model_description(path)
     try:
-        import ctypes
-
+        unzip = extract_fmu(path, prefix="gacpp-check-")
+    except UnsafeFmuError as exc:
+        _report("binary", False, str(exc))
+        return 0
+    try:
         try:
-            ctypes.CDLL(os.path.join(unzip, binary))
-        except OSError as exc:
-            report("binary", False, f"{binary} does not load: {exc}")
+            binary = binary_path(md, unzip, path.name)
+            ctypes.CDLL(str(binary))
+        except FmuError as exc:  # UnsafeFmuError too: refused before loading anything
+            _report("binary", False, str(exc))
             return 0
-        report("binary", True, f"{binary} loads")
-        return _child_runtime(md, unzip, report, FMU2Slave, FMICallException)
+        except OSError as exc:
+            _report("binary", False, f"{binary.relative_to(unzip)} does not load: {exc}")
+            return 0
+        _report("binary", True, f"{binary.relative_to(unzip)} loads")
+        runtime = _RuntimeChecks(md, unzip)
+        if runtime.sequence():
+            runtime.illegal_calls()
+            runtime.finite_outputs()
+        return 0
     finally:
         shutil.rmtree(unzip, ignore_errors=True)
 
 
-def _child_runtime(md, unzip, report, FMU2Slave, FMICallException) -> int:
-    cs = md.coSimulation
-    de = md.defaultExperiment
-    h = float(de.stepSize) if de is not None and de.stepSize else 1e-3
-    outputs = [v for v in md.modelVariables if v.causality == "output"]
-    reals = [v for v in outputs if v.type == "Real"]
-    counter = [0]
+class _RuntimeChecks:
+    """The checks that call the FMU, one method each, on instances made by :meth:`new`."""
 
-    from fmpy import calloc, free
-    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
-                           fmi2CallbackLoggerTYPE)
+    def __init__(self, md, unzip: Path):
+        self.md, self.unzip = md, unzip
+        de = md.defaultExperiment
+        self.h = float(de.stepSize) if de is not None and de.stepSize else 1e-3
+        self.reals = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+        self.count = 0
+        self.last: HostedFmu | None = None
 
-    messages = []
+    def new(self):
+        self.count += 1
+        self.last = HostedFmu(self.md, self.unzip, f"check{self.count}", what="the FMU")
+        return self.last.fmu
 
-    def logger(_env, _name, status, _category, message):
-        messages.append((status, message.decode("utf-8", "replace") if message else ""))
-        del messages[:-20]
+    def last_error(self) -> str:
+        message = self.last.last_message() if self.last is not None else ""
+        return f": {message.splitlines()[0][:200]}" if message else ""
 
-    callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    def read(self, f) -> list:
+        return f.getReal([v.valueReference for v in self.reals]) if self.reals else []
 
-    def last_error():
-        errs = [m for st, m in messages if st >= 2]
-        return f": {errs[-1].splitlines()[0][:200]}" if errs else ""
-
-    def new():
-        counter[0] += 1
-        f = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=cs.modelIdentifier,
-                      instanceName=f"check{counter[0]}")
-        f.instantiate(loggingOn=True, callbacks=callbacks)
+    def initialised(self):
+        f = self.new()
+        f.setupExperiment(startTime=0.0)
+        f.enterInitializationMode()
+        f.exitInitializationMode()
         return f
 
-    def read(f):
-        return f.getReal([v.valueReference for v in reals]) if reals else []
-
-    def run(f, n, sizes=None):
+    def run(self, f, n: int, sizes=None) -> list:
         f.setupExperiment(startTime=0.0)
         f.enterInitializationMode()
         f.exitInitializationMode()
         t, rows = 0.0, []
         for k in range(n):
-            step = sizes[k] if sizes else h
+            step = sizes[k] if sizes else self.h
             f.doStep(t, step)
             t += step
-            rows.append(read(f))
+            rows.append(self.read(f))
         return rows
 
-    # sequence: equal steps, terminate, reset + second run, varying steps, two instances
-    n = 200
-    try:
-        a = new()
-        first = run(a, n)
-        a.terminate()
-        a.reset()
-        second = run(a, n)
-        a.terminate()
-        same = first == second
-        if cs.canHandleVariableCommunicationStepSize:
-            a.reset()
-            run(a, 20, [h * (1 + 0.5 * (k % 3)) for k in range(20)])
+    def sequence(self) -> bool:
+        """Equal steps, terminate, reset and a repeated run, varying steps (when allowed), two
+        instances at once, free. False when the normal sequence fails (nothing more is checked)."""
+        cs, n, h = self.md.coSimulation, 200, self.h
+        try:
+            a = self.new()
+            first = self.run(a, n)
             a.terminate()
-        b, c = new(), new()
-        ra, rb = run(b, 50), run(c, 50)
-        b.terminate(), c.terminate()
-        b.freeInstance(), c.freeInstance()
-        a.freeInstance()
-        if not same:
-            report("sequence", False, "reset did not repeat the first run")
-        elif ra != rb:
-            report("sequence", False, "two instances at once gave different results")
+            a.reset()
+            second = self.run(a, n)
+            a.terminate()
+            if cs.canHandleVariableCommunicationStepSize:
+                a.reset()
+                self.run(a, 20, [h * (1 + 0.5 * (k % 3)) for k in range(20)])
+                a.terminate()
+            b, c = self.new(), self.new()
+            rb, rc = self.run(b, 50), self.run(c, 50)
+            for f in (b, c):
+                f.terminate()
+                f.freeInstance()
+            a.freeInstance()
+        except FMICallException as exc:
+            _report("sequence", False, f"{exc.function} returned fmi2{status_name(exc.status)} in the normal calling "
+                    f"sequence{self.last_error()}")
+            return False
+        if first != second:
+            _report("sequence", False, "reset did not repeat the first run")
+        elif rb != rc:
+            _report("sequence", False, "two instances at once gave different results")
         else:
             varying = "varying" if cs.canHandleVariableCommunicationStepSize else "no varying (not allowed by the FMU)"
-            report("sequence", True, f"{n} equal steps, terminate, reset and a repeated run, {varying} steps, "
-                   "two instances at once, free")
-    except FMICallException as exc:
-        label = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"][exc.status] if 0 <= exc.status < 6 else exc.status
-        report("sequence", False, f"{exc.function} returned fmi2{label} in the normal calling sequence{last_error()}")
-        return 0
+            _report("sequence", True, f"{n} equal steps, terminate, reset and a repeated run, {varying} steps, "
+                    "two instances at once, free")
+        return True
 
-    # illegal calls
-    failures, passed = [], []
+    def illegal_calls(self) -> None:
+        """Each illegal call of the role contract is answered with an error status."""
+        h = self.h
+        cases = []  # (what, prepare() -> instance, the illegal call on it)
+        if self.reals:
+            vr = self.reals[0].valueReference
+            cases.append(("get of an output before initialisation", self.new, lambda f: f.getReal([vr])))
+        cases += [
+            ("doStep at a communication point that does not continue the last one",
+             lambda: _stepped(self.initialised(), h), lambda f: f.doStep(5 * h, h)),
+            ("doStep with h = 0", self.initialised, lambda f: f.doStep(0.0, 0.0)),
+            ("doStep with h < 0", self.initialised, lambda f: f.doStep(0.0, -h)),
+        ]
+        if self.reals:
+            cases.append(("set on an output", self.initialised, lambda f: f.setReal([vr], [1.0])))
+        cases.append(("doStep after terminate", lambda: _terminated(_stepped(self.initialised(), h)),
+                      lambda f: f.doStep(h, h)))
+        failures, passed, made = [], [], []
+        for what, prepare, call in cases:
+            f = prepare()
+            made.append(f)
+            try:
+                call(f)
+                failures.append(f"{what} answered fmi2OK")
+            except FMICallException as exc:
+                (passed if exc.status >= 2 else failures).append(what)
+        for f in made:
+            try:
+                f.freeInstance()
+            except Exception:
+                pass
+        if failures:
+            _report("illegal-calls", False, "; ".join(failures))
+        else:
+            _report("illegal-calls", True, f"{len(passed)} illegal calls answered with an error status")
 
-    def expect_error(what, fn):
+    def finite_outputs(self) -> None:
+        """Every Real output is finite over 200 steps with default values."""
+        f = self.new()
         try:
-            fn()
+            rows = self.run(f, 200)
+            f.terminate()
         except FMICallException as exc:
-            if exc.status >= 2:
-                passed.append(what)
-                return
-        failures.append(f"{what} answered fmi2OK")
-
-    def fresh_step_mode():
-        f = new()
-        f.setupExperiment(startTime=0.0)
-        f.enterInitializationMode()
-        f.exitInitializationMode()
-        return f
-
-    insts = []
-    if reals:
-        f = new()
-        insts.append(f)
-        expect_error("get of an output before initialisation", lambda: f.getReal([reals[0].valueReference]))
-    f = fresh_step_mode()
-    insts.append(f)
-    f.doStep(0.0, h)
-    expect_error("doStep at a communication point that does not continue the last one", lambda: f.doStep(5 * h, h))
-    f = fresh_step_mode()
-    insts.append(f)
-    expect_error("doStep with h = 0", lambda: f.doStep(0.0, 0.0))
-    f = fresh_step_mode()
-    insts.append(f)
-    expect_error("doStep with h < 0", lambda: f.doStep(0.0, -h))
-    if reals:
-        f = fresh_step_mode()
-        insts.append(f)
-        expect_error("set on an output", lambda: f.setReal([reals[0].valueReference], [1.0]))
-    f = fresh_step_mode()
-    insts.append(f)
-    f.doStep(0.0, h)
-    f.terminate()
-    expect_error("doStep after terminate", lambda: f.doStep(h, h))
-    for f in insts:
-        try:
+            _report("finite-outputs", False, f"the default run failed: {exc}{self.last_error()}")
+            return
+        finally:
             f.freeInstance()
-        except Exception:
-            pass
-    if failures:
-        report("illegal-calls", False, "; ".join(failures))
-    else:
-        report("illegal-calls", True, f"{len(passed)} illegal calls answered with an error status")
+        bad = [v.name for j, v in enumerate(self.reals) if not all(math.isfinite(r[j]) for r in rows)]
+        if bad:
+            _report("finite-outputs", False, f"non-finite values of {', '.join(bad)} in 200 steps with default values")
+        else:
+            _report("finite-outputs", True,
+                    f"{len(self.reals)} Real outputs finite over 200 steps of {self.h:g} s with default values")
 
-    # finite outputs with defaults
-    f = new()
-    try:
-        rows = run(f, 200)
-        bad = [reals[j].name for j in range(len(reals)) if not all(math.isfinite(r[j]) for r in rows)]
-        f.terminate()
-    except FMICallException as exc:
-        report("finite-outputs", False, f"the default run failed: {exc}{last_error()}")
-        return 0
-    finally:
-        f.freeInstance()
-    if bad:
-        report("finite-outputs", False, f"non-finite values of {', '.join(bad)} in 200 steps with default values")
-    else:
-        report("finite-outputs", True, f"{len(reals)} Real outputs finite over 200 steps of {h:g} s with default values")
-    return 0
+
+def _stepped(f, h: float):
+    f.doStep(0.0, h)
+    return f
+
+
+def _terminated(f):
+    f.terminate()
+    return f
 
 
 # ------------------------------------------------------------------------------------------------
@@ -350,5 +339,5 @@ def to_json(checks: list[Check]) -> str:
 if __name__ == "__main__":  # child process of the runtime checks
     if len(sys.argv) == 3 and sys.argv[1] == "--child":
         sys.exit(_child(Path(sys.argv[2])))
-    print("usage: python -m gacpp.check --child FMU (internal; use `gacpp check`)", file=sys.stderr)
+    print("usage: python -m gacpp.cosim.check --child FMU (internal; use `gacpp check`)", file=sys.stderr)
     sys.exit(2)

@@ -27,6 +27,9 @@ import threading
 from pathlib import Path
 from typing import Optional
 
+from gacpp.errors import FmuBuildError
+from gacpp.toolchain import compile_shared_library, find_c_compiler, fmi2_header_dir
+
 __all__ = ["GacppOp", "GacppRecord", "OP_GET", "OP_SET", "OP_STEP", "OP_RECORD", "KIND_REAL", "KIND_INT",
            "STOP_NONE", "STOP_STATUS", "STOP_RECORD_FULL", "STOP_UNKNOWN_OP",
            "load", "loop_choice", "cache_dir", "library_name"]
@@ -113,8 +116,6 @@ class _Unavailable(Exception):
 
 
 def _compile_and_load() -> ctypes.CDLL:
-    from .fmubuild import find_c_compiler, fmi2_header_dir
-
     if os.name != "posix":
         raise _Unavailable(f"the C loop is built on POSIX systems only (this is {sys.platform})")
     compiler = find_c_compiler()
@@ -173,8 +174,6 @@ def library_name(compiler: str, headers: Path) -> str:
 
 
 def _compile(compiler: str, headers: Path) -> bytes:
-    from .fmubuild import FmuBuildError, compile_shared_library
-
     try:
         return compile_shared_library(compiler, headers, _SOURCE.name, _SOURCE.read_bytes(), _CFLAGS,
                                       what="the master's C loop")

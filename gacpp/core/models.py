@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from gacpp.core import paper as _paper
+
 __all__ = [
     "TABLE2",
     "PHASES",
@@ -27,12 +29,8 @@ __all__ = [
     "check_sampling_period",
 ]
 
-#: Identified parameters of the WalkON Suit knee over 40 steps (paper, Table 2):
-#: ``TABLE2[phase][name] = (mean, max, min)``; J in kg m^2, B in N m s/rad.
-TABLE2: dict[str, dict[str, tuple[float, float, float]]] = {
-    "stance": {"J": (0.036548, 0.037462, 0.035649), "B": (76.587, 84.397, 65.541)},
-    "swing": {"J": (0.0049783, 0.0069679, 0.0036194), "B": (4.9100, 5.7227, 4.4496)},
-}
+#: Table 2 of the paper (``gacpp.core.paper``): ``TABLE2[phase]["J" | "B"] = (mean, max, min)``.
+TABLE2 = _paper.TABLE2
 
 #: Names of the nominal models a controller can be built on.
 PHASES = ("stance", "swing", "mean")

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .sweep import META, read_results
+from gacpp.study.sweep import META, read_results
 
 __all__ = ["write_report", "load_sweep", "summarize_groups"]
 
@@ -136,7 +136,7 @@ def write_report(folder: str | Path, *, x: str | None = None, y: str | None = No
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import matplotlib.ticker  # noqa: F401
+    import matplotlib.ticker # noqa: F401
 
     folder = Path(folder)
     meta, cols, rows = load_sweep(folder)

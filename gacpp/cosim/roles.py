@@ -1,15 +1,29 @@
-"""The role contract (shared/design/interface.md): the variables an FMU must have to fill a role.
+"""The roles of the walking loop and their contract (shared/design/interface.md).
 
-An orchestrator connects roles by variable name: an input is fed by the output of the same name.
-:func:`check_role` compares a model description with the contract and returns one
-:class:`Mismatch` per problem, each naming the variable, what is expected and what was found.
+:data:`ROLES` are the three roles in the master order of the contract; :data:`DEFAULT_MODELS`
+names the project FMU that fills each by default (the FMU file is ``<model>.fmu``);
+:data:`ROLE_CONTRACT` lists the variables an FMU must have to fill a role. An orchestrator
+connects roles by variable name, an input fed by the output of the same name:
+:data:`CONNECTIONS` are those links, derived from the contract. :func:`check_role` compares a
+model description with the contract and returns one :class:`Mismatch` per problem, each naming
+the variable, what is expected and what was found.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
-__all__ = ["ROLE_CONTRACT", "ContractVariable", "Mismatch", "ContractError", "check_role", "variable_unit"]
+from gacpp.errors import ContractError
+
+__all__ = ["ROLES", "DEFAULT_MODELS", "ROLE_CONTRACT", "CONNECTIONS", "ContractVariable", "Mismatch", "ContractError",
+           "check_role", "default_fmus", "variable_unit"]
+
+#: the roles, in the master order of the contract (pattern, controller, plant)
+ROLES = ("pattern", "controller", "plant")
+
+#: role -> model name of the project FMU that fills it by default (file ``<model>.fmu``)
+DEFAULT_MODELS = {"pattern": "GaitPattern", "controller": "GacppController", "plant": "ExoKneePlant"}
 
 
 @dataclass(frozen=True)
@@ -53,16 +67,6 @@ class Mismatch:
         return f"{self.role} role, variable '{self.variable}': expected {self.expected}; found {self.found}"
 
 
-class ContractError(ValueError):
-    """An FMU does not meet the contract of the role it was given."""
-
-    def __init__(self, fmu: str, mismatches: list[Mismatch]):
-        self.fmu = fmu
-        self.mismatches = mismatches
-        lines = "; ".join(str(m) for m in mismatches)
-        super().__init__(f"{fmu} cannot fill the {mismatches[0].role} role: {lines}")
-
-
 def variable_unit(md, var) -> str | None:
     """Unit of a model variable: its own ``unit`` or the unit of its declared type."""
     unit = getattr(var, "unit", None)
@@ -102,3 +106,19 @@ def check_role(md, role: str) -> list[Mismatch]:
                 found += f", unit {unit}" if unit else ", no unit"
             problems.append(Mismatch(role, cv.name, _describe(cv), found))
     return problems
+
+
+def _connections() -> tuple[tuple[str, str, str, str], ...]:
+    outputs = {cv.name: role for role in ROLES for cv in ROLE_CONTRACT[role] if cv.causality == "output"}
+    return tuple((outputs[cv.name], cv.name, role, cv.name)
+                 for role in ROLES for cv in ROLE_CONTRACT[role] if cv.causality == "input")
+
+
+#: ``(source role, output, destination role, input)``: every input of the contract, fed by the
+#: output of the same name
+CONNECTIONS = _connections()
+
+
+def default_fmus(build_dir: str | Path) -> dict[str, Path]:
+    """``{role: build_dir/<model>.fmu}`` of the project FMUs (whether they exist or not)."""
+    return {role: Path(build_dir) / f"{model}.fmu" for role, model in DEFAULT_MODELS.items()}

@@ -12,7 +12,7 @@ The GUID is derived from the template and the C source (a UUID-5), replaced for 
 builds of the same sources give byte-identical FMUs.  Without a C compiler (``cc`` or ``gcc`` on
 PATH) or without fmpy's headers the build logs why and returns None: the caller skips this FMU.
 
-    from gacpp.cplant import build_c_plant
+    from gacpp.fmu.native import build_c_plant
     fmu = build_c_plant("build")          # build/ExoKneeIdealC.fmu, or None (no compiler)
     # gacpp simulate --plant build/ExoKneeIdealC.fmu --scenario ideal
 """
@@ -20,15 +20,17 @@ PATH) or without fmpy's headers the build logs why and returns None: the caller 
 from __future__ import annotations
 
 import hashlib
-import html
 import logging
 import os
 import sys
 import uuid
-import zipfile
 from pathlib import Path
 
-from .fmubuild import compile_shared_library, fmi2_header_dir, find_c_compiler, fmu_src_candidates
+from gacpp.errors import FmuBuildError
+from gacpp.fmu.builder import write_archive
+from gacpp.fmu.description import readme_entries
+from gacpp.fmu.sources import fmu_src_file
+from gacpp.toolchain import compile_shared_library, find_c_compiler, fmi2_header_dir
 
 __all__ = ["MODEL_NAME", "FMU_NAME", "SOURCE_NAME", "TEMPLATE_NAME", "build_c_plant", "c_plant_dir",
            "compile_flags", "guid_of"]
@@ -48,20 +50,14 @@ GUID_PLACEHOLDER = "@GUID@"
 _CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-ffp-contract=off", "-Wall", "-Wextra")
 _LIBS = ("-lm",)
 _NAMESPACE = uuid.UUID("0b6f3c1e-9d2a-5c47-8e13-6a5d4b3c2f10")
-_DATE = (1980, 1, 1, 0, 0, 0)  # fixed zip timestamps: reproducible archives
 
 
 def c_plant_dir() -> Path:
     """``fmu_src/c_plant`` (the C source, the model description template, the readme);
-    :class:`gacpp.fmubuild.MissingFileError` when it is not there."""
-    candidates = fmu_src_candidates("c_plant")
-    for c in candidates:
-        if (c / SOURCE_NAME).is_file() and (c / TEMPLATE_NAME).is_file():
-            return c
-    from .fmubuild import MissingFileError
-
-    raise MissingFileError(f"fmu_src/c_plant/{SOURCE_NAME} and {TEMPLATE_NAME} not found (looked in "
-                           + ", ".join(str(c) for c in candidates) + ")")
+    :class:`gacpp.errors.MissingFileError` when it is not there."""
+    fmu_src_file("c_plant", SOURCE_NAME)
+    fmu_src_file("c_plant", TEMPLATE_NAME)
+    return fmu_src_file("c_plant")
 
 
 def compile_flags() -> list[str]:
@@ -80,19 +76,11 @@ def _compile(compiler: str, headers: Path, source: str) -> bytes:
                                   what=SOURCE_NAME)
 
 
-def _documentation(readme: str) -> dict[str, bytes]:
-    page = ("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>ExoKneeIdealC</title></head>\n"
-            f"<body><pre>\n{html.escape(readme)}</pre></body></html>\n")
-    return {"documentation/index.html": page.encode("utf-8"), "documentation/readme.md": readme.encode("utf-8")}
-
-
 def build_c_plant(out_dir: str | os.PathLike) -> Path | None:
     """Build ``ExoKneeIdealC.fmu`` into ``out_dir``; returns its path, or None (with a logged
     message saying why) when there is no C compiler, no fmpy headers, or the platform is not
     Linux.  A compile error or a model description that ``fmpy validate`` rejects raises
     :class:`gacpp.fmubuild.FmuBuildError`; a half-written FMU never appears."""
-    from .fmubuild import FmuBuildError
-
     if not sys.platform.startswith("linux"):
         logger.warning("%s not built: the C plant is built for linux64 only (this is %s)", FMU_NAME, sys.platform)
         return None
@@ -122,28 +110,10 @@ def build_c_plant(out_dir: str | os.PathLike) -> Path | None:
         "modelDescription.xml": xml.encode("utf-8"),
         f"binaries/linux64/{MODEL_NAME}.so": binary,
         f"sources/{SOURCE_NAME}": csource.encode("utf-8"),
-        **_documentation(readme),
+        **readme_entries(readme, MODEL_NAME),
     }
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    final = out / FMU_NAME
-    part = out / (FMU_NAME + ".part")
-    try:
-        with zipfile.ZipFile(part, "w") as zf:
-            for name in sorted(entries):
-                info = zipfile.ZipInfo(name, date_time=_DATE)
-                info.compress_type = zipfile.ZIP_DEFLATED
-                info.external_attr = (0o755 if name.endswith(".so") else 0o644) << 16
-                info.create_system = 3
-                zf.writestr(info, entries[name])
-        from fmpy.validation import validate_fmu
-
-        problems = list(validate_fmu(str(part)))
-        if problems:
-            raise FmuBuildError(f"{FMU_NAME} does not validate: " + "; ".join(str(p).strip() for p in problems))
-        os.replace(part, final)
-    finally:
-        if part.exists():
-            part.unlink()
+    final = write_archive(out / FMU_NAME, entries)
     logger.info("built %s (C source FMU, compiled with %s)", final, compiler)
     return final

@@ -40,9 +40,11 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 
-from .design import ALLOWANCE_FORMS, Q_METHODS, allowance_filter, dob_filters, feedforward, pd_filter, q_filter
-from .filters import SWITCHING, SwitchedFilter
-from .models import PHASES, TABLE2, check_sampling_period, phase_models
+from gacpp.core import paper
+from gacpp.errors import ControllerError
+from gacpp.core.design import ALLOWANCE_FORMS, Q_METHODS, allowance_filter, dob_filters, feedforward, pd_filter, q_filter
+from gacpp.core.filters import SWITCHING, SwitchedFilter
+from gacpp.core.models import PHASES, TABLE2, check_sampling_period, phase_models
 
 __all__ = ["MODES", "CHOICES", "ControllerConfig", "GacppController", "ControllerError"]
 
@@ -57,10 +59,6 @@ CHOICES = {
     "switching": SWITCHING,
     "nominal": PHASES,
 }
-
-
-class ControllerError(RuntimeError):
-    """The controller could not compute a finite torque (its output is 0 until reset)."""
 
 
 @dataclass
@@ -102,10 +100,10 @@ class ControllerConfig:
 
     mode: str = "gacpp"
     Ts: float = 1e-3
-    Kp: float = 600.0
-    Kd: float = 0.6
-    tau_max: float = 115.0
-    q_cutoff_hz: float = 45.0
+    Kp: float = paper.KP
+    Kd: float = paper.KD
+    tau_max: float = paper.TAU_MAX
+    q_cutoff_hz: float = paper.Q_CUTOFF_HZ
     q_order: int = 3
     q_rel_degree: int = 2
     q_discretization: str = "zoh"

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
+
+from gacpp.files import replacing
 
 __all__ = ["plot_run", "save_figure"]
 
@@ -22,17 +23,12 @@ def _pyplot():
 
 
 def save_figure(fig, path: str | os.PathLike) -> Path:
-    """Save a figure atomically (temporary file, then rename) and close it."""
+    """Save a figure atomically (:func:`gacpp.files.replacing`, the umask's mode) and close it."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
+        with replacing(path) as tmp:
+            fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
         _pyplot().close(fig)
     return path
 

@@ -94,6 +94,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from gacpp.core.paper import TABLE2, TAU_MAX
+from gacpp.cosim.hosting import load_model_description
+from gacpp.cosim.params import choice_codes, coerce_variable
+from gacpp.cosim.roles import ROLES, default_fmus
+from gacpp.errors import FmuError
+
 __all__ = [
     "METHODS", "METRICS", "DEFAULT_METRICS", "FAILURE_DEFAULTS", "Varied", "Run", "SweepSpec", "SweepResult",
     "parse_spec", "load_spec", "bind", "run_sweep", "start_local_cluster", "read_results", "classify",
@@ -102,7 +108,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-ROLES = ("pattern", "controller", "plant")
 METHODS = ("grid", "lhs", "montecarlo")
 _METHOD_ALIASES = {"grid": "grid", "lhs": "lhs", "latin-hypercube": "lhs", "latin_hypercube": "lhs",
                    "montecarlo": "montecarlo", "monte-carlo": "montecarlo", "monte_carlo": "montecarlo", "mc": "montecarlo"}
@@ -120,7 +125,6 @@ TIMING_COLUMNS = ("run_id", "index", "worker", "pid", "instance", "new_instance"
 _TOP_KEYS = {"name", "description", "duration", "master", "step_size", "metrics", "fmus", "fixed", "vary",
              "sampling", "failure", "report"}
 _VARY_KEYS = {"min", "max", "scale", "levels", "integer", "rel", "nominal", "table2", "values", "draw"}
-_CODE = re.compile(r"(-?\d+)\s*=\s*([A-Za-z][\w-]*)")
 
 
 # =================================================================================================
@@ -214,7 +218,7 @@ class SweepSpec:
     # set by bind()
     fmus: dict = field(default_factory=dict)           # role -> Path
     fixed_params: dict = field(default_factory=dict)   # {role: {name: FMU value}}
-    tau_max_default: float = 115.0
+    tau_max_default: float = TAU_MAX
     bound: bool = False
 
     # ---------------------------------------------------------------------------------------------
@@ -406,8 +410,6 @@ def _parse_varied(key: str, spec, source: str) -> Varied:
         m = re.fullmatch(r"([JB])_(stance|swing)", v.name)
         if not m:
             raise ValueError(f"{where}: table2 = true works for J_stance, B_stance, J_swing and B_swing only")
-        from plants import TABLE2
-
         _mean, hi, lo = TABLE2[m.group(2)][m.group(1)]
         v.lo, v.hi = float(lo), float(hi)
     if "nominal" in spec and "rel" not in spec:
@@ -516,16 +518,10 @@ def parse_spec(text: str, *, source: str = "<spec>", base_dir: str | Path = ".")
     return spec
 
 
-def _text(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return repr(value) if isinstance(value, float) else str(value)
-
-
 def load_spec(path: str | Path, *, build_dir: str | Path = "build", fmus: dict | None = None) -> SweepSpec:
     """Read a spec file and bind it to the FMUs: ``fmus`` (role -> path) overrides the spec's
-    ``[fmus]``; roles named by neither are the project's FMUs in ``build_dir`` (built when
-    missing).  FileNotFoundError for a missing file, ValueError naming the key otherwise."""
+    ``[fmus]``; roles named by neither are the project's FMUs in ``build_dir`` (the command line
+    builds them first).  FileNotFoundError for a missing file, ValueError naming the key otherwise."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"sweep spec not found: {path}")
@@ -535,14 +531,9 @@ def load_spec(path: str | Path, *, build_dir: str | Path = "build", fmus: dict |
 
 def bind(spec: SweepSpec, *, build_dir: str | Path = "build", fmus: dict | None = None) -> SweepSpec:
     """Check the spec's parameters against the FMUs' model descriptions and type them."""
-    from .cosim import project_fmus, resolve_parameters
-    from .master import FmuError, load_model_description
-
     paths = {**spec.fmu_paths, **{r: Path(p) for r, p in (fmus or {}).items()}}
-    if any(r not in paths for r in ROLES):
-        project = project_fmus(build_dir)
-        for r in ROLES:
-            paths.setdefault(r, Path(project[r]))
+    for r, p in default_fmus(build_dir).items():
+        paths.setdefault(r, p)
     for r, p in paths.items():
         if not p.is_file():
             raise FileNotFoundError(f"{spec.source}: the {r} FMU is not found: {p}")
@@ -564,7 +555,7 @@ def bind(spec: SweepSpec, *, build_dir: str | Path = "build", fmus: dict | None 
 
     def resolve(key: str, value, where: str):
         try:
-            return resolve_parameters(paths, [f"{key}={_text(value)}"])[key.split('.', 1)[0]][key.split('.', 1)[1]]
+            return coerce_variable(var(key, where), value, key)
         except ValueError as exc:
             raise ValueError(f"{spec.source}: {where}.{key}: {exc}") from None
 
@@ -576,7 +567,7 @@ def bind(spec: SweepSpec, *, build_dir: str | Path = "build", fmus: dict | None 
         fv = var(v.key, "vary")
         if v.kind == "values":
             if v.values == ("all",):
-                codes = [name for _c, name in _CODE.findall(fv.description or "")]
+                codes = list(choice_codes(fv.description))
                 if fv.type == "Boolean":
                     codes = [False, True]
                 if not codes:
@@ -603,9 +594,9 @@ def bind(spec: SweepSpec, *, build_dir: str | Path = "build", fmus: dict | None 
             raise ValueError(f"{spec.source}: vary.{v.key}: no integer lies in [{v.lo}, {v.hi}]")
     tv = variables["controller"].get("tau_max")
     try:
-        spec.tau_max_default = float(tv.start) if tv is not None and tv.start is not None else 115.0
+        spec.tau_max_default = float(tv.start) if tv is not None and tv.start is not None else TAU_MAX
     except ValueError:
-        spec.tau_max_default = 115.0
+        spec.tau_max_default = TAU_MAX
     spec.fmus = {r: paths[r] for r in ROLES}
     spec.fixed_params = fixed_params
     spec.bound = True
@@ -634,7 +625,7 @@ class _WorkerSet:
             entry = self.cache.get(tid)
         if entry is not None:
             return entry[0], entry[1], False
-        from .master import CoSimulation
+        from gacpp.cosim.master import CoSimulation
 
         cosim = CoSimulation(self.paths, None, step_size=self.step_size, master=self.master).open()
         with self.lock:
@@ -677,11 +668,11 @@ def _install_set(key: str, blobs: dict, master: str, step_size: float | None, di
     # Load the compiled libraries here, in the worker's main thread, before a task thread does:
     # scipy's libgfortran first loaded from a task thread aborts the worker process at exit
     # ("free(): corrupted unsorted chunks" in libgfortran's close_units).
-    import numpy  # noqa: F401
-    import scipy.linalg  # noqa: F401
-    import scipy.signal  # noqa: F401
+    import numpy # noqa: F401
+    import scipy.linalg # noqa: F401
+    import scipy.signal # noqa: F401
 
-    from . import master as _master, metrics as _metrics_module  # noqa: F401
+    from gacpp.cosim import master as _master, metrics as _metrics_module  # noqa: F401
 
     folder = Path(directory) / "gacpp-sweep" / key
     paths = {}
@@ -694,7 +685,7 @@ def _install_set(key: str, blobs: dict, master: str, step_size: float | None, di
             os.replace(tmp, target)
         paths[role] = target
     # FMU messages reach the table through the error text; keep them off the worker's stderr
-    for name in ("fmu_src", "gacpp.master"):
+    for name in ("gacpp.fmu_src", "gacpp.cosim.master"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
     _SETS.setdefault(key, _WorkerSet(paths, master, step_size))
 
@@ -755,7 +746,7 @@ def classify(metrics: dict, tau_max: float, failure: dict) -> str:
 def _metrics(data, h: float, tau_max: float) -> dict:
     import numpy as np
 
-    from .metrics import first_cycle_end, summarize
+    from gacpp.cosim.metrics import first_cycle_end, summarize
 
     m = summarize(data, h, tau_max)
     # the bang-bang test of summarize(), kept apart for the failure reason
@@ -1191,7 +1182,7 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from .sweep_report import write_report
+    from gacpp.study.sweep_report import write_report
 
     paths = write_report(args.dir, x=args.x, y=args.y, by=args.by)
     for name, path in paths.items():

@@ -4,8 +4,8 @@
 container support (``fmpy.container_fmu``, fmpy >= 0.3.28); :func:`build_ssp` writes
 ``GacppWalkOn.ssp``, an SSP 1.0 archive (``SystemStructure.ssd`` and the three FMUs under
 ``resources/``) that ``fmpy.ssp`` and OSP libcosim (``libcosimpy``) run;
-:func:`run_ssp_fmpy` and :func:`run_ssp_libcosim` run it with the step size and stop time of
-its DefaultExperiment.
+:mod:`gacpp.cosim.ssp` runs it in those tools with the step size and stop time of its
+DefaultExperiment.
 
 Both packages hold the connections of the role contract (``shared/design/interface.md``)::
 
@@ -17,18 +17,18 @@ Both packages hold the connections of the role contract (``shared/design/interfa
 Every tool here couples them with a **Jacobi** scheme: all components step from ``t_k`` on the
 values exchanged at ``t_k``, then outputs are copied to inputs.  The plant therefore receives the
 torque one sample later than under the contract's default (Gauss-Seidel) order, i.e. the Jacobi
-master of :mod:`gacpp.master`.  With the ``walkon`` plant, whose ``delay`` effect is exactly one
+master of :mod:`gacpp.cosim.master`.  With the ``walkon`` plant, whose ``delay`` effect is exactly one
 sample (``delay_s`` = ``Ts``), Jacobi with ``plant.delay = 0`` gives the Gauss-Seidel trajectory
 with the delay on, bit for bit; pass ``parameters={"plant": {"delay": 0}}`` to get it.
 
 Measured differences between the tools (``tests/test_packaging.py`` reproduces each bit for bit):
 
-* fmpy's container: identical to ``gacpp.master`` with ``master="jacobi"`` (every column).
+* fmpy's container: identical to ``gacpp.cosim.master`` with ``master="jacobi"`` (every column).
 * ``fmpy.ssp.simulate_ssp``: Jacobi, but every connector starts at 0 (``False``), not at the
   outputs after initialisation, so the first step sees ``theta_ref = theta = 0`` and swing;
   row k of its result holds the values at ``t_{k+1}`` under the label ``t_k``; it steps while
   ``t < stopTime`` with ``t`` accumulated (4001 steps for 4 s of 1 ms).
-* libcosim: Jacobi with the outputs after initialisation (like ``gacpp.master``), on an integer
+* libcosim: Jacobi with the outputs after initialisation (like ``gacpp.cosim.master``), on an integer
   nanosecond clock: it passes ``h_k = t_{k+1} - t_k`` with ``t_k = k 10^6 / 10^9``, which differs
   from 1 ms by up to 1.1e-16 s in 99 % of the steps; the plant and the pattern integrate these
   ulps, so the trajectory departs from the master's at the rounding level (theta_ref 2e-15 rad),
@@ -41,28 +41,26 @@ from __future__ import annotations
 import copy
 import io
 import logging
-import math
 import tempfile
 import uuid
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from gacpp.cosim.params import coerce_variable
+from gacpp.cosim.roles import CONNECTIONS, DEFAULT_MODELS, ROLES, variable_unit
+from gacpp.cosim.ssp import SSD_NAMESPACES as _NS
+from gacpp.files import replacing
+
 __all__ = [
     "CONTAINER_NAME",
     "SSP_NAME",
-    "ROLES",
     "ROLE_MODELS",
-    "CONNECTIONS",
     "CONTAINER_PARAMETERS",
     "STEP_SIZE",
     "STOP_TIME",
-    "LIBCOSIMPY_REQUIREMENT",
     "build_container",
     "build_ssp",
-    "read_ssp_experiment",
-    "run_ssp_fmpy",
-    "run_ssp_libcosim",
     "role_paths",
 ]
 
@@ -70,22 +68,9 @@ logger = logging.getLogger(__name__)
 
 CONTAINER_NAME = "GacppWalkOn"
 SSP_NAME = "GacppWalkOn"
-LIBCOSIMPY_REQUIREMENT = "libcosimpy>=0.0.6,<0.1"
 
-#: role -> model name of the project FMU that fills it (the keys of ``gacpp.build.build_all``)
-ROLE_MODELS = {"pattern": "GaitPattern", "controller": "GacppController", "plant": "ExoKneePlant"}
-
-#: component order in both packages (the master order of interface.md)
-ROLES = ("pattern", "controller", "plant")
-
-#: (source role, output, destination role, input)
-CONNECTIONS = (
-    ("pattern", "theta_ref", "controller", "theta_ref"),
-    ("pattern", "stance", "controller", "stance"),
-    ("pattern", "stance", "plant", "stance"),
-    ("plant", "theta", "controller", "theta"),
-    ("controller", "tau", "plant", "tau"),
-)
+#: role -> model name of the project FMU that fills it by default
+ROLE_MODELS = DEFAULT_MODELS
 
 #: component parameters the container always exposes as ``role.name`` (when the FMU has them);
 #: any other parameter given to :func:`build_container` is exposed too
@@ -102,12 +87,6 @@ STEP_SIZE = 1e-3
 #: default stop time [s]: two gait cycles of the default pattern (stance 1 s + swing 1 s)
 STOP_TIME = 4.0
 
-_NS = {
-    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
-    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
-    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
-    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
-}
 _BASE_UNIT = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 
 
@@ -154,13 +133,6 @@ def _check_connections(mds: dict) -> None:
             raise ValueError(f"{src}.{out} is {sv.type} but {dst}.{inp} is {dv.type}")
 
 
-def _unit(v) -> str | None:
-    unit = getattr(v, "unit", None)
-    if unit is None and v.declaredType is not None:
-        unit = v.declaredType.unit
-    return unit
-
-
 def _unit_definition(md, name: str):
     return next((u for u in md.unitDefinitions if u.name == name), None)
 
@@ -194,20 +166,7 @@ def _parameter_values(parameters, mds: dict) -> dict[tuple[str, str], object]:
         v = _variables(mds[role]).get(name)
         if v is None or v.causality != "parameter":
             raise ValueError(f"the {role} FMU has no parameter {name!r}")
-        try:
-            if v.type == "Real":
-                value = float(value)
-                if not math.isfinite(value):
-                    raise ValueError
-            elif v.type in ("Integer", "Enumeration"):
-                value = int(value)
-            elif v.type == "Boolean":
-                value = value if isinstance(value, bool) else str(value).strip().lower() in ("1", "true")
-            else:
-                value = str(value)
-        except ValueError:
-            raise ValueError(f"{role}.{name}={value!r}: expected a finite {v.type} value") from None
-        out[(role, name)] = value
+        out[(role, name)] = coerce_variable(v, value, f"{role}.{name}")
     return out
 
 
@@ -271,7 +230,7 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
         # canHandleMultipleSetPerTimeInstant defaults to True in fmpy and would be written to the
         # XML although FMI 2.0 defines it for model-exchange inputs only
         var.canHandleMultipleSetPerTimeInstant = False
-        var.unit = _unit(cv)
+        var.unit = variable_unit(mds[role], cv)
         if var.unit is not None and var.unit not in units:
             units[var.unit] = _unit_definition(mds[role], var.unit) or Unit(name=var.unit)
         variables.append(var)
@@ -358,12 +317,10 @@ def _platforms(fmu: Path) -> set[str]:
 
 
 def _copy_zip(src: Path, dst: Path, drop=()) -> None:
-    part = dst.with_name(dst.name + ".part")
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zout:
+    with replacing(dst) as part, zipfile.ZipFile(src) as zin, zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zout:
         for info in zin.infolist():
             if not info.is_dir() and info.filename not in drop:
                 zout.writestr(info.filename, zin.read(info))
-    part.replace(dst)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -381,8 +338,9 @@ def _typed(parent, v, prefix: str = "ssc", value=None):
     el = ET.SubElement(parent, _q(prefix, tag))
     if value is not None:
         el.set("value", _literal(value))
-    if tag == "Real" and _unit(v):
-        el.set("unit", _unit(v))
+    unit = variable_unit(None, v)
+    if tag == "Real" and unit:
+        el.set("unit", unit)
     return el
 
 
@@ -442,7 +400,7 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, s
             if v.description:
                 c.set("description", v.description)
             _typed(c, v)
-            u = _unit(v)
+            u = variable_unit(md, v)
             if u is not None and u not in units:
                 units[u] = _unit_definition(md, u)
         mine = {name: value for (r, name), value in values.items() if r == role}
@@ -485,122 +443,9 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, s
     buf = io.BytesIO()
     ET.ElementTree(root).write(buf, encoding="UTF-8", xml_declaration=True)
     target = dest / f"{SSP_NAME}.ssp"
-    part = target.with_name(target.name + ".part")
-    with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+    with replacing(target) as part, zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr("SystemStructure.ssd", buf.getvalue())
         for role in ROLES:
             z.write(paths[role], f"resources/{paths[role].name}")
-    part.replace(target)
     logger.info("wrote %s", target)
     return target
-
-
-def read_ssp_experiment(ssp: str | Path) -> dict:
-    """``{"start_time", "stop_time", "step_size", "parameters"}`` of an SSP's SystemStructure.ssd:
-    the DefaultExperiment, the OSP ``FixedStepAlgorithm baseStepSize`` (None when absent) and the
-    inline parameter bindings of its components as ``{"role.name": (type, text)}``."""
-    with zipfile.ZipFile(ssp) as z:
-        root = ET.fromstring(z.read("SystemStructure.ssd"))
-    out = {"start_time": 0.0, "stop_time": None, "step_size": None, "parameters": {}}
-    de = root.find("ssd:DefaultExperiment", _NS)
-    if de is not None:
-        out["start_time"] = float(de.get("startTime", 0.0))
-        out["stop_time"] = float(de.get("stopTime")) if de.get("stopTime") is not None else None
-        alg = de.find(".//osp:FixedStepAlgorithm", _NS)
-        if alg is not None and alg.get("baseStepSize") is not None:
-            out["step_size"] = float(alg.get("baseStepSize"))
-    for comp in root.findall("ssd:System/ssd:Elements/ssd:Component", _NS):
-        for p in comp.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
-                              "ssv:ParameterSet/ssv:Parameters/ssv:Parameter", _NS):
-            for typed in p:
-                out["parameters"][f"{comp.get('name')}.{p.get('name')}"] = (typed.tag.split("}")[1], typed.get("value"))
-    return out
-
-
-def run_ssp_fmpy(ssp: str | Path, *, stop_time: float | None = None, step_size: float | None = None):
-    """Run an SSP with ``fmpy.ssp.simulation.simulate_ssp`` and return its structured array.
-
-    Its command line has no step-size option and ignores the DefaultExperiment (stop 1 s, step
-    1 % of it): in Python ``simulate_ssp(path, stop_time=..., step_size=...)`` takes both; here
-    they default to the SSD's.  It also ignores the SSD's parameter bindings; they are passed as
-    its ``parameter_set`` (Booleans as numbers: it converts text with ``value != 0.0``).  It steps
-    while ``t < stop_time`` with ``t`` accumulated; the stop time handed to it is half a step
-    short so that it makes ``round(stop_time / step_size)`` steps.  Row k holds the connectors
-    after step k (at ``t_{k+1}``), labelled ``t_k``; columns are ``role.connector``.
-    """
-    from fmpy.ssp.simulation import simulate_ssp
-    from fmpy.ssp.ssd import Parameter, ParameterSet
-
-    exp = read_ssp_experiment(ssp)
-    stop = float(stop_time if stop_time is not None else exp["stop_time"] or 1.0)
-    h = float(step_size if step_size is not None else exp["step_size"] or STEP_SIZE)
-    pset = None
-    if exp["parameters"]:
-        pset = ParameterSet(name="gacpp")
-        for name, (kind, text) in exp["parameters"].items():
-            value = (1.0 if text.strip().lower() in ("1", "true") else 0.0) if kind == "Boolean" else text
-            pset.parameters.append(Parameter(name=name, type=kind, value=value))
-    n = int(round((stop - exp["start_time"]) / h))
-    return simulate_ssp(str(ssp), start_time=exp["start_time"], stop_time=exp["start_time"] + (n - 0.5) * h,
-                        step_size=h, parameter_set=pset)
-
-
-def run_ssp_libcosim(ssp: str | Path, *, stop_time: float | None = None, step_size: float | None = None,
-                     variables=None) -> dict:
-    """Run an SSP with OSP libcosim (``libcosimpy``); returns ``{"time": t_1..t_n, "role.name": ...}``
-    with the values after each step (``t_k`` from libcosim's nanosecond clock).
-
-    ``variables``: ``["role.name", ...]`` to record; default every output of every component.
-    Without ``step_size`` libcosim uses the SSD's OSP FixedStepAlgorithm.
-    """
-    try:
-        from libcosimpy.CosimExecution import CosimExecution
-        from libcosimpy.CosimObserver import CosimObserver
-        from libcosimpy._internal import get_last_error_message
-    except ImportError as exc:
-        raise ImportError(f"run_ssp_libcosim needs {LIBCOSIMPY_REQUIREMENT!r}: {exc}") from None
-    from libcosimpy.CosimEnums import CosimVariableCausality, CosimVariableType
-
-    import numpy as np
-
-    exp = read_ssp_experiment(ssp)
-    stop = float(stop_time if stop_time is not None else exp["stop_time"] or 1.0)
-    h = step_size if step_size is not None else exp["step_size"]
-    try:
-        ex = (CosimExecution.from_ssp_file(str(ssp)) if step_size is None
-              else CosimExecution.from_ssp_file(str(ssp), step_size=int(round(step_size * 1e9))))
-    except AssertionError:
-        raise RuntimeError(f"libcosim cannot load {ssp}: {get_last_error_message()}") from None
-    if h is None:
-        raise ValueError("give step_size: the SSP has no OSP FixedStepAlgorithm baseStepSize")
-    observer = CosimObserver.create_last_value()
-    ex.add_observer(observer)
-    slaves = {s.name.decode(): s.index for s in ex.slave_infos()}
-    table = {}
-    for role, index in slaves.items():
-        for v in ex.slave_variables(index):
-            name = f"{role}.{v.name.decode()}"
-            if (name in variables) if variables is not None else v.causality == CosimVariableCausality.OUTPUT.value:
-                table[name] = (index, v.reference, CosimVariableType(v.type))
-    if variables is not None and set(variables) - set(table):
-        raise ValueError(f"no such variable(s) in the SSP: {sorted(set(variables) - set(table))}")
-    getters = {CosimVariableType.REAL: observer.last_real_values, CosimVariableType.INTEGER: observer.last_integer_values,
-               CosimVariableType.BOOLEAN: observer.last_boolean_values}
-    groups: dict = {}  # one observer call per slave and type
-    for name, (index, ref, kind) in table.items():
-        names, refs = groups.setdefault((index, kind), ([], []))
-        names.append(name)
-        refs.append(ref)
-    n = int(round((stop - exp["start_time"]) / h))
-    rows = []
-    times = []
-    for k in range(n):
-        if not ex.step():
-            raise RuntimeError(f"libcosim step {k} failed: {get_last_error_message()}")
-        times.append(ex.status().current_time / 1e9)
-        rows.append([getters[kind](index, refs) for (index, kind), (_, refs) in groups.items()])
-    data = {"time": np.array(times)}
-    for j, (names, _) in enumerate(groups.values()):
-        block = np.array([r[j] for r in rows]).reshape(n, len(names))
-        data.update({name: block[:, i] for i, name in enumerate(names)})
-    return data

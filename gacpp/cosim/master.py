@@ -28,118 +28,61 @@ import logging
 import math
 import shutil
 import signal
-import tempfile
 import threading
 import time
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from . import cloop
-from .contract import ContractError, check_role, variable_unit
-from .params import parse_bool
+from gacpp.cosim import cloop
+from gacpp.cosim.hosting import HostedFmu, extract_fmu, load_model_description
+from gacpp.cosim.roles import ROLES, ContractError, check_role, variable_unit
+from gacpp.errors import FmuError
 
 __all__ = ["MASTERS", "CoSimulation", "FmuError", "load_model_description", "RoleFmu"]
 
 logger = logging.getLogger(__name__)
 
 MASTERS = ("gauss-seidel", "jacobi")
-ORDER = ("pattern", "controller", "plant")
-
-_STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
-
-
-class FmuError(RuntimeError):
-    """An FMU could not be loaded, or one of its calls returned an error status."""
-
-
-def load_model_description(path: str | Path, role: str | None = None):
-    """Read an FMU's model description; FmuError naming the file when it is not a usable FMU."""
-    from fmpy import read_model_description
-
-    path = Path(path)
-    if not path.is_file():
-        raise FmuError(f"{role + ' ' if role else ''}FMU not found: {path}")
-    if not zipfile.is_zipfile(path):
-        raise FmuError(f"{path} is not an FMU (not a zip archive)")
-    try:
-        return read_model_description(str(path), validate=False)
-    except Exception as exc:  # fmpy raises plain Exceptions for missing/invalid XML
-        raise FmuError(f"{path} is not an FMU: {exc}") from None
-
-
-def _c_logger(sink: list, name: str):
-    from fmpy.fmi2 import fmi2CallbackLoggerTYPE
-
-    def log(_env, instance, status, category, message):
-        text = message.decode("utf-8", "replace") if message else ""
-        # errors reach the user in the FmuError message; here they are detail for -v
-        level = logging.INFO if status >= 1 else logging.DEBUG
-        sink.append((status, text))
-        del sink[:-50]
-        logger.log(level, "%s [%s]: %s", name, _STATUS[status] if 0 <= status < 6 else status, text)
-
-    return fmi2CallbackLoggerTYPE(log)
 
 
 @dataclass
 class RoleFmu:
-    """One loaded FMU instance and its pre-built exchange buffers."""
+    """One loaded FMU instance in a role (a :class:`~gacpp.cosim.hosting.HostedFmu`)."""
 
     role: str
     path: Path
     md: object
     unzip: Path
-    fmu: object = None
-    messages: list = field(default_factory=list)
+    hosted: HostedFmu | None = None
     vars: dict = field(default_factory=dict)
     running: bool = False  # set up and not yet terminated
 
     # --- life cycle -----------------------------------------------------------------------------
     def instantiate(self, logging_on: bool = True) -> None:
         """Instantiate with logging on by default: pythonfmu drops every message otherwise."""
-        from fmpy import calloc, free
-        from fmpy.fmi2 import FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions
-
-        cs = self.md.coSimulation
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzip), modelIdentifier=cs.modelIdentifier,
-                             instanceName=self.role)
-        cb = fmi2CallbackFunctions()
-        cb.logger = _c_logger(self.messages, f"{self.role} FMU")
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self._callbacks = cb  # keep alive
-        try:
-            self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
-        except Exception as exc:
-            raise FmuError(f"{self.role} FMU {self.path.name}: instantiation failed: {self.last_message() or exc}") from None
-        self._dll = self.fmu.dll
-        self._c = self.fmu.component
-
-    def last_message(self) -> str:
-        errors = [m for s, m in self.messages if s >= 2]
-        return errors[-1] if errors else (self.messages[-1][1] if self.messages else "")
+        self.hosted = HostedFmu(self.md, self.unzip, self.role, what=f"{self.role} FMU {self.path.name}",
+                                logging_on=logging_on, log_name=f"{self.role} FMU")
+        self.fmu = self.hosted.fmu
+        self._dll = self.hosted.dll
+        self._c = self.hosted.c
 
     def check(self, status: int, what: str) -> None:
-        if status > 1:
-            raise FmuError(f"{self.role} FMU {self.path.name}: {what} returned {_STATUS[status] if status < 6 else status}"
-                           + (f": {self.last_message()}" if self.last_message() else ""))
+        self.hosted.check(status, what)
 
     def free(self) -> None:
-        if self.fmu is not None and getattr(self.fmu, "component", None) is not None:
+        if self.hosted is not None:
             if self.running:
                 try:
                     self.fmu.terminate()
                 except Exception:
                     pass
             try:
-                self.fmu.freeInstance()
+                self.hosted.free()
             except Exception as exc:
                 logger.warning("%s FMU: freeInstance failed: %s", self.role, exc)
-            self.fmu.component = None
         shutil.rmtree(self.unzip, ignore_errors=True)
 
     # --- variables --------------------------------------------------------------------------------
@@ -150,27 +93,21 @@ class RoleFmu:
         return v
 
     def set_start(self, name: str, value) -> None:
-        """Set a parameter (or input) before initialisation; the text of ``value`` is converted."""
+        """Set a parameter (or input) before initialisation to a value typed by
+        :func:`gacpp.cosim.params.coerce_variable` (bool, int, float or str)."""
         v = self.variable(name)
         if v.causality not in ("parameter", "input"):
             raise FmuError(f"{self.role}.{name} is a variable of causality {v.causality}, not a parameter")
         t = v.type
-        try:
-            if t == "Real":
-                val = float(value)
-                if not math.isfinite(val):
-                    raise ValueError
-                self.check(self._dll.fmi2SetReal(self._c, _vr([v]), 1, (ctypes.c_double * 1)(val)), f"setReal({name})")
-            elif t in ("Integer", "Enumeration"):
-                val = int(value)
-                self.check(self._dll.fmi2SetInteger(self._c, _vr([v]), 1, (ctypes.c_int * 1)(val)), f"setInteger({name})")
-            elif t == "Boolean":
-                val = parse_bool(value, f"{self.role}.{name}")
-                self.check(self._dll.fmi2SetBoolean(self._c, _vr([v]), 1, (ctypes.c_int * 1)(int(val))), f"setBoolean({name})")
-            else:
-                self.fmu.setString([v.valueReference], [str(value)])
-        except ValueError:
-            raise FmuError(f"{self.role}.{name}={value!r}: expected a finite {t} value") from None
+        if t == "Real":
+            status = self._dll.fmi2SetReal(self._c, _vr([v]), 1, (ctypes.c_double * 1)(value))
+        elif t in ("Integer", "Enumeration"):
+            status = self._dll.fmi2SetInteger(self._c, _vr([v]), 1, (ctypes.c_int * 1)(value))
+        elif t == "Boolean":
+            status = self._dll.fmi2SetBoolean(self._c, _vr([v]), 1, (ctypes.c_int * 1)(int(value)))
+        else:
+            status = self._dll.fmi2SetString(self._c, _vr([v]), 1, (ctypes.c_char_p * 1)(str(value).encode("utf-8")))
+        self.check(status, f"set{t}({name}={value!r})")
 
 
 def _getter(dll, kind):
@@ -216,15 +153,15 @@ class CoSimulation:
                  master: str = "gauss-seidel", logging_on: bool = True) -> None:
         if master not in MASTERS:
             raise ValueError(f"master must be one of {MASTERS}, got {master!r}")
-        missing = [r for r in ORDER if r not in fmus]
+        missing = [r for r in ROLES if r not in fmus]
         if missing:
             raise ValueError(f"no FMU given for role(s) {missing}")
-        self.paths = {r: Path(fmus[r]) for r in ORDER}
-        self.parameters = {r: dict((parameters or {}).get(r, {})) for r in ORDER}
+        self.paths = {r: Path(fmus[r]) for r in ROLES}
+        self.parameters = {r: dict((parameters or {}).get(r, {})) for r in ROLES}
         self.master = master
         self.logging_on = logging_on
         self.mds = {}
-        for role in ORDER:
+        for role in ROLES:
             md = load_model_description(self.paths[role], role)
             problems = check_role(md, role)
             if problems:
@@ -248,7 +185,7 @@ class CoSimulation:
 
     def units(self) -> dict[str, str]:
         out = {"time": "s"}
-        for role in ORDER:
+        for role in ROLES:
             md = self.mds[role]
             for v in md.modelVariables:
                 if v.causality == "output":
@@ -259,17 +196,14 @@ class CoSimulation:
     def open(self) -> "CoSimulation":
         """Extract and instantiate the FMUs once, so that :meth:`run` can be called many times
         (each run after the first starts with fmi2Reset).  Use as a context manager."""
-        from fmpy import extract
-
         if getattr(self, "_open", None):
             return self
         fmus: dict[str, RoleFmu] = {}
         try:
-            for role in ORDER:
-                unzip = Path(tempfile.mkdtemp(prefix=f"gacpp-{role}-"))
+            for role in ROLES:
+                unzip = extract_fmu(self.paths[role], prefix=f"gacpp-{role}-")
                 rf = RoleFmu(role, self.paths[role], self.mds[role], unzip)
                 fmus[role] = rf
-                extract(str(self.paths[role]), unzipdir=str(unzip))
                 rf.vars = {v.name: v for v in rf.md.modelVariables}
                 rf.instantiate(self.logging_on)
         except BaseException:
@@ -309,7 +243,7 @@ class CoSimulation:
             self.open()
         try:
             fmus = self._open
-            for role in ORDER:
+            for role in ROLES:
                 rf = fmus[role]
                 if self._used:
                     rf.check(rf._dll.fmi2Reset(rf._c), "reset")
@@ -342,7 +276,7 @@ class CoSimulation:
             outs[role] = [_Exchange(vs, kind) for kind in ("Real", "Integer", "Boolean")
                           if (vs := [v for v in rf.md.modelVariables if v.causality == "output" and v.type == kind])]
         by_name = {}
-        for role in ORDER:
+        for role in ROLES:
             for ex in outs[role]:
                 for i, name in enumerate(ex.names):
                     by_name.setdefault((name, ex.kind), (role, ex, i))
@@ -378,7 +312,7 @@ class CoSimulation:
             rf.running = True  # from here on terminate is legal
 
         # one communication step as a program of FMI calls, run by the C loop or the Python loop
-        step = {role: _Op(cloop.OP_STEP, fmus[role]) for role in ORDER}
+        step = {role: _Op(cloop.OP_STEP, fmus[role]) for role in ROLES}
         record = _Op(cloop.OP_RECORD, None)
         if self.master == "jacobi":  # every FMU steps on the values at t_k
             program = [*getters["pattern"], *getters["plant"], *getters["controller"], *setters["controller"],
@@ -386,7 +320,7 @@ class CoSimulation:
         else:
             program = [*getters["pattern"], *getters["plant"], *setters["controller"], step["controller"],
                        *getters["controller"], *setters["plant"], record, step["plant"], step["pattern"]]
-        columns = [(ex.buf, j, ex.kind) for role in ORDER for ex in outs[role] for j in range(ex.n)]
+        columns = [(ex.buf, j, ex.kind) for role in ROLES for ex in outs[role] for j in range(ex.n)]
         rows = np.zeros((n, len(columns)))
         lib = cloop.load()
         runner = _CLoop(lib, program, columns, rows) if lib is not None else _PythonLoop(program, columns, rows)
@@ -409,7 +343,7 @@ class CoSimulation:
         data = {"time": np.arange(runner.count) * h}
         seen = set()
         j = 0
-        for role in ORDER:
+        for role in ROLES:
             for ex in outs[role]:
                 for name in ex.names:
                     col = name if name not in seen else f"{role}.{name}"

@@ -15,9 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-from .controller import ControllerConfig
-from .design import allowance_filter, allowance_numerator, dob_filters, pd_filter, polymul, q_filter
-from .models import TABLE2, DiscreteModel, PhaseModel, discretize, phase_models
+from gacpp.core import paper
+from gacpp.core.controller import ControllerConfig
+from gacpp.core.design import allowance_filter, allowance_numerator, dob_filters, pd_filter, polymul, q_filter
+from gacpp.core.models import TABLE2, DiscreteModel, PhaseModel, discretize, phase_models
 
 __all__ = [
     "freqresp",
@@ -31,8 +32,8 @@ __all__ = [
     "GRAVITY",
 ]
 
-#: ``m g l`` of each phase [N m] with the paper's human factors (Sec. 4.2) and g = 9.81.
-GRAVITY = {"stance": 70.5 * 9.81 * 0.457, "swing": 11.0 * 9.81 * 0.237}
+#: ``m g l`` of each phase [N m] with the paper's human factors (Sec. 4.2).
+GRAVITY = {phase: paper.gravity_torque(phase) for phase in ("stance", "swing")}
 
 TF = tuple[tuple[float, ...], tuple[float, ...]]
 

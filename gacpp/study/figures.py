@@ -12,12 +12,12 @@ from typing import Callable
 
 import numpy as np
 
-from .analysis import pole_zero_data
-from .controller import ControllerConfig
-from .design import feedforward
-from .filters import SwitchedFilter
-from .models import phase_models
-from .plotting import _pyplot, save_figure
+from gacpp.core.analysis import pole_zero_data
+from gacpp.core.controller import ControllerConfig
+from gacpp.core.design import feedforward
+from gacpp.core.filters import SwitchedFilter
+from gacpp.core.models import phase_models
+from gacpp.study.plotting import _pyplot, save_figure
 
 __all__ = ["fig3_pole_zero", "fig8_adaptation", "fig10_switching", "sweep", "fig_sweep"]
 

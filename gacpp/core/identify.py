@@ -130,7 +130,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .models import PhaseModel, discretize
+from gacpp.core.models import PhaseModel, discretize
+from gacpp.core.paper import G, TABLE2
 
 __all__ = [
     "PHASE_NAMES",
@@ -865,11 +866,11 @@ def identify(
     tau,
     stance,
     *,
-    m_stance: float = 70.5,
-    l_stance: float = 0.457,
-    m_swing: float = 11.0,
-    l_swing: float = 0.237,
-    g: float = 9.81,
+    m_stance: float = TABLE2["stance"]["m"],
+    l_stance: float = TABLE2["stance"]["l"],
+    m_swing: float = TABLE2["swing"]["m"],
+    l_swing: float = TABLE2["swing"]["l"],
+    g: float = G,
     method: str = "iv",
     restart: bool = True,
     lam: float = 1.0,

@@ -1,0 +1,177 @@
+"""Hosting one FMU with fmpy: read its model description, extract it safely, instantiate it.
+
+Every part of the project that loads an FMU (the master, ``gacpp check``, the sweeps' workers)
+goes through here, so that each check is made once:
+
+* :func:`load_model_description` refuses a file that is not an FMU, with a message naming it;
+* :func:`extract_fmu` refuses an archive whose entries would land outside the extraction folder
+  (an absolute name, ``..``, a backslash, a link), and :func:`binary_path` refuses a
+  ``modelIdentifier`` that is not a plain C identifier or a binary that does not resolve inside
+  the extracted FMU: no library from outside the FMU is ever loaded (fmpy would ``dlopen``
+  ``binaries/linux64/<modelIdentifier>.so`` as it comes, ``../`` included);
+* :class:`HostedFmu` instantiates it with logging on (pythonfmu drops every message otherwise)
+  and a logger that keeps the last messages, so that an error status can be reported with the
+  FMU's own reason.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import sys
+import tempfile
+import zipfile
+from pathlib import Path, PurePosixPath
+from typing import Optional
+
+from gacpp.errors import FmuError, UnsafeFmuError
+
+__all__ = ["STATUS_NAMES", "PLATFORM", "load_model_description", "extract_fmu", "binary_path", "HostedFmu",
+           "status_name"]
+
+logger = logging.getLogger(__name__)
+
+#: fmi2Status values by number
+STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+
+#: the FMI platform folder of this machine
+PLATFORM = "linux64" if sys.platform.startswith("linux") else ("darwin64" if sys.platform == "darwin" else "win64")
+_EXTENSION = {"linux64": ".so", "darwin64": ".dylib", "win64": ".dll"}[PLATFORM]
+
+
+def status_name(status: int) -> str:
+    return STATUS_NAMES[status] if 0 <= status < len(STATUS_NAMES) else str(status)
+
+
+def load_model_description(path: str | os.PathLike, role: Optional[str] = None):
+    """Read an FMU's model description; FmuError naming the file when it is not a usable FMU."""
+    from fmpy import read_model_description
+
+    path = Path(path)
+    where = f"{role} FMU" if role else "FMU"
+    if not path.is_file():
+        raise FmuError(f"{where} not found: {path}")
+    if not zipfile.is_zipfile(path):
+        raise FmuError(f"{path} is not an FMU (not a zip archive)")
+    try:
+        return read_model_description(str(path), validate=False)
+    except Exception as exc:  # fmpy raises plain Exceptions for missing or invalid XML
+        raise FmuError(f"{path} is not an FMU: {exc}") from None
+
+
+def _unsafe_entry(info: zipfile.ZipInfo) -> Optional[str]:
+    name = info.filename
+    if "\\" in name:
+        return "contains a backslash"
+    pure = PurePosixPath(name)
+    if pure.is_absolute() or name.startswith("/"):
+        return "is an absolute path"
+    if ".." in pure.parts:
+        return "leaves the archive's folder (..)"
+    if (info.external_attr >> 16) & 0o170000 == 0o120000:
+        return "is a symbolic link"
+    return None
+
+
+def extract_fmu(path: str | os.PathLike, dest: Optional[str | os.PathLike] = None, *, prefix: str = "gacpp-fmu-") -> Path:
+    """Extract the FMU into ``dest`` (default: a new temporary folder); UnsafeFmuError naming the
+    first entry that would not land inside it."""
+    path = Path(path)
+    with zipfile.ZipFile(path) as archive:
+        for info in archive.infolist():
+            why = _unsafe_entry(info)
+            if why:
+                raise UnsafeFmuError(f"{path}: the archive entry {info.filename!r} {why}; refused")
+        target = Path(dest) if dest is not None else Path(tempfile.mkdtemp(prefix=prefix))
+        target.mkdir(parents=True, exist_ok=True)
+        try:
+            archive.extractall(target)
+        except BaseException:
+            if dest is None:
+                shutil.rmtree(target, ignore_errors=True)
+            raise
+    return target
+
+
+def binary_path(md, unzip: str | os.PathLike, fmu: str | os.PathLike = "the FMU") -> Path:
+    """The co-simulation binary of this platform inside the extracted FMU ``unzip``.
+
+    UnsafeFmuError when the ``modelIdentifier`` is not a plain C identifier or the binary does
+    not resolve inside ``unzip`` (a link pointing out of it); FmuError when there is none.
+    """
+    cs = md.coSimulation
+    if cs is None:
+        raise FmuError(f"{fmu} has no co-simulation interface")
+    ident = cs.modelIdentifier or ""
+    if not (ident.isidentifier() and ident.isascii()):
+        raise UnsafeFmuError(f"{fmu}: modelIdentifier {ident!r} is not a plain identifier; refused before "
+                             "loading any library")
+    root = Path(unzip).resolve()
+    binary = root / "binaries" / PLATFORM / f"{ident}{_EXTENSION}"
+    resolved = binary.resolve()
+    if not resolved.is_relative_to(root):
+        raise UnsafeFmuError(f"{fmu}: binaries/{PLATFORM}/{ident}{_EXTENSION} resolves to {resolved}, outside the "
+                             "FMU; refused")
+    if not resolved.is_file():
+        raise FmuError(f"{fmu} has no binary for this platform: binaries/{PLATFORM}/{ident}{_EXTENSION} is missing")
+    return binary
+
+
+class HostedFmu:
+    """One instance of an extracted FMU through fmpy's ``FMU2Slave``, logging on.
+
+    ``messages`` keeps the last 50 ``(status, text)`` the FMU logged; :meth:`check` raises
+    FmuError for a status above fmi2Warning with the FMU's last error message.
+    """
+
+    def __init__(self, md, unzip: str | os.PathLike, instance_name: str, *, what: str = "FMU",
+                 logging_on: bool = True, log_name: Optional[str] = None):
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+        self.md, self.what = md, what
+        self.messages: list[tuple[int, str]] = []
+        binary_path(md, unzip, what)  # refuses a library from outside the FMU before fmpy loads it
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip), modelIdentifier=md.coSimulation.modelIdentifier,
+                             instanceName=instance_name)
+        name = log_name or what
+
+        def log(_env, _instance, status, _category, message):
+            text = message.decode("utf-8", "replace") if message else ""
+            self.messages.append((status, text))
+            del self.messages[:-50]
+            # errors reach the user in the FmuError message; here they are detail for -v
+            logger.log(logging.INFO if status >= 1 else logging.DEBUG, "%s [%s]: %s", name, status_name(status), text)
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(log)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self._callbacks = cb  # kept alive as long as the instance
+        try:
+            self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
+        except Exception as exc:
+            raise FmuError(f"{what}: instantiation failed: {self.last_message() or exc}") from None
+        self.dll = self.fmu.dll
+        self.c = self.fmu.component
+
+    def last_message(self) -> str:
+        """The last error (or, without one, the last message) the FMU logged."""
+        errors = [m for s, m in self.messages if s >= 2]
+        return errors[-1] if errors else (self.messages[-1][1] if self.messages else "")
+
+    def check(self, status: int, call: str) -> None:
+        """FmuError naming the call and the FMU's reason for a status above fmi2Warning."""
+        if status > 1:
+            reason = self.last_message()
+            raise FmuError(f"{self.what}: {call} returned {status_name(status)}" + (f": {reason}" if reason else ""))
+
+    def free(self) -> None:
+        """fmi2FreeInstance (idempotent)."""
+        if getattr(self.fmu, "component", None) is not None:
+            try:
+                self.fmu.freeInstance()
+            finally:
+                self.fmu.component = None

@@ -1,0 +1,120 @@
+"""Every FMU the project builds, in one table, and ``gacpp build``.
+
+:data:`PYTHON_FMUS` lists the pythonfmu FMUs: model name, the role it fills, its slave script in
+``fmu_src/``, the gacpp subpackages it carries and the distributions it needs besides them
+(written to its ``resources/requirements.txt``). :func:`build_all` writes into ``build/`` (or
+``--out``):
+
+* each pythonfmu FMU, with its documentation, and beside the three role FMUs their FMI
+  cross-check files (:mod:`gacpp.fmu.references`);
+* ``ExoKneeIdealC.fmu``, the ``ideal`` plant in C (:mod:`gacpp.fmu.native`), when a C compiler
+  is found (skipped with a message otherwise);
+* ``GacppWalkOn.fmu`` (the three role FMUs in fmpy's container) and ``GacppWalkOn.ssp`` (SSP
+  1.0), see :mod:`gacpp.fmu.packaging`. Both couple the FMUs with a Jacobi scheme, so they are
+  built with the plant's one-sample ``delay`` effect off: the coupling itself supplies that
+  sample, and the packaged loop then equals the contract's Gauss-Seidel walkon loop;
+* a stamp with the digest of the sources (:func:`is_current`).
+
+The default FMU of each role is :data:`gacpp.cosim.roles.DEFAULT_MODELS`.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from fmpy import read_model_description
+
+from gacpp.cosim.roles import DEFAULT_MODELS
+from gacpp.files import atomic_write
+from gacpp.fmu.builder import build_fmu
+from gacpp.fmu.description import fmu_readme
+from gacpp.fmu.native import build_c_plant
+from gacpp.fmu.packaging import build_container, build_ssp
+from gacpp.fmu.references import REF_DURATION, reference_signals, write_reference_files
+from gacpp.fmu.sources import fmu_src_file, sources_digest
+
+__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "build_all", "build_python_fmu", "is_current"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PythonFmu:
+    """One pythonfmu FMU of the project."""
+
+    model: str                      # model name and file stem
+    role: str                       # the role it fills
+    script: str                     # its slave script in fmu_src/
+    packages: tuple[str, ...]       # gacpp subpackages it carries (gacpp.fmu.sources)
+    requirements: tuple[str, ...]   # what else its slave imports (resources/requirements.txt)
+    notes: tuple[str, ...] = ()     # more lines of its documentation
+
+
+PYTHON_FMUS = (
+    PythonFmu("GacppController", "controller", "gacpp_controller_fmu.py", ("core",), ("numpy", "scipy")),
+    PythonFmu("ExoKneePlant", "plant", "gacpp_plant_fmu.py", ("core", "plants"), ("numpy",)),
+    PythonFmu("GaitPattern", "pattern", "gacpp_pattern_fmu.py", ("core", "plants"), ("numpy",)),
+    PythonFmu("CanopenDrive", "plant", "gacpp_drive_fmu.py", ("core", "plants", "drive"),
+              ("numpy", "canopen", "python-can"),
+              ("Connecting a real drive, scaling, watchdog settings and real-time limits: `drive/README.md` "
+               "of the gacpp project.",)),
+)
+
+#: Parameters of the packaged loops (container, SSP): see the module docstring.
+PACKAGED_PARAMETERS = {"plant": {"delay": 0}}
+
+#: File in the build folder with the digest of the sources the FMUs were built from.
+STAMP = ".gacpp-sources.sha256"
+
+
+def is_current(out_dir: str | Path) -> bool:
+    """True when every pythonfmu FMU is in ``out_dir`` and was built from the current sources."""
+    out = Path(out_dir)
+    stamp = out / STAMP
+    return (all((out / f"{f.model}.fmu").is_file() for f in PYTHON_FMUS) and stamp.is_file()
+            and stamp.read_text().strip() == sources_digest())
+
+
+def build_python_fmu(spec: PythonFmu, out_dir: str | Path, *, shim: bool | None = None) -> Path:
+    """Build one pythonfmu FMU of :data:`PYTHON_FMUS` with its documentation; returns its path.
+
+    The documentation tables the built FMU's variables, so a first build without it gives the
+    model description they are read from.
+    """
+    script = fmu_src_file(spec.script)
+    kw = {} if shim is None else {"shim": shim}
+    common = dict(model_name=spec.model, packages=spec.packages, requirements=spec.requirements, **kw)
+    with tempfile.TemporaryDirectory(prefix="gacpp-build-") as tmp:
+        md = read_model_description(str(build_fmu(script, tmp, **common)), validate=False)
+    return build_fmu(script, out_dir, readme=fmu_readme(script, md, spec.notes), **common)
+
+
+def build_all(out_dir: str | Path = "build", *, references: bool = True, packages: bool = True,
+              shim: bool | None = None) -> dict[str, Path]:
+    """Build every FMU of the project into ``out_dir`` (see the module docstring); returns
+    ``{name: path}``. ``packages=False`` leaves out the container and the SSP, ``references=False``
+    the cross-check files."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    built: dict[str, Path] = {}
+    for spec in PYTHON_FMUS:
+        built[spec.model] = build_python_fmu(spec, out, shim=shim)
+        logger.info("built %s", built[spec.model])
+    c_plant = build_c_plant(out)  # the ideal plant in C, when a C compiler is present
+    if c_plant is not None:
+        built[c_plant.stem] = c_plant
+    if packages:
+        roles = {role: built[model] for role, model in DEFAULT_MODELS.items()}
+        built["GacppWalkOn.fmu"] = build_container(roles, out, parameters=PACKAGED_PARAMETERS)
+        built["GacppWalkOn.ssp"] = build_ssp(roles, out, parameters=PACKAGED_PARAMETERS)
+    if references:
+        refs = reference_signals()
+        Ts = refs["_meta"]["Ts"]
+        for model in DEFAULT_MODELS.values():
+            write_reference_files(out, model, refs[model]["out"], step_size=Ts, rel_tol=1e-6,
+                                  start_time=0.0, stop_time=REF_DURATION - Ts, inputs=refs[model]["in"])
+    atomic_write(out / STAMP, sources_digest() + "\n")
+    return built
