@@ -29,7 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from gacpp.cosim.fmu_engine import project_fmus
+from gacpp.fmu.registry import ensure_built
 from gacpp.plants import KneePlantConfig
 
 
@@ -108,7 +108,7 @@ def plant_step_figures(build_dir: str, steps: int, repeats: int) -> dict[str, fl
     FMU2Slave): the C plant against the Python plant (ideal scenario), alternating."""
     from gacpp.fmu.native import build_c_plant
 
-    paths = project_fmus(build_dir)
+    paths = ensure_built(build_dir)
     with tempfile.TemporaryDirectory(prefix="gacpp-bench-") as tmp:
         c_fmu = build_c_plant(tmp)
         if c_fmu is None:
@@ -167,7 +167,7 @@ def main() -> None:
     ap.add_argument("--plant-only", action="store_true", help="only the per-step cost of the C and Python plants")
     ap.add_argument("--plant-steps", type=int, default=5000, help="steps per repeat of the plant measurement")
     args = ap.parse_args()
-    project_fmus(args.build_dir)  # build once, outside the timing
+    ensure_built(args.build_dir)  # build once, outside the timing
     if args.plant_only:
         _print_plant(plant_step_figures(args.build_dir, args.plant_steps, max(args.repeats, 3)))
         return

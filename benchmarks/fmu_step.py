@@ -27,7 +27,8 @@ import statistics
 import sys
 import time
 
-from gacpp.cosim.fmu_engine import project_fmus, run_cosimulation
+from gacpp.cosim.fmu_engine import run_cosimulation
+from gacpp.fmu.registry import ensure_built
 from gacpp.cosim.master import CoSimulation
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
 
@@ -84,7 +85,7 @@ def inside_figures(roles: dict, duration: float) -> dict[str, dict[str, float]]:
     clock = time.perf_counter
     with cs:
         cs.run(0.01)  # loads the slave modules
-        base_module = sys.modules.get("gacpp.fmu_src.fmu_base")
+        base_module = sys.modules.get("gacpp.fmu_src.base.slave")
         if base_module is None:
             return {}
         base = base_module.FmuSlaveBase
@@ -126,7 +127,7 @@ def main() -> None:
     ap.add_argument("--build-dir", default="build")
     ap.add_argument("--scenario", default="walkon")
     args = ap.parse_args()
-    fmus = project_fmus(args.build_dir)
+    fmus = ensure_built(args.build_dir)
     roles = {"controller": fmus["controller"], "plant": fmus["plant"], "pattern": fmus["pattern"]}
     n = round(args.duration / 1e-3)
     fmu_us, inproc_us = [], []

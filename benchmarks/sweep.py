@@ -38,6 +38,11 @@ import tempfile
 import time
 from pathlib import Path
 
+from gacpp.cosim.master import CoSimulation
+from gacpp.fmu.registry import ensure_built
+from gacpp.study.sweep import bind, parse_spec, run_sweep, start_local_cluster
+from gacpp.study.sweep.worker import run_metrics
+
 SPEC = """
 name = "benchmark"
 duration = {duration}
@@ -60,8 +65,6 @@ runs = {runs}
 
 
 def _spec(fmus, runs, duration, seed):
-    from gacpp.study.sweep import bind, parse_spec
-
     return bind(parse_spec(SPEC.format(runs=runs, duration=duration, seed=seed), source="benchmark"), fmus=fmus)
 
 
@@ -74,9 +77,6 @@ def _plain(args) -> tuple[float, float, int]:
     """In a plain process: (wall of the runs, sum of their loops, runs) without Dask; ``start``
     0 or 1 takes half of the runs (two processes share a sweep), None all of them."""
     fmus, runs, duration, seed, start = args
-    from gacpp.cosim.master import CoSimulation
-    from gacpp.study.sweep import _metrics
-
     spec = _spec(fmus, runs, duration, seed=seed)
     plan = spec.plan()
     if start is not None:  # every other sample, each with both modes: the halves cost alike
@@ -87,14 +87,12 @@ def _plain(args) -> tuple[float, float, int]:
         t0 = time.perf_counter()
         for run in plan:
             data, _u, info = cs.run(duration, parameters=run.params)
-            _metrics(data, cs.h, run.tau_max)
+            run_metrics(data, cs.h, run.tau_max)
             loops += info["wall_s"]
         return time.perf_counter() - t0, loops, len(plan)
 
 
 def _sweep_round(client, fmus, runs, duration, seed, folder: Path) -> dict:
-    from gacpp.study.sweep import run_sweep
-
     r = run_sweep(_spec(fmus, runs, duration, seed), folder, client=client, progress=False)
     t = _timing(folder)
     return {"rps": r.new / r.wall_s, "wall": r.wall_s, "sim": statistics.mean(float(x["sim_wall_s"]) for x in t),
@@ -103,9 +101,6 @@ def _sweep_round(client, fmus, runs, duration, seed, folder: Path) -> dict:
 
 
 def main() -> None:
-    from gacpp.cosim.fmu_engine import project_fmus
-    from gacpp.study.sweep import run_sweep, start_local_cluster
-
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=40, help="runs per sweep (even; default 40)")
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run (default 3)")
@@ -113,7 +108,7 @@ def main() -> None:
     ap.add_argument("--build-dir", default="build")
     args = ap.parse_args()
     logging.getLogger("distributed").setLevel(logging.ERROR)
-    fmus = {r: str(p) for r, p in project_fmus(args.build_dir).items()}
+    fmus = {r: str(p) for r, p in ensure_built(args.build_dir).items()}
     res = {"w1": [], "w2": [], "p1": [], "p2": []}
     setup = {}
     ctx = multiprocessing.get_context("spawn")

@@ -24,6 +24,10 @@
    back in 'operation enabled').
 4. :meth:`~Cia402Drive.disable`: target torque 0 and *shutdown* by SDO, NMT pre-operational;
    :meth:`~Cia402Drive.close` releases the bus.
+
+Over 600 lines: one cohesive class, the master's side of one drive (connection, PDO mapping,
+power state machine, the cycle and its safety logic share the drive's state), with its small
+configuration and sample types; splitting it would scatter one protocol over several files.
 """
 
 from __future__ import annotations

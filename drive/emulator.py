@@ -32,6 +32,9 @@ TPDOs on SYNC, so the emulator does both itself:
   enabled, the abort connection option 0x6007 is applied (1 = fault 0x8250, 2 = disable
   voltage, 3 = quick stop).  Leaving operational (NMT stop, pre-operational, reset) in operation
   enabled applies 0x6007 too.
+
+Over 600 lines: one cohesive class, the drive side of the same protocol (NMT, SYNC, PDOs, the
+power state machine, faults and watchdog share the node's state), with its configuration.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ must equal ``Ts``; another step size is refused.  When no finite torque can be c
 output ``tau`` is 0 and the FMU reports the error.  The algorithm is ``gacpp.GacppController``.
 """
 
-from gacpp.fmu_src.fmu_base import FmuSlaveBase, Var, positive
+from gacpp.fmu_src.base import FmuSlaveBase, Var, positive
 from gacpp.core.controller import CHOICES, ControllerConfig, GacppController
 from pythonfmu import DefaultExperiment
 

@@ -28,7 +28,7 @@ see ``drive/README.md``.
 import weakref
 from pathlib import Path
 
-from gacpp.fmu_src.fmu_base import FmuSlaveBase, Mode, Var, in_range, positive
+from gacpp.fmu_src.base import FmuSlaveBase, Mode, Var, in_range, positive
 from pythonfmu import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 

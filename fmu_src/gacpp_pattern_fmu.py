@@ -12,7 +12,7 @@ between rows, stance held; the last row is held after the end).  Outputs at a co
 are the pattern at that time (on the grid ``t0 + k h``).  The algorithm is ``plants.GaitPattern``.
 """
 
-from gacpp.fmu_src.fmu_base import FmuSlaveBase, Var, positive
+from gacpp.fmu_src.base import FmuSlaveBase, Var, positive
 from gacpp.plants import GaitConfig, GaitPattern
 from pythonfmu import DefaultExperiment
 

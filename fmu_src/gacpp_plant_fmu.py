@@ -13,7 +13,7 @@ integrated by an exponential integrator exact for the linear part (see ``plants/
 The algorithm is ``plants.KneePlant``.
 """
 
-from gacpp.fmu_src.fmu_base import FmuSlaveBase, Var
+from gacpp.fmu_src.base import FmuSlaveBase, Var
 from gacpp.plants import KneePlant, KneePlantConfig, scenario
 from pythonfmu import DefaultExperiment
 

@@ -20,7 +20,7 @@ from gacpp import __version__
 from gacpp.core.controller import MODES, ControllerConfig
 from gacpp.core.paper import TABLE2
 from gacpp.cosim.params import parse_assignment
-from gacpp.cosim.roles import ROLES, default_fmus
+from gacpp.cosim.roles import ROLES
 from gacpp.errors import GacppError
 from gacpp.plants import SCENARIOS
 
@@ -86,8 +86,8 @@ examples:
 }
 
 
-class CliError(GacppError):
-    """An error reported as one line on stderr with exit code 2."""
+class CliError(GacppError, ValueError):
+    """A command line that cannot be carried out; one line on stderr, exit code 2."""
 
 
 def _positive_float(text: str) -> float:
@@ -240,16 +240,16 @@ class _Progress:
 
 
 def _ensure_fmus(build_dir: str | Path, args) -> dict[str, Path]:
-    """The project FMUs in ``build_dir``, built first when missing or built from other sources."""
-    from gacpp.fmu.registry import build_all, is_current
+    """The project FMUs in ``build_dir``, built first when missing or built from other sources;
+    a build is announced like the progress bar: on a terminal (and with -v), not in a script's
+    stderr."""
+    from gacpp.fmu.registry import ensure_built
 
-    if not is_current(build_dir):
-        # announced like the progress bar: on a terminal (and with -v), not in a script's stderr
-        text = f"building the FMUs into {build_dir}/ (missing, or built from other sources) ..."
+    def announce(text: str) -> None:
         if getattr(args, "verbose", False) or (sys.stderr.isatty() and not getattr(args, "quiet", False)):
             print(f"gacpp: {text}", file=sys.stderr, flush=True)
-        build_all(build_dir)
-    return default_fmus(build_dir)
+
+    return ensure_built(build_dir, announce=announce)
 
 
 def _cmd_simulate(args) -> int:
@@ -413,7 +413,7 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_sweep_report(args) -> int:
-    from gacpp.study.sweep_report import write_report
+    from gacpp.study.sweep import write_report
 
     for name, path in write_report(args.dir, x=args.x, y=args.y, by=args.by).items():
         print(f"wrote {name}: {path}")

@@ -29,7 +29,6 @@ __all__ = [
     "DriveConfigError",
     "DriveFaultError",
     "DriveUnavailable",
-    "SweepError",
 ]
 
 
@@ -110,9 +109,3 @@ class DriveFaultError(DriveError):
 
 class DriveUnavailable(DriveError, ValueError):
     """A drive error at FMU initialisation, logged without a traceback (the message says it all)."""
-
-
-# -- studies -------------------------------------------------------------------------------------
-
-class SweepError(GacppError, ValueError):
-    """A sweep specification or output folder is refused; the message names the key or file."""

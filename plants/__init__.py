@@ -2,15 +2,17 @@
 
 Public names:
 
-- :class:`KneePlant`, :class:`KneePlantConfig`, :data:`TABLE2`, :func:`required_torque`
-  (``plants.knee``): hybrid stance/swing knee plant with switchable hardware effects.
+- :class:`KneePlant`, :func:`required_torque` (``plants.knee``), :class:`KneePlantConfig`,
+  :data:`TABLE2` (``plants.config``): hybrid stance/swing knee plant with switchable hardware
+  effects.
 - :func:`scenario`, :data:`SCENARIOS` (``plants.scenarios``): ``ideal`` and ``walkon``
   configurations.
 - :class:`GaitPattern`, :class:`GaitConfig` (``plants.gait``): planned knee trajectory.
 """
 
 from .gait import DEFAULT_INITIAL_ANGLE, GaitConfig, GaitPattern
-from .knee import STATE_VERSION, TABLE2, KneePlant, KneePlantConfig, required_torque
+from .config import TABLE2, KneePlantConfig
+from .knee import STATE_VERSION, KneePlant, required_torque
 from .scenarios import SCENARIOS, scenario
 
 __all__ = [

@@ -17,7 +17,7 @@ import dataclasses
 import difflib
 from typing import Any
 
-from .knee import KneePlantConfig
+from .config import KneePlantConfig
 
 __all__ = ["SCENARIOS", "scenario"]
 
@@ -35,7 +35,7 @@ def scenario(name: str, **overrides: Any) -> KneePlantConfig:
     name : str
         One of :data:`SCENARIOS`.
     **overrides
-        Any :class:`~plants.knee.KneePlantConfig` field, e.g. ``delay=False`` or ``seed=3``.
+        Any :class:`~plants.config.KneePlantConfig` field, e.g. ``delay=False`` or ``seed=3``.
 
     Returns
     -------

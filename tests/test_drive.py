@@ -144,7 +144,7 @@ def _adapter(**kw) -> DriveAdapter:
 
 
 def _closed_loop(adapter, setup):
-    """The in-process loop of gacpp.simulate with the plant replaced by the drive."""
+    """The in-process loop of gacpp.cosim.inprocess with the plant replaced by the drive."""
     from gacpp.core.controller import GacppController
     from gacpp.plants import GaitPattern
 

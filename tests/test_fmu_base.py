@@ -1,4 +1,4 @@
-"""Tests of the shared slave base (fmu_src/fmu_base.py) and the FMU build (gacpp/fmubuild.py).
+"""Tests of the shared slave base (fmu_src/base/) and the FMU build (gacpp/fmu/).
 
 Tiers: the slave object in-process (fast), the XML/reference-file helpers (fast), and FMUs built
 from tests/toy_slave/gacpp_toy_slave.py and driven through fmpy (marked ``integration``).
@@ -33,7 +33,7 @@ from gacpp.fmu.builder import build_fmu
 from gacpp.fmu.description import SI_UNITS, finalize_model_description
 from gacpp.fmu.references import write_reference_files
 from gacpp.fmu.sources import stage_gacpp
-from gacpp.fmu_src.fmu_base import FmuSlaveBase, Mode, Var, positive
+from gacpp.fmu_src.base import FmuSlaveBase, Mode, Var, positive
 from gacpp.toolchain import find_c_compiler
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -358,7 +358,7 @@ class TestValueMirror:
     def attach(slave):
         import ctypes
 
-        from gacpp.fmu_src.fmu_base import _Mirror, _MirrorHeader
+        from gacpp.fmu_src.base.mirror import _Mirror, _MirrorHeader
 
         n = len(slave._slots)
         block = (ctypes.c_char * (ctypes.sizeof(_MirrorHeader) + n * 13))()
@@ -462,7 +462,7 @@ class TestInProcessState:
         assert "empty or invalid" in errors(s)[-1]
 
     def test_numpy_float_memory_is_converted(self):
-        from gacpp.fmu_src.fmu_base import _plain
+        from gacpp.fmu_src.base.state import _plain
         assert type(_plain({"a": (np.float64(1.5),)}, "m")["a"][0]) is float
         with pytest.raises(TypeError, match=r"m\['b'\]\[0\] has type numpy.int64"):
             _plain({"b": [np.int64(1)]}, "m")
@@ -850,7 +850,7 @@ class TestBuiltFmu:
             names = set(zf.namelist())
             md = ET.fromstring(zf.read("modelDescription.xml"))
         assert {"documentation/index.html", "resources/gacpp/__init__.py", "resources/gacpp/plants/__init__.py",
-                "resources/gacpp/fmu_src/fmu_base.py", "resources/gacpp_toy_slave.py", "resources/data/table.csv",
+                "resources/gacpp/fmu_src/base/slave.py", "resources/gacpp_toy_slave.py", "resources/data/table.csv",
                 "binaries/linux64/GacppToy.so", "binaries/linux64/pythonfmu-export.so",
                 "resources/gacpp_libpython.txt"} <= names
         assert not any("__pycache__" in n or n.endswith(".pyc") for n in names)
@@ -1085,7 +1085,7 @@ PACKAGING_SCRIPT = textwrap.dedent("""
     f.instantiate()
     vr = {v.name: v.valueReference for v in md.modelVariables}
     version = f.getString([vr["gacpp_version"]])[0].decode()
-    origin = {m: sys.modules[m].__file__ for m in ("gacpp", "gacpp.fmu_src.fmu_base", "pythonfmu", "gacpp_toy_slave")}
+    origin = {m: sys.modules[m].__file__ for m in ("gacpp", "gacpp.fmu_src.base.slave", "pythonfmu", "gacpp_toy_slave")}
     f.freeInstance()
     print(json.dumps({"unzip": str(unzip), "version": version, "origin": origin}))
     import shutil

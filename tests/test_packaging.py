@@ -1,10 +1,10 @@
-"""The walking loop packaged for other tools (gacpp.packaging): the fmpy container FMU and the SSP,
+"""The walking loop packaged for other tools (gacpp.fmu.packaging): the fmpy container FMU and the SSP,
 run by fmpy (container, fmpy.ssp) and by OSP libcosim, each compared with the project's master.
 
 How each tool schedules, as these tests establish bit for bit:
 
 * all of them are Jacobi: the plant gets the torque one sample after the controller computed it;
-* fmpy's container is exactly ``gacpp.master`` with ``master="jacobi"``; with ``plant.delay = 0`` it
+* fmpy's container is exactly ``gacpp.cosim.master`` with ``master="jacobi"``; with ``plant.delay = 0`` it
   is exactly the contract's Gauss-Seidel loop with the walkon plant's one-sample delay;
 * fmpy.ssp starts every connector at 0/False instead of the outputs after initialisation, and
   labels the values at t_{k+1} with t_k; with the exchange after initialisation it is the master's
@@ -375,3 +375,14 @@ def test_ssp_parameter_bindings_apply_in_both_tools(project_fmus, fmus, tmp_path
     ref = jacobi_loop(fmus, n, steps=libcosim_steps, parameters=off)
     np.testing.assert_array_equal(lc["plant.tau_applied"], ref["plant.tau_applied"])
     np.testing.assert_array_equal(lc["plant.theta"], ref["plant.theta"])
+
+
+def test_build_all_without_packages_builds_no_container(tmp_path):
+    """``build_all(packages=False)`` leaves out the container and the SSP (the parameter was once
+    overwritten by a list of folders, and both were always built)."""
+    from gacpp.fmu.registry import build_all
+
+    built = build_all(tmp_path, packages=False, references=False)
+    assert "GacppWalkOn.fmu" not in built and "GacppWalkOn.ssp" not in built
+    assert not (tmp_path / "GacppWalkOn.fmu").exists() and not (tmp_path / "GacppWalkOn.ssp").exists()
+    assert (tmp_path / "GacppController.fmu").is_file() and not list(tmp_path.glob("*_ref.csv"))

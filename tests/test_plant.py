@@ -1,4 +1,4 @@
-"""Tests of the hybrid knee plant (plants.knee, plants.scenarios)."""
+"""Tests of the hybrid knee plant (plants.knee, plants.config, plants.integrators, plants.scenarios)."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from gacpp.plants import (SCENARIOS, TABLE2, GaitPattern, KneePlant, KneePlantConfig, scenario)
+from gacpp.plants.integrators import phi_functions
 
 TS = 1e-3
 PAT = GaitPattern()
@@ -151,7 +152,6 @@ def _scipy_phis(L: np.ndarray, h: float) -> list[np.ndarray]:
 @pytest.mark.parametrize("name", ["ideal", "walkon"])
 @pytest.mark.parametrize("stance", [True, False])
 def test_phi_functions_match_scipy_expm(name, stance):
-    from gacpp.plants.knee import phi_functions
     p = KneePlant(scenario(name))
     p.step(0.0, stance, TS)
     for gc in ((MGL_ST if stance else -MGL_SW) * math.cos(0.2), 0.0):

@@ -1,4 +1,4 @@
-"""Tests of the FMI shim (fmu_src/shim/gacpp_fmi2_shim.c) that gacpp.fmubuild makes the FMU's binary.
+"""Tests of the FMI shim (fmu_src/shim/gacpp_fmi2_shim.c) that gacpp.fmu.builder makes the FMU's binary.
 
 With the shim, a call the slave base refuses (it logs the reason with status fmi2Error) returns
 fmi2Error to the importer, a failed step fmi2Discard, and a non-Python importer loads the FMU

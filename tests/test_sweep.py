@@ -1,17 +1,18 @@
-"""Robustness sweeps (gacpp.sweep, gacpp.sweep_report): spec parsing and sampling without FMUs;
+"""Robustness sweeps (gacpp.study.sweep): spec parsing and sampling without FMUs;
 sweeps on a two-worker LocalCluster (same seed -> same table, failing runs become rows, an
 interrupted sweep resumed gives the uninterrupted table), the report."""
 
-import argparse
 import csv
 import math
 from pathlib import Path
 
 import pytest
 
-from gacpp.study import sweep
-from gacpp.study.sweep import (FAILURE_DEFAULTS, RESULTS, TIMING, add_sweep_commands, classify, load_spec, parse_spec,
-                         run_sweep)
+from gacpp.cli import COMMANDS, build_parser
+from gacpp.errors import GacppError
+from gacpp.study.sweep import (FAILURE_DEFAULTS, RESULTS, TIMING, classify, load_spec, parse_spec, run_sweep,
+                               start_local_cluster, write_report)
+from gacpp.study.sweep import results, worker
 
 ROOT = Path(__file__).resolve().parents[1]
 CI_SPEC = ROOT / "examples" / "sweep_ci.toml"
@@ -133,22 +134,25 @@ def test_classify():
 def test_torn_last_line_is_dropped(tmp_path):
     p = tmp_path / "t.csv"
     p.write_text("a,b\n1,2\n3,")
-    assert sweep._read_csv(p, ["a", "b"]) == [["1", "2"]]
+    assert results.read_rows(p, ["a", "b"]) == [["1", "2"]]
     assert p.read_text() == "a,b\n1,2\n"
     with pytest.raises(ValueError, match="columns differ"):
-        sweep._read_csv(p, ["a", "c"])
+        results.read_rows(p, ["a", "c"])
 
 
 def test_commands_are_added():
-    p = argparse.ArgumentParser(prog="gacpp")
-    handlers = add_sweep_commands(p.add_subparsers(dest="command"))
-    assert set(handlers) == {"sweep", "sweep-report"}
+    """The sweep commands of the ``gacpp`` command line (gacpp.cli)."""
+    p = build_parser()
+    handlers = COMMANDS
+    assert {"sweep", "sweep-report"} <= set(handlers)
     args = p.parse_args(["sweep", "spec.toml", "--workers", "2", "--out", "o", "--resume"])
     assert (args.spec, args.workers, args.out, args.resume, args.scheduler) == ("spec.toml", 2, "o", True, None)
     with pytest.raises(SystemExit):
         p.parse_args(["sweep", "spec.toml", "--workers", "2", "--scheduler", "tcp://x:1"])
-    with pytest.raises(FileNotFoundError, match="nope.toml"):
+    with pytest.raises(GacppError, match="nope.toml"):  # the command line's one-line error (exit code 2)
         handlers["sweep"](p.parse_args(["sweep", "nope.toml"]))
+    with pytest.raises(FileNotFoundError, match="nope.toml"):
+        load_spec("nope.toml")
     assert p.parse_args(["sweep-report", "d", "--x", "a", "--y", "b"]).x == "a"
 
 
@@ -157,7 +161,7 @@ def test_commands_are_added():
 # ------------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def client():
-    cluster, cl = sweep.start_local_cluster(2)
+    cluster, cl = start_local_cluster(2)
     yield cl
     cl.close()
     cluster.close()
@@ -294,9 +298,9 @@ def test_worker_recreates_a_failed_instance(project_fmus, tmp_path):
     path = tmp_path / "failing.toml"
     path.write_text(FAILING)
     spec = load_spec(path, fmus=_roles(project_fmus))
-    key, blobs, _ = sweep._fmu_blobs(spec)
+    key, blobs, _ = worker.pack_fmus(spec)
     key = "test-" + key
-    sweep._install_set(key, blobs, spec.master, spec.step_size, str(tmp_path / "worker"))
+    worker.install_fmus(key, blobs, spec.master, spec.step_size, str(tmp_path / "worker"))
     try:
         plan = {(r.inputs["controller.q_cutoff_hz"], r.inputs["controller.Kp"]): r for r in spec.plan()}
         common = {"duration": spec.duration, "metrics": list(spec.metrics), "failure": dict(spec.failure)}
@@ -305,13 +309,13 @@ def test_worker_recreates_a_failed_instance(project_fmus, tmp_path):
             return {"run_id": run.run_id, "index": run.index, "params": run.params, "tau_max": run.tau_max, **common}
 
         good, bad = plan[(45, 600)], plan[(600, 600)]
-        out = [sweep._run_one(key, job(r)) for r in (good, good, bad, good)]
+        out = [worker.run_one(key, job(r)) for r in (good, good, bad, good)]
         assert [o["error"][:4] for o in out] == ["", "", "fmu:", ""]
         assert [(o["instance"], o["new_instance"]) for o in out] == [(1, True), (1, False), (1, False), (2, True)]
         assert out[0]["metrics"] == out[1]["metrics"] == out[3]["metrics"]
-        assert Path(sweep._SETS[key].paths["plant"]).is_relative_to(tmp_path / "worker")
+        assert Path(worker._SETS[key].paths["plant"]).is_relative_to(tmp_path / "worker")
     finally:
-        sweep._SETS.pop(key).close_all()
+        worker._SETS.pop(key).close_all()
 
 
 @pytest.mark.integration
@@ -332,8 +336,6 @@ def test_spec_checked_against_the_fmus(project_fmus, tmp_path):
 
 @pytest.mark.integration
 def test_report(ci_sweep, tmp_path):
-    from gacpp.study.sweep_report import write_report
-
     spec, out, _ = ci_sweep
     paths = write_report(out)
     for name in ("summary.csv", "report.md", "sweep_stability.png", "sweep_rms.png", "sweep_sensitivity.png"):
@@ -349,7 +351,7 @@ def test_report(ci_sweep, tmp_path):
 
 @pytest.mark.integration
 def test_command_runs_a_sweep_of_its_own_cluster(project_fmus, tmp_path, capsys):
-    """The handler end to end: its own one-worker LocalCluster, then the report."""
+    """The command line's handlers end to end: its own one-worker LocalCluster, then the report."""
     spec = tmp_path / "two.toml"
     d = project_fmus
     spec.write_text(f"""
@@ -363,10 +365,11 @@ mode = ["gacpp", "hybrid"]
 [sampling]
 runs = 2
 """)
-    p = argparse.ArgumentParser(prog="gacpp")
-    handlers = add_sweep_commands(p.add_subparsers(dest="command"))
+    p = build_parser()
+    handlers = COMMANDS
     out = tmp_path / "o"
-    assert handlers["sweep"](p.parse_args(["sweep", str(spec), "--workers", "1", "--out", str(out)])) == 0
+    assert handlers["sweep"](p.parse_args(["sweep", str(spec), "--workers", "1", "--out", str(out),
+                                           "--build-dir", str(d["dir"])])) == 0
     assert "2 of 2 runs" in capsys.readouterr().out
     assert len(_table(out)) == 2
     assert handlers["sweep-report"](p.parse_args(["sweep-report", str(out)])) == 0

@@ -11,7 +11,7 @@
  * fmi2Fatal (after which its instance holds freed objects); only doStep can say fmi2Discard. So a
  * Python slave cannot answer an illegal call (set on an output, get before initialisation,
  * doStep with h <= 0, a NaN input, ...) with fmi2Error, which shared/design/interface.md
- * requires. The slave base (fmu_src/fmu_base.py) already logs every such refusal with status
+ * requires. The slave base (fmu_src/base/) already logs every such refusal with status
  * fmi2Error. The shim gives the pythonfmu instance its own logger callback, records the worst
  * status logged during each call and returns the worse of that and the inner status. A refusal
  * logged at fmi2Error therefore reaches the importer as fmi2Error, in the same call.
@@ -67,7 +67,7 @@
  * The value mirror
  * ----------------
  * A get or set through pythonfmu costs a few microseconds of Python; the walking loop makes six
- * per communication step besides its three doSteps. So the slave (fmu_src/fmu_base.py, _Mirror)
+ * per communication step besides its three doSteps. So the slave (fmu_src/base/mirror.py, _Mirror)
  * claims, while it is created (fmi2Instantiate, fmi2Reset), a block of memory from this shim
  * with gacpp_shim_claim_mirror(n): a value slot per value reference, flags saying which
  * variables may be served, and "active". While active (the slave says so only in the state
@@ -156,7 +156,7 @@ static __thread struct Shim_ *g_creating; /* the instance whose slave is being c
 /* ------------------------------------------------------------------------------------------ */
 
 /* The value mirror (see "The value mirror" above); the layout must match _MirrorHeader in
-   fmu_src/fmu_base.py. One allocation: the header, then the arrays. */
+   fmu_src/base/mirror.py. One allocation: the header, then the arrays. */
 typedef struct {
     int active;               /* written by the slave: 1 in the state stepComplete */
     int dirty;                /* written here: inputs stored that the slave has not taken yet */

@@ -100,7 +100,7 @@ def zu_zd(nominal: DiscreteModel, actual: TF, f_hz, cfg: ControllerConfig | None
     """``Zu`` and ``Zd`` of eqs. (7)-(8) (frozen phase): ``theta = Zu u_c + Zd d``.
 
     ``Zu = G Ga / ((1 - Q) Gn + Psi + Q G)``, ``Zd = G ((1 - Q) Gn + Psi) / (same)``, with ``G`` the
-    actual plant, evaluated from the cancelled realisation of :mod:`gacpp.design`.
+    actual plant, evaluated from the cancelled realisation of :mod:`gacpp.core.design`.
     """
     cfg = cfg or ControllerConfig()
     Ts = nominal.Ts

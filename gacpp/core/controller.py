@@ -4,7 +4,7 @@ Per sample ``k`` (inputs ``theta_ref[k]``, measured ``theta[k]``, phase ``stance
 
     r      = Ff theta_ref                        hybrid feedforward (paper eq. 12)
     u_c    = Kp (r - theta) + Kd (e - e_prev)/Ts  PD, backward difference
-    d_hat  = F_theta theta - F_u u               DOB, cancelled realisation (see gacpp.design)
+    d_hat  = F_theta theta - F_u u               DOB, cancelled realisation (see gacpp.core.design)
     tau    = sat(u_c - d_hat, tau_max)
 
 and ``u`` in the DOB is the saturated torque actually commanded.  ``F_u`` is strictly proper, so
@@ -37,16 +37,17 @@ Choices the paper leaves open, and what this module does (``ControllerConfig`` d
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, astuple, dataclass, fields
 
 from gacpp.core import paper
-from gacpp.errors import ControllerError
 from gacpp.core.design import ALLOWANCE_FORMS, Q_METHODS, allowance_filter, dob_filters, feedforward, pd_filter, q_filter
 from gacpp.core.filters import SWITCHING, SwitchedFilter
 from gacpp.core.models import PHASES, TABLE2, check_sampling_period, phase_models
+from gacpp.errors import ControllerError
 
-__all__ = ["MODES", "CHOICES", "ControllerConfig", "GacppController", "ControllerError"]
+__all__ = ["MODES", "CHOICES", "ControllerConfig", "ControllerDesign", "GacppController", "ControllerError", "controller_design"]
 
 MODES = ("pd", "dob", "hybrid", "gacpp")
 
@@ -137,8 +138,7 @@ class ControllerConfig:
             raise ValueError(f"q_discretization must be one of {Q_METHODS}, got {self.q_discretization!r}")
         # the design functions validate the rest with messages naming the parameter
         pd_filter(self.Kp, self.Kd, self.Ts)
-        q_filter(self.q_cutoff_hz, self.Ts, self.q_order, self.q_rel_degree, self.q_discretization)
-        _build(self)
+        controller_design(self)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -152,11 +152,31 @@ class ControllerConfig:
         return cls(**data)
 
 
-def _build(cfg: ControllerConfig) -> dict:
-    """Design every filter of the configuration (no runtime state)."""
-    models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing, B_swing=cfg.B_swing)
+@dataclass(frozen=True)
+class ControllerDesign:
+    """Every filter of a configuration (coefficient tuples, no runtime state), one per phase
+    in ``phases`` (the nominal model of the dob mode, or stance and swing)."""
+
+    phases: tuple[str, ...]
+    q: tuple = ()
+    ff: tuple = ()
+    f_theta: tuple = ()
+    f_u: tuple = ()
+    psi: tuple = ()
+
+
+def controller_design(cfg: ControllerConfig) -> ControllerDesign:
+    """The design of a configuration, computed once per configuration in a process: validating
+    a configuration and building its controller use the same design."""
+    return _design(astuple(cfg))
+
+
+@functools.lru_cache(maxsize=64)
+def _design(key: tuple) -> ControllerDesign:
+    cfg = ControllerConfig(*key)
     if cfg.mode == "pd":
-        return {"phases": ()}
+        return ControllerDesign(phases=())
+    models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing, B_swing=cfg.B_swing)
     phases = (cfg.nominal,) if cfg.mode == "dob" else ("stance", "swing")
     form = cfg.allowance if cfg.mode == "gacpp" else None
     q = q_filter(cfg.q_cutoff_hz, cfg.Ts, cfg.q_order, cfg.q_rel_degree, cfg.q_discretization)
@@ -168,7 +188,7 @@ def _build(cfg: ControllerConfig) -> dict:
         fth.append(f_theta)
         fu.append(f_u)
         psi.append(allowance_filter(m, form, cfg.alpha0))
-    return {"phases": phases, "q": q, "ff": ff, "f_theta": fth, "f_u": fu, "psi": psi, "models": models}
+    return ControllerDesign(phases, q, tuple(ff), tuple(fth), tuple(fu), tuple(psi))
 
 
 def _switched(tfs, switching: str) -> SwitchedFilter:
@@ -191,17 +211,17 @@ class GacppController:
             cfg = ControllerConfig.from_dict({**cfg.to_dict(), **overrides})
         cfg.validate()
         self.config = cfg
-        d = _build(cfg)
-        self._n_phases = len(d["phases"])
+        d = controller_design(cfg)
+        self._n_phases = len(d.phases)
         self._dob = cfg.mode != "pd"
         self._use_ff = self._dob and cfg.feedforward
         self._psi_on = cfg.mode == "gacpp"
         sw = cfg.switching if self._n_phases > 1 else "serial"
         if self._dob:
-            self._ff = _switched(d["ff"], sw)
-            self._fth = _switched(d["f_theta"], sw)
-            self._fu = _switched(d["f_u"], sw)
-            self._psi = _switched(d["psi"], sw)
+            self._ff = _switched(d.ff, sw)
+            self._fth = _switched(d.f_theta, sw)
+            self._fu = _switched(d.f_u, sw)
+            self._psi = _switched(d.psi, sw)
         k0, k1 = pd_filter(cfg.Kp, cfg.Kd, cfg.Ts)
         self._k0, self._k1 = k0, k1
         self._tau_max = float(cfg.tau_max)

@@ -1,4 +1,4 @@
-"""The master's stepping loop compiled from ``gacpp/csrc/cosim_steps.c``, loaded with ctypes.
+"""The master's stepping loop compiled from ``gacpp/cosim/csrc/cosim_steps.c``, loaded with ctypes.
 
 :func:`load` compiles the source once per version (the file name carries a hash of the source,
 the FMI header and the compiler) into the cache directory and returns the library, or None when

@@ -16,8 +16,8 @@ import math
 from pathlib import Path
 
 from gacpp.core.paper import TAU_MAX
-from gacpp.cosim.master import CoSimulation
 from gacpp.cosim.hosting import load_model_description
+from gacpp.cosim.master import CoSimulation
 from gacpp.cosim.metrics import summarize
 from gacpp.cosim.params import coerce_variable, parse_assignment
 from gacpp.cosim.results import Result
@@ -90,7 +90,7 @@ def run_cosimulation(
         "Ts": cosim.h,
         "wall_s": wall,
         "realtime_factor": (len(data["time"]) * cosim.h / wall) if wall > 0 else math.inf,
-        "master_loop": info["loop"],  # "c" (gacpp/csrc/cosim_steps.c) or "python" (no C compiler)
+        "master_loop": info["loop"],  # "c" (gacpp/cosim/csrc/cosim_steps.c) or "python" (no C compiler)
     })
     config = {"engine": "fmu", "master": master, "step_size": cosim.h, "duration": duration,
               "fmus": {r: str(p) for r, p in paths.items()}, "parameters": params}

@@ -12,7 +12,7 @@ the ones the plant receives for ``[t_k, t_k + h]``: after the controller's step 
 fmpy loads, instantiates and initialises the FMUs (``FMU2Slave``). A communication step is then
 a fixed program of FMI calls: one get/set per variable type and FMU (an input block only when a
 value changed), the three doSteps, and the recording of a row. The C loop of
-``gacpp/csrc/cosim_steps.c`` (:mod:`gacpp.cloop`) runs that program on the FMUs' own function
+``gacpp/cosim/csrc/cosim_steps.c`` (:mod:`gacpp.cosim.cloop`) runs that program on the FMUs' own function
 pointers, 500 steps per call from Python, with the GIL held (PyDLL), so that a pythonfmu FMU does
 not release and re-take it around every call. Without a C compiler the same program runs in
 Python (``info["loop"]`` says which); both make the same calls in the same order and give the
@@ -449,7 +449,7 @@ class _PythonLoop:
 
 
 class _CLoop:
-    """The same program as C structures for ``gacpp_cosim_steps`` (gacpp/csrc/cosim_steps.c)."""
+    """The same program as C structures for ``gacpp_cosim_steps`` (gacpp/cosim/csrc/cosim_steps.c)."""
 
     name = "c"
 

@@ -24,7 +24,8 @@ from typing import Mapping
 import numpy as np
 from scipy import signal
 
-__all__ = ["summarize", "chatter_index", "first_cycle_end", "STABLE_MAX_ERROR_DEG", "STABLE_MAX_CHATTER", "CHATTER_HZ"]
+__all__ = ["summarize", "chatter_index", "first_cycle_end", "bang_bang", "STABLE_MAX_ERROR_DEG", "STABLE_MAX_CHATTER",
+           "CHATTER_HZ"]
 
 STABLE_MAX_ERROR_DEG = 20.0
 STABLE_MAX_CHATTER = 0.1  # fraction of tau_max
@@ -48,6 +49,42 @@ def first_cycle_end(time: np.ndarray, stance: np.ndarray) -> float:
     return float(np.asarray(time)[edges[1]]) if len(edges) >= 2 else 0.0
 
 
+def _window(data: Mapping[str, np.ndarray], Ts: float, t_start: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """``(time, mask)`` of the evaluation window (see :func:`summarize`)."""
+    t = np.asarray(data["time"], dtype=float)
+    if t_start is None:
+        t_start = first_cycle_end(t, data["stance"]) if "stance" in data else 0.0
+    if not len(t):
+        raise ValueError("no samples to summarise")
+    window = t >= t_start - 1e-9 * Ts
+    if not np.any(window):  # a run shorter than the first gait cycle: evaluate all of it
+        window = np.ones_like(t, dtype=bool)
+    return t, window
+
+
+def _phases(data: Mapping[str, np.ndarray], t: np.ndarray, window: np.ndarray, tau: np.ndarray) -> list[np.ndarray]:
+    """The window's torque ``tau`` split into its gait phases (one stance or one swing each)."""
+    stance = np.asarray(data.get("stance", np.zeros_like(t)), float)[window] > 0.5
+    edges = np.flatnonzero(np.diff(stance.astype(int))) + 1
+    return np.split(tau, edges)
+
+
+def _reaches_both_limits(phases: list[np.ndarray], tau_max: float) -> bool:
+    limit = tau_max * (1 - 1e-12)
+    return any(seg.max() >= limit and seg.min() <= -limit for seg in phases if len(seg))
+
+
+def bang_bang(data: Mapping[str, np.ndarray], Ts: float, tau_max: float, t_start: float | None = None) -> bool:
+    """The saturation test of ``stable``: within one gait phase of the evaluation window, the
+    torque command reached both limits (+tau_max and -tau_max).  True for a non-finite torque
+    (as in :func:`summarize`); the arguments are those of :func:`summarize`."""
+    t, window = _window(data, Ts, t_start)
+    tau = np.asarray(data["tau"], float)[window]
+    if not np.all(np.isfinite(tau)):
+        return True
+    return _reaches_both_limits(_phases(data, t, window, tau), tau_max)
+
+
 def summarize(
     data: Mapping[str, np.ndarray], Ts: float, tau_max: float, t_start: float | None = None
 ) -> dict:
@@ -65,14 +102,7 @@ def summarize(
         Start of the evaluation window [s]; default: the end of the first gait cycle, found
         from the ``stance`` signal (the whole run when it has no complete cycle).
     """
-    t = np.asarray(data["time"], dtype=float)
-    if t_start is None:
-        t_start = first_cycle_end(t, data["stance"]) if "stance" in data else 0.0
-    if not len(t):
-        raise ValueError("no samples to summarise")
-    window = t >= t_start - 1e-9 * Ts
-    if not np.any(window):  # a run shorter than the first gait cycle: evaluate all of it
-        window = np.ones_like(t, dtype=bool)
+    t, window = _window(data, Ts, t_start)
     err = np.degrees(np.asarray(data["theta_ref"], float)[window] - np.asarray(data["theta"], float)[window])
     tau = np.asarray(data["tau"], float)[window]
     finite = bool(np.all(np.isfinite(err)) and np.all(np.isfinite(tau)))
@@ -82,12 +112,9 @@ def summarize(
     phase_chatter = math.inf
     bang = True
     if finite:
-        stance = np.asarray(data.get("stance", np.zeros_like(t)), float)[window] > 0.5
-        edges = np.flatnonzero(np.diff(stance.astype(int))) + 1
-        segments = np.split(tau, edges)
+        segments = _phases(data, t, window, tau)
         phase_chatter = max((chatter_index(seg, Ts) for seg in segments if len(seg) >= 64), default=0.0)
-        limit = tau_max * (1 - 1e-12)
-        bang = any(seg.max() >= limit and seg.min() <= -limit for seg in segments if len(seg))
+        bang = _reaches_both_limits(segments, tau_max)
     return {
         "rms_error_deg": rms,
         "max_abs_error_deg": max_err,

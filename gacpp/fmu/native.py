@@ -80,7 +80,7 @@ def build_c_plant(out_dir: str | os.PathLike) -> Path | None:
     """Build ``ExoKneeIdealC.fmu`` into ``out_dir``; returns its path, or None (with a logged
     message saying why) when there is no C compiler, no fmpy headers, or the platform is not
     Linux.  A compile error or a model description that ``fmpy validate`` rejects raises
-    :class:`gacpp.fmubuild.FmuBuildError`; a half-written FMU never appears."""
+    :class:`gacpp.errors.FmuBuildError`; a half-written FMU never appears."""
     if not sys.platform.startswith("linux"):
         logger.warning("%s not built: the C plant is built for linux64 only (this is %s)", FMU_NAME, sys.platform)
         return None

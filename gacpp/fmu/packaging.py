@@ -273,7 +273,7 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
         description="GACPP knee-exoskeleton walking loop (gait pattern, controller, knee plant) "
                     "in one fmpy container: Jacobi coupling at a 1 ms internal step",
         author="gacpp project",
-        generationTool="gacpp.packaging (fmpy.container_fmu)",
+        generationTool="gacpp.fmu.packaging (fmpy.container_fmu)",
         variableNamingConvention="structured",
         defaultExperiment=DefaultExperiment(startTime="0.0", stopTime=repr(float(stop_time)),
                                             stepSize=repr(float(step_size))),
@@ -373,7 +373,7 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, s
         ET.register_namespace(prefix, uri)
 
     root = ET.Element(_q("ssd", "SystemStructureDescription"), {
-        "version": "1.0", "name": SSP_NAME, "author": "gacpp project", "generationTool": "gacpp.packaging",
+        "version": "1.0", "name": SSP_NAME, "author": "gacpp project", "generationTool": "gacpp.fmu.packaging",
         "description": "GACPP knee-exoskeleton walking loop: gait pattern, controller and knee plant"})
     system = ET.SubElement(root, _q("ssd", "System"), {
         "name": SSP_NAME, "description": "pattern, controller and plant connected by the role contract"})

@@ -18,6 +18,7 @@ from typing import Any, Mapping, Optional, Union
 
 import numpy as np
 
+from gacpp.cosim.inprocess import make_setup, simulate_inprocess
 from gacpp.files import atomic_write
 
 __all__ = ["REF_DURATION", "reference_signals", "write_reference_files"]
@@ -137,8 +138,6 @@ def write_reference_files(
 
 def reference_signals(duration: float = REF_DURATION) -> dict[str, dict]:
     """Inputs and expected outputs of each FMU for its default parameters (see module docstring)."""
-    from gacpp.cosim.inprocess import make_setup, simulate_inprocess
-
     setup = make_setup("gacpp", "walkon", duration)
     res = simulate_inprocess(setup)
     d = res.data

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
-from gacpp.cosim.roles import DEFAULT_MODELS
+from gacpp.cosim.roles import DEFAULT_MODELS, default_fmus
 from gacpp.files import atomic_write
 from gacpp.fmu.builder import build_fmu
 from gacpp.fmu.description import fmu_readme
@@ -36,7 +36,8 @@ from gacpp.fmu.packaging import build_container, build_ssp
 from gacpp.fmu.references import REF_DURATION, reference_signals, write_reference_files
 from gacpp.fmu.sources import fmu_src_file, sources_digest
 
-__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "build_all", "build_python_fmu", "is_current"]
+__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "build_all", "build_python_fmu", "is_current",
+           "ensure_built"]
 
 logger = logging.getLogger(__name__)
 
@@ -118,3 +119,13 @@ def build_all(out_dir: str | Path = "build", *, references: bool = True, package
                                   start_time=0.0, stop_time=REF_DURATION - Ts, inputs=refs[model]["in"])
     atomic_write(out / STAMP, sources_digest() + "\n")
     return built
+
+
+def ensure_built(out_dir: str | Path = "build", *, announce=None) -> dict[str, Path]:
+    """The project's role FMUs in ``out_dir`` (``{role: path}``), built first when missing or
+    built from other sources; ``announce(text)`` is called before a build."""
+    if not is_current(out_dir):
+        if announce is not None:
+            announce(f"building the FMUs into {out_dir}/ (missing, or built from other sources) ...")
+        build_all(out_dir)
+    return default_fmus(out_dir)

@@ -66,7 +66,7 @@ def _libpython_candidates() -> list[str]:
 def _libpython_resource() -> bytes:
     lines = [
         "# libpython for importers that are not Python processes, tried in order by the gacpp FMI",
-        "# shim (after $GACPP_LIBPYTHON); written by gacpp.fmubuild from the building interpreter.",
+        "# shim (after $GACPP_LIBPYTHON); written by gacpp.fmu.shim from the building interpreter.",
         *_libpython_candidates(),
     ]
     return ("\n".join(lines) + "\n").encode("utf-8")

@@ -29,7 +29,7 @@ __all__ = ["SUBPACKAGES", "package_dir", "fmu_src_file", "stage_gacpp", "sources
 SUBPACKAGES = ("core", "plants", "drive")
 
 #: the part of gacpp.fmu_src every pythonfmu FMU carries: its __init__ and the slave base
-SLAVE_BASE = ("__init__.py", "fmu_base.py")
+SLAVE_BASE = ("__init__.py", "base")
 
 #: gacpp's own modules every pythonfmu FMU carries
 _TOP_FILES = ("__init__.py", "errors.py")

@@ -22,12 +22,12 @@ def _pyplot():
     return plt
 
 
-def save_figure(fig, path: str | os.PathLike) -> Path:
+def save_figure(fig, path: str | os.PathLike, *, dpi: int = 110) -> Path:
     """Save a figure atomically (:func:`gacpp.files.replacing`, the umask's mode) and close it."""
     path = Path(path)
     try:
         with replacing(path) as tmp:
-            fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
+            fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
     finally:
         _pyplot().close(fig)
     return path

@@ -1,4 +1,4 @@
-"""Toy slave for the tests of fmu_src/fmu_base.py and gacpp/fmubuild.py (not a project FMU).
+"""Toy slave for the tests of fmu_src/base/ and gacpp/fmu/ (not a project FMU).
 
 First-order lag y' = (K*u - y)/T, discretised exactly over each step (zero-order hold on u):
 
@@ -17,7 +17,7 @@ import math
 import random
 
 import gacpp
-from gacpp.fmu_src.fmu_base import FmuSlaveBase, Var, in_range, nonnegative, positive
+from gacpp.fmu_src.base import FmuSlaveBase, Var, in_range, nonnegative, positive
 from pythonfmu import DefaultExperiment
 
 

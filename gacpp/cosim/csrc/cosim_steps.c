@@ -1,5 +1,5 @@
 /*
- * cosim_steps.c -- the stepping loop of gacpp.master.CoSimulation, in C.
+ * cosim_steps.c -- the stepping loop of gacpp.cosim.master.CoSimulation, in C.
  *
  * The master (gacpp/master.py) loads and instantiates every FMU with fmpy, initialises them and
  * builds a "program": the FMI calls of one communication step in the order of its scheme

@@ -1,4 +1,4 @@
-"""Shared base of the project's pythonfmu slaves: FMI 2.0 conformance in Python.
+"""The shared base of the project's pythonfmu slaves: FMI 2.0 conformance in Python.
 
 pythonfmu 0.7.0 accepts any calling sequence and turns every Python exception into
 fmi2Fatal (after which the instance is freed and the host may crash). This base makes a slave
@@ -17,54 +17,42 @@ through the log. An illegal set/get/mode/step call logs the reason with status f
 that fails (an exception in ``step()``, a non-finite output) logs it with status fmi2Discard,
 and ``do_step`` returns False. Either way the instance stays in the error state until
 ``fmi2Reset`` or ``fmi2SetFMUstate``; after a failed step ``fmi2Terminate`` is legal too.
-The FMI shim that ``gacpp.fmubuild`` makes the FMU's binary (``fmu_src/shim/``) returns the
+The FMI shim that ``gacpp.fmu.builder`` makes the FMU's binary (``fmu_src/shim/``) returns the
 worst status logged during a call. The importer therefore gets fmi2Error for an illegal call and
 fmi2Discard for a failed step. Without the shim, pythonfmu answers fmi2OK, and the failure shows
 at the next ``fmi2DoStep`` (fmi2Discard).
 
 A subclass declares ``variables``, optional ``safe_outputs``, and implements ``setup()`` and
 ``step(t, h)``; slaves with memory also implement ``_memory()`` and ``_restore(memory)``.
+
+Over 600 lines: one cohesive class, :class:`FmuSlaveBase`; every FMI entry point shares its one
+state machine and error state. Its parts live beside it: declarations (``declarations.py``),
+the state encoding (``state.py``) and the value mirror shared with the FMI shim (``mirror.py``).
 """
 
 from __future__ import annotations
 
-import ctypes
-import functools
 import io
 import logging
 import math
-import operator
-import os
 import pickle
 import sys
 import traceback
 from abc import abstractmethod
-from dataclasses import dataclass
-from enum import Enum
 from pathlib import Path
-from typing import Any, Callable, ClassVar, Mapping, Optional, Sequence
+from typing import Any, ClassVar, Mapping, Optional, Sequence
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.fmi2slave import Fmi2Slave
-from pythonfmu.variables import Boolean, Integer, Real, String
 
-__all__ = [
-    "FmuSlaveBase",
-    "Mode",
-    "Var",
-    "positive",
-    "nonnegative",
-    "in_range",
-    "STATE_FORMAT",
-    "COMM_POINT_RTOL",
-    "STEP_SIZE_RTOL",
-]
+from gacpp.fmu_src.base.declarations import _TYPES, Mode, Var, _coerce, _Slot
+from gacpp.fmu_src.base.mirror import _entry, _Mirror, _values_getter
+from gacpp.fmu_src.base.state import STATE_FORMAT, _PlainUnpickler, _plain
+
+__all__ = ["FmuSlaveBase", "COMM_POINT_RTOL", "STEP_SIZE_RTOL"]
 
 _pylog = logging.getLogger(__name__)
-
-STATE_FORMAT = "gacpp-fmu-state/1"
-"""Identifier written into every saved FMU state."""
 
 COMM_POINT_RTOL = 1e-9
 """Relative tolerance (of |t| and of h) when checking that t continues the previous step."""
@@ -73,460 +61,9 @@ STEP_SIZE_RTOL = 1e-6
 """Relative tolerance of the step size against ``step_size_parameter``."""
 
 
-# --------------------------------------------------------------------------------------------
-# validators
-# --------------------------------------------------------------------------------------------
-
-def positive(value: float) -> Optional[str]:
-    """Validator: the value must be > 0."""
-    return None if value > 0 else "must be > 0"
-
-
-def nonnegative(value: float) -> Optional[str]:
-    """Validator: the value must be >= 0."""
-    return None if value >= 0 else "must be >= 0"
-
-
-def in_range(lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False) -> Callable[[float], Optional[str]]:
-    """Validator factory: ``lo <= value <= hi`` (``<`` on an open end)."""
-    left = "(" if lo_open else "["
-    right = ")" if hi_open else "]"
-
-    def check(value: float) -> Optional[str]:
-        ok_lo = value > lo if lo_open else value >= lo
-        ok_hi = value < hi if hi_open else value <= hi
-        return None if (ok_lo and ok_hi) else f"must be in {left}{lo!r}, {hi!r}{right}"
-
-    return check
-
-
-# --------------------------------------------------------------------------------------------
-# declarations
-# --------------------------------------------------------------------------------------------
-
-_TYPES: dict[str, tuple[type, type, Any]] = {
-    # FMI type name: (pythonfmu variable class, Python type, default value)
-    "Real": (Real, float, 0.0),
-    "Integer": (Integer, int, 0),
-    "Boolean": (Boolean, bool, False),
-    "String": (String, str, ""),
-}
-_CAUSALITIES = ("parameter", "calculatedParameter", "input", "output", "local")
-_VARIABILITIES = ("constant", "fixed", "tunable", "discrete", "continuous")
-_INITIALS = ("exact", "approx", "calculated")
-
-
-@dataclass(frozen=True)
-class Var:
-    """Declaration of one FMU variable.
-
-    Prefer the constructors :meth:`parameter`, :meth:`input`, :meth:`output`, :meth:`local`
-    and :meth:`calculated_parameter`; they fill variability and initial as FMI 2.0 and fmpy
-    expect (Integer/Boolean/String inputs and outputs are ``discrete``, parameters ``fixed``
-    unless tunable).
-
-    Parameters
-    ----------
-    name
-        Flat variable name, a Python identifier not starting with ``_``; the value lives in
-        the slave attribute of the same name.
-    causality
-        ``parameter``, ``calculatedParameter``, ``input``, ``output`` or ``local``.
-    type
-        ``Real``, ``Integer``, ``Boolean`` or ``String``.
-    start
-        Start value (required for parameters, inputs and initial exact/approx).
-    unit
-        SI unit of a Real (``rad``, ``N.m``, ``1``...), written into the model description.
-    min, max
-        Inclusive physical range (Real/Integer); a set outside it is refused.
-    validator
-        ``f(value) -> None | str`` returning the reason a value is refused (or raising
-        ValueError), e.g. :func:`positive`.
-    depends_on
-        Outputs only: inputs the output depends on directly (ModelStructure/Outputs
-        ``dependencies``); ``()`` for an output computed only in doStep; ``None`` omits the
-        attribute (= depends on every input).
-    initial_depends_on
-        Outputs with initial approx/calculated: inputs/parameters the initial value depends on
-        (ModelStructure/InitialUnknowns); ``None`` omits the attribute.
-    """
-
-    name: str
-    causality: str
-    type: str = "Real"
-    start: Any = None
-    unit: Optional[str] = None
-    description: Optional[str] = None
-    variability: Optional[str] = None
-    initial: Optional[str] = None
-    min: Optional[float] = None
-    max: Optional[float] = None
-    validator: Optional[Callable[[Any], Optional[str]]] = None
-    depends_on: Optional[tuple[str, ...]] = None
-    initial_depends_on: Optional[tuple[str, ...]] = None
-
-    @classmethod
-    def parameter(cls, name: str, start: Any, *, type: str = "Real", tunable: bool = False, **kw: Any) -> "Var":
-        """A parameter (``fixed``, or ``tunable`` if ``tunable=True``), initial exact."""
-        return cls(name, "parameter", type, start, variability="tunable" if tunable else "fixed",
-                   initial="exact", **kw)
-
-    @classmethod
-    def input(cls, name: str, start: Any, *, type: str = "Real", **kw: Any) -> "Var":
-        """An input (Real: continuous, others: discrete)."""
-        return cls(name, "input", type, start, **kw)
-
-    @classmethod
-    def output(cls, name: str, *, type: str = "Real", start: Any = None, initial: Optional[str] = None,
-               **kw: Any) -> "Var":
-        """An output; initial ``calculated`` unless a start is given (then ``exact``)."""
-        if initial is None:
-            initial = "exact" if start is not None else "calculated"
-        return cls(name, "output", type, start, initial=initial, **kw)
-
-    @classmethod
-    def local(cls, name: str, *, type: str = "Real", start: Any = None, initial: Optional[str] = None,
-              **kw: Any) -> "Var":
-        """A local (internal, readable) variable."""
-        if initial is None:
-            initial = "exact" if start is not None else "calculated"
-        return cls(name, "local", type, start, initial=initial, **kw)
-
-    @classmethod
-    def calculated_parameter(cls, name: str, *, type: str = "Real", **kw: Any) -> "Var":
-        """A calculated parameter (computed from parameters; readable from initialization on)."""
-        return cls(name, "calculatedParameter", type, None, variability="fixed", initial="calculated", **kw)
-
-
-class Mode(str, Enum):
-    """States of the FMI 2.0 co-simulation state machine that the slave distinguishes."""
-
-    INSTANTIATED = "instantiated"
-    INITIALIZATION = "initializationMode"
-    STEP = "stepComplete"
-    TERMINATED = "terminated"
-    ERROR = "error"
-
-
-_GET_MODES = frozenset({Mode.INITIALIZATION, Mode.STEP, Mode.TERMINATED, Mode.ERROR})
-_STEP_MODE = Mode.STEP
-
-
-class _Slot:
-    """Resolved declaration used on the hot path (one per value reference)."""
-
-    __slots__ = ("name", "type", "pytype", "causality", "variability", "initial", "start", "unit",
-                 "description", "min", "max", "validator", "depends_on", "initial_depends_on",
-                 "vr", "get_modes", "set_modes", "has_start", "kind")
-
-    def __init__(self, var: Var, vr: int):
-        if var.type not in _TYPES:
-            raise ValueError(f"variable {var.name!r}: type {var.type!r} is not one of {sorted(_TYPES)}")
-        if var.causality not in _CAUSALITIES:
-            raise ValueError(f"variable {var.name!r}: causality {var.causality!r} is not one of {_CAUSALITIES}")
-        self.name = var.name
-        self.type = var.type
-        self.pytype = _TYPES[var.type][1]
-        self.causality = var.causality
-        variability = var.variability
-        if variability is None:
-            if var.causality in ("parameter", "calculatedParameter"):
-                variability = "fixed"
-            else:
-                variability = "continuous" if var.type == "Real" else "discrete"
-        if variability not in _VARIABILITIES:
-            raise ValueError(f"variable {var.name!r}: variability {variability!r} is not one of {_VARIABILITIES}")
-        if variability == "continuous" and var.type != "Real":
-            raise ValueError(f"variable {var.name!r}: a {var.type} cannot be continuous (use discrete)")
-        self.variability = variability
-        initial = var.initial
-        if var.causality == "input":
-            if initial is not None:
-                raise ValueError(f"input {var.name!r}: inputs take no initial attribute")
-        elif initial is None:
-            initial = "exact" if var.causality == "parameter" else "calculated"
-        if initial is not None and initial not in _INITIALS:
-            raise ValueError(f"variable {var.name!r}: initial {initial!r} is not one of {_INITIALS}")
-        self.initial = initial
-        self.has_start = var.causality in ("parameter", "input") or initial in ("exact", "approx") \
-            or variability == "constant"
-        if self.has_start and var.start is None:
-            raise ValueError(f"variable {var.name!r} ({var.causality}, initial={initial}) needs a start value")
-        if not self.has_start and var.start is not None:
-            raise ValueError(f"variable {var.name!r} has initial=calculated and must not have a start value")
-        if var.unit is not None and var.type != "Real":
-            raise ValueError(f"variable {var.name!r}: only Real variables carry a unit")
-        if (var.min is not None or var.max is not None) and var.type not in ("Real", "Integer"):
-            raise ValueError(f"variable {var.name!r}: min/max apply to Real and Integer only")
-        self.start = None if var.start is None else _coerce(self.pytype, var.start)
-        self.unit = var.unit
-        self.description = var.description
-        self.min = var.min
-        self.max = var.max
-        self.validator = var.validator
-        self.depends_on = None if var.depends_on is None else tuple(var.depends_on)
-        self.initial_depends_on = None if var.initial_depends_on is None else tuple(var.initial_depends_on)
-        if self.depends_on is not None and var.causality != "output":
-            raise ValueError(f"variable {var.name!r}: depends_on applies to outputs only")
-        self.vr = vr
-        self.kind = {"calculatedParameter": "calculated parameter"}.get(var.causality, var.causality)
-        if var.causality == "input":
-            self.set_modes = frozenset({Mode.INSTANTIATED, Mode.INITIALIZATION, Mode.STEP})
-        elif var.causality == "parameter" and variability == "tunable":
-            self.set_modes = frozenset({Mode.INSTANTIATED, Mode.INITIALIZATION, Mode.STEP})
-        elif var.causality == "parameter":
-            self.set_modes = frozenset({Mode.INSTANTIATED, Mode.INITIALIZATION})
-        else:
-            self.set_modes = frozenset()
-        # FMI 2.0 allows fmi2GetXXX from initialization mode on. Parameters and inputs, whose value
-        # is fixed by their start, are also served in the state instantiated (a harmless
-        # extension); outputs never are, even with a start value: the role contract lists a get of
-        # an output before initialisation as an illegal call.
-        readable_early = self.has_start and (var.causality in ("parameter", "input") or variability == "constant")
-        self.get_modes = _GET_MODES | {Mode.INSTANTIATED} if readable_early else _GET_MODES
-
-    def refusal(self, value: Any) -> Optional[str]:
-        """Why ``value`` cannot be accepted for this variable, or None."""
-        if self.pytype is float and not math.isfinite(value):
-            return "the value is not finite"
-        if self.min is not None and value < self.min:
-            return f"below the minimum {self.min!r}"
-        if self.max is not None and value > self.max:
-            return f"above the maximum {self.max!r}"
-        if self.validator is not None:
-            try:
-                reason = self.validator(value)
-            except (ValueError, TypeError, ArithmeticError) as exc:
-                reason = str(exc) or type(exc).__name__
-            if reason:
-                return str(reason)
-        return None
-
-
-def _coerce(pytype: type, value: Any) -> Any:
-    if pytype is str:
-        return "" if value is None else str(value)
-    return pytype(value)
-
-
-# --------------------------------------------------------------------------------------------
-# plain-data state encoding
-# --------------------------------------------------------------------------------------------
-
-class _PlainUnpickler(pickle.Unpickler):
-    """Unpickler that refuses every global: only builtin containers and scalars come back."""
-
-    def find_class(self, module: str, name: str) -> Any:  # pragma: no cover - defensive
-        raise pickle.UnpicklingError(f"FMU state refers to {module}.{name}; only plain data is allowed")
-
-
-def _plain(obj: Any, path: str) -> Any:
-    """Return ``obj`` as builtin plain data, or raise TypeError naming the offending path."""
-    t = type(obj)
-    if t in (float, int, bool, str, bytes) or obj is None:
-        return obj
-    if t is list:
-        return [_plain(v, f"{path}[{i}]") for i, v in enumerate(obj)]
-    if t is tuple:
-        return tuple(_plain(v, f"{path}[{i}]") for i, v in enumerate(obj))
-    if t is dict:
-        out = {}
-        for k, v in obj.items():
-            if type(k) not in (str, int):
-                raise TypeError(f"{path} has a key of type {type(k).__name__}; keys must be str or int")
-            out[k] = _plain(v, f"{path}[{k!r}]")
-        return out
-    if isinstance(obj, float):  # e.g. numpy.float64
-        return float(obj)
-    if isinstance(obj, int) and not isinstance(obj, bool):
-        return int(obj)
-    raise TypeError(f"{path} has type {t.__module__}.{t.__qualname__}; FMU memory must be plain data "
-                    "(None, bool, int, float, str, bytes, list, tuple, dict)")
-
-
 def _exc_text(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
 
-
-# --------------------------------------------------------------------------------------------
-# the value mirror shared with the FMI shim
-# --------------------------------------------------------------------------------------------
-
-_MIRROR_GET = {"Real": 1, "Integer": 4, "Boolean": 16}
-_MIRROR_SET = {"Real": 2, "Integer": 8, "Boolean": 32}
-_MIRROR_CLAIM = "gacpp_shim_claim_mirror"
-
-
-def _ctypes_dlclose(handle: int) -> None:
-    try:
-        import _ctypes
-
-        _ctypes.dlclose(handle)
-    except (ImportError, AttributeError, OSError):
-        pass
-
-
-def _values_getter(names: Sequence[str]) -> Callable[[Any], tuple]:
-    """``f(obj)`` -> the attributes ``names`` of ``obj`` as a tuple, in one C call."""
-    if not names:
-        return lambda obj: ()
-    if len(names) == 1:  # attrgetter of one name returns the value itself
-        get = operator.attrgetter(names[0])
-        return lambda obj: (get(obj),)
-    return operator.attrgetter(*names)
-
-
-class _MirrorHeader(ctypes.Structure):
-    # must match ShimMirror in fmu_src/shim/gacpp_fmi2_shim.c
-    _fields_ = [("active", ctypes.c_int), ("dirty", ctypes.c_int), ("n", ctypes.c_size_t),
-                ("real", ctypes.c_void_p), ("ints", ctypes.c_void_p), ("flags", ctypes.c_void_p),
-                ("reason", ctypes.c_char * 512)]
-
-
-# bits of _MirrorHeader.dirty (DIRTY_INPUTS, DIRTY_REFUSED in the shim)
-_DIRTY_INPUTS = 1
-_DIRTY_REFUSED = 2
-
-
-class _Mirror:
-    """The shim's copy of this instance's values, so that get/set in step mode stay in C.
-
-    A get or set through pythonfmu costs a few microseconds of Python per call; a communication
-    step of the walking loop makes six of them and three doSteps. The FMI shim therefore keeps a
-    mirror of the Integer, Real and Boolean inputs, parameters and outputs (those declared
-    without direct feedthrough, ``depends_on=()``). While ``active`` (the
-    instance is in the state stepComplete) it answers fmi2GetXXX of mirrored variables from it
-    and stores fmi2SetXXX of inputs that need no check beyond "finite" into it (setting
-    ``dirty``), without calling Python. Any other call (another state, another variable, a NaN,
-    an input with min/max or a validator) goes to the slave as before, which refuses and logs.
-
-    The slave's attributes stay the values of record: every FMI call that reaches Python first
-    takes the inputs the shim stored (when ``dirty``) and ends by writing the values back (after
-    doStep the outputs and inputs only; parameters cannot change there) and ``active``.
-    """
-
-    __slots__ = ("header", "real", "ints", "pull_slots", "step_slots", "all_slots", "active")
-
-    def __init__(self, address: int, slots: Sequence[_Slot], serve: bool = True):
-        n = len(slots)
-        self.header = _MirrorHeader.from_address(address)
-        self.real = (ctypes.c_double * n).from_address(self.header.real)
-        self.ints = (ctypes.c_int * n).from_address(self.header.ints)
-        self.active = False  # what header.active holds (the shim only reads it)
-        flags = (ctypes.c_ubyte * n).from_address(self.header.flags)
-        pull, step, every = [], [], []
-        for s in slots:
-            flag = 0
-            # an output is served only if declared without direct feedthrough (depends_on=()):
-            # one that follows its inputs between two doSteps must be read from the slave
-            servable = s.causality in ("input", "parameter") or (s.causality == "output" and s.depends_on == ())
-            if serve and s.type in _MIRROR_GET and servable:
-                flag |= _MIRROR_GET[s.type]
-                every.append(s)
-                if s.causality != "parameter":
-                    step.append(s)
-                if s.causality == "input" and s.min is None and s.max is None and s.validator is None:
-                    flag |= _MIRROR_SET[s.type]
-                    pull.append(s)
-            flags[s.vr] = flag
-        self.pull_slots = tuple((s.vr, s.name, s.pytype) for s in pull)
-        self.step_slots, self.all_slots = self._runs(step), self._runs(every)
-
-    def _runs(self, slots: Sequence[_Slot]) -> tuple:
-        """(array, first vr, last vr + 1, getter of the values as a tuple) per run of
-        consecutive value references of one array: one slice assignment each."""
-        out = []
-        for real in (True, False):
-            chosen = [s for s in slots if (s.pytype is float) == real]
-            array = self.real if real else self.ints
-            i = 0
-            while i < len(chosen):
-                j = i + 1
-                while j < len(chosen) and chosen[j].vr == chosen[j - 1].vr + 1:
-                    j += 1
-                getter = _values_getter([s.name for s in chosen[i:j]])
-                out.append((array, chosen[i].vr, chosen[j - 1].vr + 1, getter))
-                i = j
-        return tuple(out)
-
-    @classmethod
-    def claim(cls, slave: "FmuSlaveBase") -> Optional["_Mirror"]:
-        """The mirror the shim made for this instance, or None (no shim, or an older one).
-
-        Every slave claims it, also one with ``value_mirror = False`` (then no variable is
-        flagged): the block is also how the shim hands over a call it refused itself.
-        """
-        if not slave.resources or not hasattr(os, "RTLD_NOLOAD"):
-            return None
-        binaries = Path(slave.resources).parent / "binaries"
-        for lib in sorted(binaries.glob("*/*.so")):
-            if lib.name == "pythonfmu-export.so":
-                continue
-            try:  # only the binary the importer already loaded, never a second copy
-                shim = ctypes.CDLL(str(lib), mode=os.RTLD_NOLOAD | os.RTLD_LOCAL)
-                claim = getattr(shim, _MIRROR_CLAIM)
-            except (OSError, AttributeError):
-                continue
-            claim.restype = ctypes.c_void_p
-            claim.argtypes = [ctypes.c_size_t]
-            address = claim(len(slave._slots))
-            # the importer keeps the binary loaded; give back the reference RTLD_NOLOAD took, so
-            # that the importer's dlclose unloads it
-            _ctypes_dlclose(shim._handle)
-            if address:
-                return cls(address, slave._slots, slave.value_mirror)
-        return None
-
-    def pull(self, slave: "FmuSlaveBase") -> None:
-        """Take the inputs the shim stored, and a call the shim refused (the error state)."""
-        header = self.header
-        dirty = header.dirty
-        header.dirty = 0
-        if dirty & _DIRTY_INPUTS:
-            real, ints = self.real, self.ints
-            for vr, name, pytype in self.pull_slots:
-                setattr(slave, name, real[vr] if pytype is float else pytype(ints[vr]))
-        if dirty & _DIRTY_REFUSED:  # the shim logged the reason already
-            slave._fail(header.reason.decode("utf-8", "replace"), log=False)
-
-    def push(self, slave: "FmuSlaveBase", runs) -> None:
-        """Write values back and say whether the shim may serve calls (state stepComplete)."""
-        try:
-            for array, first, stop, values_of in runs:
-                array[first:stop] = values_of(slave)
-        except Exception as exc:  # a value ctypes cannot store: keep every call in Python
-            _pylog.debug("%s: value mirror off: %s", slave.instance_name, exc)
-            self.header.active = 0
-            self.active = False
-            return
-        active = slave._mode is _STEP_MODE
-        if active is not self.active:
-            self.header.active = 1 if active else 0
-            self.active = active
-
-
-def _entry(method):
-    """An FMI entry point other than doStep: inputs from the mirror first, every value back after."""
-
-    @functools.wraps(method)
-    def wrapper(self, *args, **kwargs):
-        mirror = self._mirror
-        if mirror is None:
-            return method(self, *args, **kwargs)
-        try:
-            if mirror.header.dirty:
-                mirror.pull(self)
-            return method(self, *args, **kwargs)
-        finally:
-            mirror.push(self, mirror.all_slots)
-
-    return wrapper
-
-
-# --------------------------------------------------------------------------------------------
-# the base class
-# --------------------------------------------------------------------------------------------
 
 class FmuSlaveBase(Fmi2Slave):
     """Base of every project slave; see the module docstring and ``fmu_src/README.md``.
@@ -544,7 +81,7 @@ class FmuSlaveBase(Fmi2Slave):
     model_name : str or None
         modelName/modelIdentifier (default: the class name).
     mirror_to_python_logging : bool
-        Also send warnings and errors to ``logging.getLogger("fmu_src.fmu_base")``.
+        Also send warnings and errors to ``logging.getLogger("gacpp.fmu_src.base.slave")``.
     value_mirror : bool
         Let the FMI shim answer get/set in step mode from its copy of the values (:class:`_Mirror`);
         set False in a slave that computes values when they are read (e.g. overrides ``get_real``).
