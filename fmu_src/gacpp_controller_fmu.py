@@ -16,7 +16,7 @@ output ``tau`` is 0 and the FMU reports the error.  The algorithm is ``gacpp.Gac
 """
 
 from gacpp.fmu_src.base import FmuSlaveBase, Var, positive
-from gacpp.core.controller import CHOICES, ControllerConfig, GacppController
+from gacpp.core.controller import CHOICES, PRBS_MAX, ControllerConfig, GacppController
 from pythonfmu import DefaultExperiment
 
 _D = ControllerConfig()
@@ -63,7 +63,17 @@ class GacppControllerSlave(FmuSlaveBase):
         Var.parameter("B_stance", _D.B_stance, unit="N.m.s/rad", validator=positive, description="nominal stance damping"),
         Var.parameter("J_swing", _D.J_swing, unit="kg.m2", validator=positive, description="nominal swing inertia"),
         Var.parameter("B_swing", _D.B_swing, unit="N.m.s/rad", validator=positive, description="nominal swing damping"),
+        Var.parameter("ff_preview", _D.ff_preview, type="Boolean",
+                      description="use theta_ref_preview when the master sets it before the first step"),
+        Var.parameter("dither_amplitude", _D.dither_amplitude, unit="N.m", min=0.0,
+                      description="pseudo-random binary torque added for identification (0: off)"),
+        Var.parameter("dither_hold", _D.dither_hold, type="Integer", min=1, max=1000000,
+                      description="samples each dither level is held"),
+        Var.parameter("dither_seed", _D.dither_seed, type="Integer", min=1, max=PRBS_MAX,
+                      description="start of the dither's 31-bit shift register"),
         Var.input("theta_ref", 0.0, unit="rad", description="planned knee angle"),
+        Var.input("theta_ref_preview", 0.0, unit="rad",
+                  description="planned knee angle two samples ahead (optional: extrapolated when not connected)"),
         Var.input("theta", 0.0, unit="rad", description="measured knee angle"),
         Var.input("stance", True, type="Boolean", description="gait phase: true in stance"),
         Var.output("tau", start=0.0, unit="N.m", depends_on=(), description="joint torque command"),
@@ -72,12 +82,14 @@ class GacppControllerSlave(FmuSlaveBase):
         Var.output("theta_hat", start=0.0, unit="rad", depends_on=(),
                    description="adjusted output theta + Psi u (diagnostic; drifts with the paper's allowance filter)"),
         Var.output("u_c", start=0.0, unit="N.m", depends_on=(), description="tracking torque of feedforward and PD"),
+        Var.output("dither", start=0.0, unit="N.m", depends_on=(), description="dither torque in tau"),
     )
     safe_outputs = {"tau": 0.0}
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.ctrl = None
+        self._preview = False
 
     def _config(self) -> ControllerConfig:
         values = {}
@@ -91,8 +103,10 @@ class GacppControllerSlave(FmuSlaveBase):
 
     def step(self, t, h):
         c = self.ctrl
-        self.tau = c.step(self.theta_ref, self.theta, self.stance)
-        self.d_hat, self.r, self.theta_hat, self.u_c = c.d_hat, c.r, c.theta_hat, c.u_c
+        if c.k == 0:  # the preview is used when the master connected it (set it before the first step)
+            self._preview = self.was_set("theta_ref_preview")
+        self.tau = c.step(self.theta_ref, self.theta, self.stance, self.theta_ref_preview if self._preview else None)
+        self.d_hat, self.r, self.theta_hat, self.u_c, self.dither = c.d_hat, c.r, c.theta_hat, c.u_c, c.dither
 
     def _memory(self):
         return self.ctrl.get_state()

@@ -40,10 +40,14 @@ class GaitPatternSlave(FmuSlaveBase):
                       description="peak extra flexion in swing"),
         Var.parameter("csv_path", "", type="String",
                       description="CSV file with columns time,theta_ref,stance; empty: the analytic pattern"),
+        Var.parameter("preview_s", 2e-3, unit="s", validator=positive,
+                      description="how far ahead theta_ref_preview looks: two samples of the controller (2 Ts)"),
         Var.output("theta_ref", unit="rad", depends_on=(), initial_depends_on=("base_angle",),
                    description="planned knee angle"),
         Var.output("stance", type="Boolean", depends_on=(), initial_depends_on=("start_in_stance",),
                    description="true while the leg carries the body"),
+        Var.output("theta_ref_preview", unit="rad", depends_on=(), initial_depends_on=("base_angle", "preview_s"),
+                   description="planned knee angle preview_s ahead (the controller's feedforward preview)"),
     )
 
     def __init__(self, **kwargs):
@@ -66,6 +70,7 @@ class GaitPatternSlave(FmuSlaveBase):
 
     def _publish(self, t):
         self.theta_ref, self.stance = self.pattern.reference(t)
+        self.theta_ref_preview = self.pattern.reference(t + self.preview_s)[0]
 
     def update_initial_outputs(self):
         self.pattern = self._pattern()

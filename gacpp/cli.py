@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from gacpp import __version__
-from gacpp.core.controller import MODES, ControllerConfig
+from gacpp.core.controller import MODES, PRESETS, ControllerConfig
 from gacpp.core.paper import TABLE2
 from gacpp.cosim.params import parse_assignment
 from gacpp.cosim.roles import ROLES
@@ -41,7 +41,8 @@ examples:
 examples:
   gacpp simulate                               GACPP FMUs on the hardware-like plant, 10 s, into out/
   gacpp simulate --controller hybrid --scenario ideal --duration 20 --out out/hybrid
-  gacpp simulate --set controller.allowance=dc --set plant.seed=3
+  gacpp simulate --preset paper                the paper's exact form (eq. 5, alpha0 = -1)
+  gacpp simulate --set controller.q_cutoff_hz=60 --set plant.seed=3
   gacpp simulate --plant my_modelica_knee.fmu  another FMU in the plant role
   gacpp simulate --engine inprocess            the same loop without FMUs
 """,
@@ -139,8 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", default="walkon", choices=SCENARIOS, help="plant scenario (default walkon)")
     s.add_argument("--duration", type=_positive_float, default=10.0, help="simulated time in s (default 10)")
     s.add_argument("--out", default="out", help="output folder (default out/)")
+    s.add_argument("--preset", choices=tuple(PRESETS), default="recommended",
+                   help="controller preset: recommended (default: GACPP, DC-matched allowance filter, exact "
+                        "preview) or paper (the paper's allowance filter, eq. 5)")
     s.add_argument("--set", dest="sets", action="append", default=[], metavar="ROLE.NAME=VALUE",
-                   help="override a parameter of the pattern, controller or plant (repeatable)")
+                   help="override a parameter of the pattern, controller or plant (repeatable; after --preset)")
     s.add_argument("--engine", default="fmu", choices=("fmu", "inprocess"),
                    help="fmu: co-simulation of FMUs (default); inprocess: the libraries without FMUs")
     s.add_argument("--master", default="gauss-seidel", choices=("gauss-seidel", "jacobi"),
@@ -162,6 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seeds", default="1,2,3", help="comma-separated seeds of the plant's random effects")
     c.add_argument("--engine", default="fmu", choices=("fmu", "inprocess"))
     c.add_argument("--build-dir", default="build", help="where the project FMUs are (built when missing)")
+    c.add_argument("--preset", choices=tuple(PRESETS), default="recommended",
+                   help="controller preset of every run (the variants set their own allowance form)")
     c.add_argument("--set", dest="sets", action="append", default=[], metavar="ROLE.NAME=VALUE",
                    help="applied to every run (e.g. plant.delay=false)")
 
@@ -252,6 +258,11 @@ def _ensure_fmus(build_dir: str | Path, args) -> dict[str, Path]:
     return ensure_built(build_dir, announce=announce)
 
 
+def _sets(args) -> list[str]:
+    """``--preset``'s controller parameters as ROLE.NAME=VALUE, before the user's ``--set``."""
+    return [f"controller.{name}={value}" for name, value in PRESETS[args.preset].items()] + list(args.sets)
+
+
 def _cmd_simulate(args) -> int:
     from gacpp.cosim.results import write_results
     from gacpp.study.plotting import plot_run
@@ -263,7 +274,7 @@ def _cmd_simulate(args) -> int:
 
             if args.plant or args.controller_fmu or args.pattern:
                 raise CliError("--plant/--controller-fmu/--pattern need --engine fmu")
-            result = simulate_inprocess(make_setup(args.controller, args.scenario, args.duration, args.sets),
+            result = simulate_inprocess(make_setup(args.controller, args.scenario, args.duration, _sets(args)),
                                         progress=progress)
         else:
             from gacpp.cosim.fmu_engine import run_cosimulation
@@ -273,7 +284,7 @@ def _cmd_simulate(args) -> int:
             if len(fmus) < len(ROLES):
                 _ensure_fmus(args.build_dir, args)
             result = run_cosimulation(mode=args.controller, scenario=args.scenario, duration=args.duration,
-                                      sets=args.sets, fmus=fmus, build_dir=args.build_dir, master=args.master,
+                                      sets=_sets(args), fmus=fmus, build_dir=args.build_dir, master=args.master,
                                       step_size=args.step_size, progress=progress)
     finally:
         progress.close()
@@ -314,7 +325,7 @@ def _cmd_compare(args) -> int:
 
     if args.scenario == "ideal":
         seeds = seeds[:1]  # nothing random in the ideal plant
-    rows = run_comparison(args.scenario, seeds=seeds, duration=args.duration, extra_sets=args.sets, runner=runner,
+    rows = run_comparison(args.scenario, seeds=seeds, duration=args.duration, extra_sets=_sets(args), runner=runner,
                           progress=lambda text: logging.getLogger("gacpp.study.compare").info("%s", text))
     paths = write_comparison(rows, args.out)
     print(format_table(rows))

@@ -62,8 +62,10 @@ def _inputs(model: str, k: int) -> dict:
 
     stance = (k // 400) % 2 == 0
     if model == "GacppController":
-        ref = math.radians(5.0) + 0.15 * math.sin(math.pi * k / 1000.0) ** 2
-        return {"theta_ref": ref, "theta": ref - 0.002 * math.sin(0.03 * k), "stance": stance}
+        def ref(j):
+            return math.radians(5.0) + 0.15 * math.sin(math.pi * j / 1000.0) ** 2
+        return {"theta_ref": ref(k), "theta_ref_preview": ref(k + 2), "theta": ref(k) - 0.002 * math.sin(0.03 * k),
+                "stance": stance}
     if model in ("ExoKneePlant", "ExoKneeIdealC"):
         return {"tau": -25.0 + 20.0 * math.sin(0.004 * k) + 3.0 * math.cos(0.05 * k), "stance": stance}
     return {}

@@ -181,7 +181,7 @@ def test_non_finite_torque_gives_zero_and_error():
         (dict(switching="diagonal"), "switching must be one of"),
         (dict(nominal="average"), "nominal must be one of"),
         (dict(Kp=-1.0), "Kp must be"),
-        (dict(alpha0=-5.0), "alpha0=-5"),
+        (dict(allowance="paper", alpha0=-5.0), "alpha0=-5"),
         (dict(q_discretization="tustin"), "relative degree 0"),
         (dict(bogus=1), "unknown controller parameter"),
     ],

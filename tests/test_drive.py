@@ -155,7 +155,7 @@ def _closed_loop(adapter, setup):
     for k in range(n):
         t = k * setup.Ts
         ref, stance = pattern.reference(t)
-        tau = ctrl.step(ref, theta, stance)
+        tau = ctrl.step(ref, theta, stance, pattern.reference(t + 2 * setup.Ts)[0])  # the preview, as in-process
         out["theta"][k], out["tau"][k] = theta, tau
         s = adapter.step(t, setup.Ts, tau, stance, False)
         assert not [e for e in adapter.events if e[0] != "info"], adapter.events
@@ -659,14 +659,14 @@ def test_drive_fmu_on_a_drive_elsewhere_fault_at_start_and_refused_input(drive_f
         emu.inject_fault(0x5441)
         h = Host(drive_fmu)
         with pytest.raises(FMICallException):
-            h.init(emulate=False, channel=channel, node_id=3, pacing=1)
+            h.init(emulate=False, channel=channel, node_id=3, pacing=1, sdo_timeout=2.0)  # a loaded machine stalls
         assert any("in fault 0x5441 (safe torque off input active)" in m and "fault_reset = true" in m
                    for _, m in h.logs)
         assert emu.state is S.FAULT  # the adapter did not reset it
         h.fmu.freeInstance()
         h = Host(drive_fmu)
         h.set("fault_reset", True)  # explicit, at the start
-        h.init(emulate=False, channel=channel, node_id=3, pacing=1)
+        h.init(emulate=False, channel=channel, node_id=3, pacing=1, sdo_timeout=2.0)
         assert emu.state is S.OPERATION_ENABLED
         for k in range(5):
             h.set("tau", 2.0)

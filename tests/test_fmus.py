@@ -163,6 +163,7 @@ def fmu_closed_loop(fmus, n, h=1e-3, controller_params=None, plant_params=None):
             th = pla.get("theta")
             theta.append(th)
             ctl.set("theta_ref", ref)
+            ctl.set("theta_ref_preview", pat.get("theta_ref_preview"))  # the optional preview, connected
             ctl.set("theta", th)
             ctl.set("stance", stance)
             ctl.fmu.doStep(t, h)

@@ -104,6 +104,10 @@ class _Slave:
         shutil.rmtree(self.dir, ignore_errors=True)
 
 
+def _mds(fmus) -> dict:
+    return {role: read_model_description(str(fmus[role])) for role in roles.ROLES}
+
+
 def jacobi_loop(fmus, n, *, steps=None, zero_start=False, parameters=None):
     """n Jacobi steps of the three FMUs; returns ``{"role.output": values after each step}``.
 
@@ -118,7 +122,8 @@ def jacobi_loop(fmus, n, *, steps=None, zero_start=False, parameters=None):
             for name, value in (parameters or {}).get(role, {}).items():
                 x.set(name, value)
             x.fmu.enterInitializationMode()
-        exchange = [(s[a], o, s[b], i) for a, o, b, i in roles.CONNECTIONS]
+        links = roles.connections_of(_mds(fmus))
+        exchange = [(s[a], o, s[b], i) for a, o, b, i in links]
         if not zero_start:
             for a, o, b, i in exchange:
                 b.set(i, a.get(o))
@@ -213,7 +218,7 @@ def test_container_validates_and_is_documented(container, fmus):
             assert platforms <= {n.split("/")[1] for n in z.namelist() if n.startswith("binaries/")}
     assert "linux64" in platforms
     assert {c["variableType"] for c in config["connections"]} == {"Float64", "Boolean"}
-    assert len(config["connections"]) == len(roles.CONNECTIONS)
+    assert len(config["connections"]) == len(roles.connections_of(_mds(fmus)))
     assert config["fixedStepSize"] == H and config["parallelDoStep"] is False
 
 
@@ -287,7 +292,7 @@ def test_ssp_structure(ssp, fmus):
     ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
           "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon"}
     conns = root.findall(".//ssd:Connections/ssd:Connection", ns)
-    assert len(conns) == len(roles.CONNECTIONS)
+    assert len(conns) == len(roles.connections_of(_mds(fmus)))
     for c in conns:
         assert c.get("startElement") in comps and c.get("endElement") in comps
     connectors = {(comp.get("name"), c.get("name")): c

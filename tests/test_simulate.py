@@ -81,7 +81,7 @@ def test_paper_ranking_on_the_ideal_plant():
     hybrid DOB: stable; GACPP with the paper's allowance filter: stable, but left with the
     b0/b1 gravity residual; DC-matched allowance filter: the residual is gone."""
     s = {name: simulate_inprocess(make_setup(mode, "ideal", 4.0, sets)).summary
-         for name, mode, sets in (("dob", "dob", []), ("hybrid", "hybrid", []), ("paper", "gacpp", []),
+         for name, mode, sets in (("dob", "dob", []), ("hybrid", "hybrid", []), ("paper", "gacpp", ["controller.allowance=paper"]),
                                   ("dc", "gacpp", ["controller.allowance=dc"]))}
     assert not s["dob"]["stable"] and s["dob"]["saturation_fraction"] > 0.1
     assert s["hybrid"]["stable"] and s["paper"]["stable"] and s["dc"]["stable"]

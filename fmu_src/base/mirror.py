@@ -18,6 +18,7 @@ _pylog = logging.getLogger(__name__)
 
 _MIRROR_GET = {"Real": 1, "Integer": 4, "Boolean": 16}
 _MIRROR_SET = {"Real": 2, "Integer": 8, "Boolean": 32}
+_MIRROR_WRITTEN = 64  # set by the shim: the host set this input through the mirror
 _MIRROR_CLAIM = "gacpp_shim_claim_mirror"
 
 
@@ -69,7 +70,7 @@ class _Mirror:
     doStep the outputs and inputs only; parameters cannot change there) and ``active``.
     """
 
-    __slots__ = ("header", "real", "ints", "pull_slots", "step_slots", "all_slots", "active")
+    __slots__ = ("header", "real", "ints", "flags", "pull_slots", "step_slots", "all_slots", "active")
 
     def __init__(self, address: int, slots: Sequence[_Slot], serve: bool = True):
         n = len(slots)
@@ -77,7 +78,7 @@ class _Mirror:
         self.real = (ctypes.c_double * n).from_address(self.header.real)
         self.ints = (ctypes.c_int * n).from_address(self.header.ints)
         self.active = False  # what header.active holds (the shim only reads it)
-        flags = (ctypes.c_ubyte * n).from_address(self.header.flags)
+        self.flags = flags = (ctypes.c_ubyte * n).from_address(self.header.flags)
         pull, step, every = [], [], []
         for s in slots:
             flag = 0
@@ -140,6 +141,10 @@ class _Mirror:
             if address:
                 return cls(address, slave._slots, slave.value_mirror)
         return None
+
+    def written(self, vr: int) -> bool:
+        """Whether the host set this input through the mirror since the slave was created."""
+        return bool(self.flags[vr] & _MIRROR_WRITTEN)
 
     def pull(self, slave: Any) -> None:
         """Take the inputs the shim stored, and a call the shim refused (the error state)."""

@@ -135,6 +135,7 @@ class FmuSlaveBase(Fmi2Slave):
         # their values as a tuple, in one call
         self._real_outputs_of = _values_getter(self._real_outputs)
         self._mirror: Optional[_Mirror] = None
+        self._written: set[str] = set()  # variables the host set (through Python; the mirror keeps its own)
         self._check_origin()
         try:
             self._mirror = _Mirror.claim(self)
@@ -255,6 +256,12 @@ class FmuSlaveBase(Fmi2Slave):
     def value_reference(self, name: str) -> int:
         """Value reference of a declared variable."""
         return self._slot_by_name[name].vr
+
+    def was_set(self, name: str) -> bool:
+        """Whether the host set the variable ``name`` since this instance was created (through
+        the slave or the shim's mirror): for an input, whether the master connected it."""
+        mirror = self._mirror
+        return name in self._written or (mirror is not None and mirror.written(self._slot_by_name[name].vr))
 
     def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: Optional[str] = None,
             debug: Any = None) -> None:
@@ -590,6 +597,7 @@ class FmuSlaveBase(Fmi2Slave):
                     self._fail(f"{call}: {s.kind} {s.name!r} = {value!r} refused: {reason}")
                     continue
                 setattr(self, s.name, value)
+                self._written.add(s.name)
                 self._init_dirty = True
                 self._h_accepted = math.nan  # a tunable step-size parameter may have changed
         except Exception as exc:

@@ -169,7 +169,8 @@ typedef struct {
 
 enum {
     MIRROR_GET_REAL = 1, MIRROR_SET_REAL = 2, MIRROR_GET_INTEGER = 4, MIRROR_SET_INTEGER = 8,
-    MIRROR_GET_BOOLEAN = 16, MIRROR_SET_BOOLEAN = 32
+    MIRROR_GET_BOOLEAN = 16, MIRROR_SET_BOOLEAN = 32,
+    MIRROR_WRITTEN = 64 /* written here: the host set this input at least once (e.g. connected it) */
 };
 
 /* bits of ShimMirror.dirty */
@@ -853,7 +854,10 @@ FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[
         size_t i;
         for (i = 0; i < nvr && isfinite(value[i]); i++) {}
         if (i == nvr) { /* a NaN or infinity goes to the slave, which refuses it by name */
-            for (i = 0; i < nvr; i++) s->mirror->real[vr[i]] = value[i];
+            for (i = 0; i < nvr; i++) {
+                s->mirror->real[vr[i]] = value[i];
+                s->mirror->flags[vr[i]] |= MIRROR_WRITTEN;
+            }
             s->mirror->dirty |= DIRTY_INPUTS;
             return fmi2OK;
         }
@@ -868,7 +872,10 @@ FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference 
     SHIM_NEED_ARRAYS("fmi2SetInteger", nvr, vr, value);
     if (mirrored(s->mirror, vr, nvr, MIRROR_SET_INTEGER)) {
         size_t i;
-        for (i = 0; i < nvr; i++) s->mirror->ints[vr[i]] = value[i];
+        for (i = 0; i < nvr; i++) {
+            s->mirror->ints[vr[i]] = value[i];
+            s->mirror->flags[vr[i]] |= MIRROR_WRITTEN;
+        }
         s->mirror->dirty |= DIRTY_INPUTS;
         return fmi2OK;
     }
@@ -882,7 +889,10 @@ FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference 
     SHIM_NEED_ARRAYS("fmi2SetBoolean", nvr, vr, value);
     if (mirrored(s->mirror, vr, nvr, MIRROR_SET_BOOLEAN)) {
         size_t i;
-        for (i = 0; i < nvr; i++) s->mirror->ints[vr[i]] = value[i] != fmi2False;
+        for (i = 0; i < nvr; i++) {
+            s->mirror->ints[vr[i]] = value[i] != fmi2False;
+            s->mirror->flags[vr[i]] |= MIRROR_WRITTEN;
+        }
         s->mirror->dirty |= DIRTY_INPUTS;
         return fmi2OK;
     }

@@ -5,7 +5,7 @@ Per sample ``k`` (inputs ``theta_ref[k]``, measured ``theta[k]``, phase ``stance
     r      = Ff theta_ref                        hybrid feedforward (paper eq. 12)
     u_c    = Kp (r - theta) + Kd (e - e_prev)/Ts  PD, backward difference
     d_hat  = F_theta theta - F_u u               DOB, cancelled realisation (see gacpp.core.design)
-    tau    = sat(u_c - d_hat, tau_max)
+    tau    = sat(u_c - d_hat + dither, tau_max)
 
 and ``u`` in the DOB is the saturated torque actually commanded.  ``F_u`` is strictly proper, so
 ``d_hat[k]`` uses ``u`` up to ``k - 1`` only: there is no algebraic loop.
@@ -27,7 +27,14 @@ Choices the paper leaves open, and what this module does (``ControllerConfig`` d
   algebraic loop, so the DOB reacts as fast as the sampling allows.
 * conventional DOB nominal model: the mean of the two phases (a designer without phase
   information would average); stance and swing selectable.
-* ``G*`` of the feedforward: zero-phase-error tracking with extrapolated two-sample preview.
+* ``G*`` of the feedforward: zero-phase-error tracking, which needs the reference two samples
+  ahead. The gait pattern knows its future, so the loop passes ``theta_ref_preview`` (the
+  pattern FMU's optional output of that name) and the feedforward uses it; a pattern without it
+  gets a cubic extrapolation of the reference (``ff_extrapolation``), which the paper preset uses.
+* Default allowance form: ``dc``, the DC-matched form (``docs/reproduction.md`` shows why the
+  paper's form, eq. 5, leaves half of a slow disturbance; :data:`PRESETS` ``paper`` restores it).
+* An optional dither (a pseudo-random binary torque, off by default) gives identification the
+  excitation it needs in stance (``gacpp.core.identify``).
 * PD acts on the measured angle; the feedforward is off in ``pd`` mode (``feedforward`` applies to
   the DOB modes).
 * At the first step every filter memory is filled with the steady state of the first inputs
@@ -47,7 +54,8 @@ from gacpp.core.filters import SWITCHING, SwitchedFilter
 from gacpp.core.models import PHASES, TABLE2, check_sampling_period, phase_models
 from gacpp.errors import ControllerError
 
-__all__ = ["MODES", "CHOICES", "ControllerConfig", "ControllerDesign", "GacppController", "ControllerError", "controller_design"]
+__all__ = ["MODES", "CHOICES", "PRESETS", "ControllerConfig", "ControllerDesign", "GacppController", "ControllerError",
+           "controller_design", "prbs_step", "PRBS_MAX"]
 
 MODES = ("pd", "dob", "hybrid", "gacpp")
 
@@ -60,6 +68,29 @@ CHOICES = {
     "switching": SWITCHING,
     "nominal": PHASES,
 }
+
+
+#: Named configurations: each a set of controller parameters applied over the defaults. The
+#: defaults are the project's recommended configuration (GACPP with the DC-matched allowance
+#: filter and the exact reference preview); ``paper`` is the paper's exact form (eq. 5 with
+#: alpha0 = -1, the feedforward's preview extrapolated), which docs/reproduction.md uses.
+PRESETS = {
+    "recommended": {},
+    "paper": {"allowance": "paper", "alpha0": -1.0, "ff_preview": False},
+}
+
+#: The dither's shift register: x^31 + x^28 + 1, a maximal-length sequence of 2^31 - 1 bits.
+PRBS_MAX = 2 ** 31 - 1
+_PRBS_TAPS = 0x48000000
+
+
+def prbs_step(register: int) -> tuple[int, int]:
+    """One step of the dither's Galois shift register: ``(new register, output bit)``."""
+    bit = register & 1
+    register >>= 1
+    if bit:
+        register ^= _PRBS_TAPS
+    return register, bit
 
 
 @dataclass
@@ -94,9 +125,19 @@ class ControllerConfig:
         Hybrid feedforward on (DOB modes).
     ff_extrapolation : int
         Order of the reference extrapolation giving the feedforward its two-sample preview
-        (-1: use the reference delayed by two samples).
+        (-1: use the reference delayed by two samples), when no preview is given.
+    ff_preview : bool
+        Use the reference preview ``theta_ref_preview`` (the planned angle two samples ahead)
+        when it is given at the first step; otherwise, or when False, extrapolate.
     J_stance, B_stance, J_swing, B_swing : float
         Nominal phase models [kg m^2], [N m s/rad] (Table 2 means).
+    dither_amplitude : float
+        Amplitude [N m] of a pseudo-random binary torque added to the command for
+        identification (0: off). The DOB sees it as part of its input, not as a disturbance.
+    dither_hold : int
+        Samples each dither level is held (1: a white binary sequence up to the Nyquist rate).
+    dither_seed : int
+        Start of the dither's 31-bit shift register (1 ... 2^31 - 1).
     """
 
     mode: str = "gacpp"
@@ -108,7 +149,7 @@ class ControllerConfig:
     q_order: int = 3
     q_rel_degree: int = 2
     q_discretization: str = "zoh"
-    allowance: str = "paper"
+    allowance: str = "dc"
     alpha0: float = -1.0
     switching: str = "serial"
     nominal: str = "mean"
@@ -118,6 +159,10 @@ class ControllerConfig:
     B_stance: float = TABLE2["stance"]["B"][0]
     J_swing: float = TABLE2["swing"]["J"][0]
     B_swing: float = TABLE2["swing"]["B"][0]
+    ff_preview: bool = True
+    dither_amplitude: float = 0.0
+    dither_hold: int = 1
+    dither_seed: int = 1
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad parameter, its value and what is expected."""
@@ -136,6 +181,13 @@ class ControllerConfig:
             raise ValueError(f"nominal must be one of {PHASES}, got {self.nominal!r}")
         if self.q_discretization not in Q_METHODS:
             raise ValueError(f"q_discretization must be one of {Q_METHODS}, got {self.q_discretization!r}")
+        a = self.dither_amplitude
+        if not isinstance(a, (int, float)) or not math.isfinite(a) or not 0 <= a <= self.tau_max:
+            raise ValueError(f"dither_amplitude must be in [0, tau_max = {self.tau_max!r}] N m, got {a!r}")
+        if not isinstance(self.dither_hold, int) or not 1 <= self.dither_hold <= 1_000_000:
+            raise ValueError(f"dither_hold must be an integer from 1 to 1000000 samples, got {self.dither_hold!r}")
+        if not isinstance(self.dither_seed, int) or not 1 <= self.dither_seed <= PRBS_MAX:
+            raise ValueError(f"dither_seed must be an integer from 1 to {PRBS_MAX}, got {self.dither_seed!r}")
         # the design functions validate the rest with messages naming the parameter
         pd_filter(self.Kp, self.Kd, self.Ts)
         controller_design(self)
@@ -159,7 +211,8 @@ class ControllerDesign:
 
     phases: tuple[str, ...]
     q: tuple = ()
-    ff: tuple = ()
+    ff: tuple = ()          # fed with the reference, its preview extrapolated
+    ff_preview: tuple = ()  # fed with the reference preview (two samples ahead)
     f_theta: tuple = ()
     f_u: tuple = ()
     psi: tuple = ()
@@ -180,15 +233,16 @@ def _design(key: tuple) -> ControllerDesign:
     phases = (cfg.nominal,) if cfg.mode == "dob" else ("stance", "swing")
     form = cfg.allowance if cfg.mode == "gacpp" else None
     q = q_filter(cfg.q_cutoff_hz, cfg.Ts, cfg.q_order, cfg.q_rel_degree, cfg.q_discretization)
-    ff, fth, fu, psi = [], [], [], []
+    ff, ffp, fth, fu, psi = [], [], [], [], []
     for ph in phases:
         m = models[ph]
         ff.append(feedforward(m, cfg.Kp, cfg.Kd, cfg.ff_extrapolation))
+        ffp.append(feedforward(m, cfg.Kp, cfg.Kd, -1))
         f_theta, f_u = dob_filters(m, q, form, cfg.alpha0)
         fth.append(f_theta)
         fu.append(f_u)
         psi.append(allowance_filter(m, form, cfg.alpha0))
-    return ControllerDesign(phases, q, tuple(ff), tuple(fth), tuple(fu), tuple(psi))
+    return ControllerDesign(phases, q, tuple(ff), tuple(ffp), tuple(fth), tuple(fu), tuple(psi))
 
 
 def _switched(tfs, switching: str) -> SwitchedFilter:
@@ -196,13 +250,18 @@ def _switched(tfs, switching: str) -> SwitchedFilter:
 
 
 class GacppController:
-    """Per-sample controller.  ``step(theta_ref, theta, stance) -> tau`` [rad, rad, bool -> N m].
+    """Per-sample controller.  ``step(theta_ref, theta, stance[, theta_ref_preview]) -> tau``
+    [rad, rad, bool, rad -> N m].
+
+    ``theta_ref_preview`` is the planned angle two samples ahead. Given at the first step (and
+    ``ff_preview`` on), the feedforward uses it at every step; otherwise it extrapolates the
+    reference (``ff_extrapolation``) for the whole run.
 
     Diagnostics after each step: ``r`` (filtered reference, rad), ``u_c`` (tracking torque, N m),
     ``d_hat`` (estimated input disturbance, N m), ``theta_hat`` (adjusted output
     ``theta + Psi u``, rad; equals ``theta`` without allowance filter; with the paper's form it
-    contains the integral of ``u`` and drifts — it is not used by the control law), ``tau``,
-    ``saturated``.
+    contains the integral of ``u`` and drifts — it is not used by the control law), ``dither``
+    (N m), ``tau``, ``saturated``; ``uses_preview``.
     """
 
     def __init__(self, config: ControllerConfig | None = None, **overrides) -> None:
@@ -219,12 +278,14 @@ class GacppController:
         sw = cfg.switching if self._n_phases > 1 else "serial"
         if self._dob:
             self._ff = _switched(d.ff, sw)
+            self._ffp = _switched(d.ff_preview, sw)
             self._fth = _switched(d.f_theta, sw)
             self._fu = _switched(d.f_u, sw)
             self._psi = _switched(d.psi, sw)
         k0, k1 = pd_filter(cfg.Kp, cfg.Kd, cfg.Ts)
         self._k0, self._k1 = k0, k1
         self._tau_max = float(cfg.tau_max)
+        self._dither_on = cfg.dither_amplitude > 0.0
         self.reset()
 
     # -- runtime ---------------------------------------------------------------------------------
@@ -232,24 +293,31 @@ class GacppController:
         """Return to the state of a freshly constructed controller."""
         self.k = 0
         self.failed = False
+        self.uses_preview = False
         self.r = 0.0
         self.u_c = 0.0
         self.d_hat = 0.0
         self.theta_hat = 0.0
+        self.dither = 0.0
         self.tau = 0.0
         self.saturated = False
         self._e_prev = 0.0
+        self._prbs = int(self.config.dither_seed)
         if self._dob:
-            for f in (self._ff, self._fth, self._fu, self._psi):
+            for f in self._filters():
                 f.fill(0.0, 0.0)
 
-    def step(self, theta_ref: float, theta: float, stance: bool) -> float:
+    def _filters(self):
+        return (self._ff, self._ffp, self._fth, self._fu, self._psi)
+
+    def step(self, theta_ref: float, theta: float, stance: bool, theta_ref_preview: float | None = None) -> float:
         """Compute the torque command of this sample [N m].
 
         Raises
         ------
         ValueError
-            When ``theta_ref`` or ``theta`` is not finite (the state is left unchanged).
+            When ``theta_ref``, ``theta`` or a needed ``theta_ref_preview`` is not finite (the
+            state is left unchanged).
         ControllerError
             When the torque is not finite; ``tau`` is then 0 until ``reset()``.
         """
@@ -258,13 +326,20 @@ class GacppController:
             raise ValueError(f"{name} must be finite, got {theta_ref if name == 'theta_ref' else theta!r}")
         if self.failed:
             raise ControllerError("controller failed earlier (non-finite torque); call reset()")
+        if self.k == 0:
+            self.uses_preview = self._use_ff and self.config.ff_preview and theta_ref_preview is not None
+        if self.uses_preview and (theta_ref_preview is None or not math.isfinite(theta_ref_preview)):
+            raise ValueError(f"theta_ref_preview must be finite at every step once it was given, got "
+                             f"{theta_ref_preview!r}")
         phase = 0 if (stance or self._n_phases == 1) else 1
         if self.k == 0:
-            self._warm_start(theta_ref, theta)
-        if self._dob:
-            r = self._ff.step(theta_ref, phase) if self._use_ff else theta_ref
-        else:
+            self._warm_start(theta_ref, theta, theta_ref_preview)
+        if not self._use_ff:
             r = theta_ref
+        elif self.uses_preview:
+            r = self._ffp.step(theta_ref_preview, phase)
+        else:
+            r = self._ff.step(theta_ref, phase)
         e = r - theta
         u_c = self._k0 * e + self._k1 * self._e_prev
         self._e_prev = e
@@ -276,6 +351,11 @@ class GacppController:
         else:
             d_hat = 0.0
             u = u_c
+        if self._dither_on:
+            if self.k % self.config.dither_hold == 0:
+                self._prbs, bit = prbs_step(self._prbs)
+                self.dither = self.config.dither_amplitude if bit else -self.config.dither_amplitude
+            u += self.dither
         tau_max = self._tau_max
         if u > tau_max:
             tau, sat = tau_max, True
@@ -296,10 +376,12 @@ class GacppController:
         self.k += 1
         return tau
 
-    def _warm_start(self, theta_ref: float, theta: float) -> None:
+    def _warm_start(self, theta_ref: float, theta: float, theta_ref_preview: float | None) -> None:
         self._e_prev = theta_ref - theta
         if self._dob:
             self._ff.fill(theta_ref, theta_ref)  # Ff(1) = 1
+            preview = theta_ref_preview if self.uses_preview else theta_ref
+            self._ffp.fill(preview, preview)
             self._fth.fill(theta, 0.0)  # F_theta(1) = 0 (it contains the 1 - z^-1 of Ao)
             self._fu.fill(0.0, 0.0)
             self._psi.fill(0.0, 0.0)
@@ -311,11 +393,13 @@ class GacppController:
             "config": self.config.to_dict(),
             "k": self.k,
             "failed": self.failed,
+            "uses_preview": self.uses_preview,
             "e_prev": self._e_prev,
-            "outputs": [self.r, self.u_c, self.d_hat, self.theta_hat, self.tau, self.saturated],
+            "prbs": self._prbs,
+            "outputs": [self.r, self.u_c, self.d_hat, self.theta_hat, self.dither, self.tau, self.saturated],
         }
         if self._dob:
-            st["filters"] = {name: getattr(self, name).get_state() for name in ("_ff", "_fth", "_fu", "_psi")}
+            st["filters"] = {name: getattr(self, name).get_state() for name in ("_ff", "_ffp", "_fth", "_fu", "_psi")}
         return st
 
     def set_state(self, state: dict) -> None:
@@ -324,9 +408,12 @@ class GacppController:
             raise ValueError("controller state was saved with a different configuration")
         self.k = int(state["k"])
         self.failed = bool(state["failed"])
+        self.uses_preview = bool(state["uses_preview"])
         self._e_prev = float(state["e_prev"])
-        r, u_c, d_hat, theta_hat, tau, sat = state["outputs"]
-        self.r, self.u_c, self.d_hat, self.theta_hat, self.tau = map(float, (r, u_c, d_hat, theta_hat, tau))
+        self._prbs = int(state["prbs"])
+        r, u_c, d_hat, theta_hat, dither, tau, sat = state["outputs"]
+        self.r, self.u_c, self.d_hat, self.theta_hat, self.dither, self.tau = map(
+            float, (r, u_c, d_hat, theta_hat, dither, tau))
         self.saturated = bool(sat)
         if self._dob:
             for name, fs in state["filters"].items():

@@ -31,6 +31,7 @@ UNITS = {
     "time": "s",
     "theta_ref": "rad",
     "stance": "1",
+    "theta_ref_preview": "rad",
     "theta": "rad",
     "omega": "rad/s",
     "theta_true": "rad",
@@ -40,6 +41,7 @@ UNITS = {
     "r": "rad",
     "theta_hat": "rad",
     "u_c": "N.m",
+    "dither": "N.m",
     "d_human": "N.m",
     "J": "kg.m2",
     "B": "N.m.s/rad",
@@ -122,25 +124,27 @@ def simulate_inprocess(setup: Setup, *, progress=None) -> Result:
     pattern = GaitPattern(setup.gait)
     Ts, n = setup.Ts, setup.n_steps
     names = ["time", "theta_ref", "stance", "theta", "omega", "theta_true", "tau", "tau_applied",
-             "d_hat", "r", "theta_hat", "u_c", "d_human", "J", "B"]
+             "d_hat", "r", "theta_hat", "u_c", "d_human", "J", "B", "theta_ref_preview", "dither"]
     rows = np.empty((n, len(names)))
     error = None
     t0 = time.perf_counter()
     reference = pattern.reference
+    ahead = 2 * Ts  # the pattern FMU's theta_ref_preview: two samples ahead (its preview_s)
     step_c = ctrl.step
     step_p = plant.step
     for k in range(n):
         t = k * Ts
         theta_ref, stance = reference(t)
+        preview = reference(t + ahead)[0]
         theta = plant.theta
         try:
-            tau = step_c(theta_ref, theta, stance)
+            tau = step_c(theta_ref, theta, stance, preview)
         except ControllerError as exc:  # torque not finite: output 0, stop and report
             error = str(exc)
             rows = rows[:k]
             break
         rows[k] = (t, theta_ref, stance, theta, plant.omega, plant.theta_true, tau, plant.tau_applied,
-                   ctrl.d_hat, ctrl.r, ctrl.theta_hat, ctrl.u_c, plant.d_human, plant.J, plant.B)
+                   ctrl.d_hat, ctrl.r, ctrl.theta_hat, ctrl.u_c, plant.d_human, plant.J, plant.B, preview, ctrl.dither)
         step_p(tau, stance, Ts)
         if progress is not None and k % 500 == 0:
             progress(k, n)

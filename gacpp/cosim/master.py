@@ -38,7 +38,7 @@ import numpy as np
 
 from gacpp.cosim import cloop
 from gacpp.cosim.hosting import HostedFmu, extract_fmu, load_model_description
-from gacpp.cosim.roles import ROLES, ContractError, check_role, variable_unit
+from gacpp.cosim.roles import ROLES, ContractError, check_role, connections_of, variable_unit
 from gacpp.errors import FmuError
 
 __all__ = ["MASTERS", "CoSimulation", "FmuError", "load_model_description", "RoleFmu"]
@@ -275,23 +275,16 @@ class CoSimulation:
         for role, rf in fmus.items():
             outs[role] = [_Exchange(vs, kind) for kind in ("Real", "Integer", "Boolean")
                           if (vs := [v for v in rf.md.modelVariables if v.causality == "output" and v.type == kind])]
-        by_name = {}
-        for role in ROLES:
-            for ex in outs[role]:
-                for i, name in enumerate(ex.names):
-                    by_name.setdefault((name, ex.kind), (role, ex, i))
+        where = {(role, name): (ex, i) for role in ROLES for ex in outs[role] for i, name in enumerate(ex.names)}
+        feeds = {(dst, inp): where[(src, out)] for src, out, dst, inp in connections_of(self.mds)}
         getters: dict[str, list] = {}
         setters: dict[str, list] = {}
         for role, rf in fmus.items():
             getters[role] = [_Op(cloop.OP_GET, rf, ex) for ex in outs[role]]
             blocks = []
             for kind in ("Real", "Integer", "Boolean"):
-                src = []
-                for v in rf.md.modelVariables:
-                    if v.causality == "input" and v.type == kind:
-                        hit = by_name.get((v.name, kind))
-                        if hit is not None and hit[0] != role:
-                            src.append((v, hit[1], hit[2]))
+                src = [(v, *feeds[(role, v.name)]) for v in rf.md.modelVariables
+                       if v.causality == "input" and v.type == kind and (role, v.name) in feeds]
                 if src:
                     op = _Op(cloop.OP_SET, rf, _Exchange([v for v, _, _ in src], kind))
                     op.links = [(j, sb.buf, i) for j, (_, sb, i) in enumerate(src)]

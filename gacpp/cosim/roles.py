@@ -16,8 +16,8 @@ from pathlib import Path
 
 from gacpp.errors import ContractError
 
-__all__ = ["ROLES", "DEFAULT_MODELS", "ROLE_CONTRACT", "CONNECTIONS", "ContractVariable", "Mismatch", "ContractError",
-           "check_role", "default_fmus", "variable_unit"]
+__all__ = ["ROLES", "DEFAULT_MODELS", "ROLE_CONTRACT", "OPTIONAL_CONTRACT", "CONNECTIONS", "ContractVariable", "Mismatch",
+           "ContractError", "check_role", "connections_of", "default_fmus", "variable_unit"]
 
 #: the roles, in the master order of the contract (pattern, controller, plant)
 ROLES = ("pattern", "controller", "plant")
@@ -53,6 +53,15 @@ ROLE_CONTRACT: dict[str, tuple[ContractVariable, ...]] = {
         ContractVariable("theta", "output", "Real", "rad", "measured knee angle (after the sensor model)"),
         ContractVariable("omega", "output", "Real", "rad/s", "knee angular velocity"),
     ),
+}
+
+
+#: Variables a role may have (interface.md, "Optional"): used when present, checked when present.
+OPTIONAL_CONTRACT: dict[str, tuple[ContractVariable, ...]] = {
+    "pattern": (ContractVariable("theta_ref_preview", "output", "Real", "rad", "planned knee angle two samples ahead"),),
+    "controller": (ContractVariable("theta_ref_preview", "input", "Real", "rad",
+                                    "reference preview of the feedforward (extrapolated when not connected)"),),
+    "plant": (),
 }
 
 
@@ -93,10 +102,11 @@ def check_role(md, role: str) -> list[Mismatch]:
     if getattr(md, "coSimulation", None) is None:
         problems.append(Mismatch(role, "(model)", "a co-simulation interface", "model exchange only"))
     by_name = {v.name: v for v in md.modelVariables}
-    for cv in ROLE_CONTRACT[role]:
+    for cv in ROLE_CONTRACT[role] + OPTIONAL_CONTRACT[role]:
         v = by_name.get(cv.name)
         if v is None:
-            problems.append(Mismatch(role, cv.name, _describe(cv), "no such variable"))
+            if cv in ROLE_CONTRACT[role]:
+                problems.append(Mismatch(role, cv.name, _describe(cv), "no such variable"))
             continue
         unit = variable_unit(md, v)
         bad = v.causality != cv.causality or v.type != cv.type or (cv.unit is not None and unit != cv.unit)
@@ -117,6 +127,25 @@ def _connections() -> tuple[tuple[str, str, str, str], ...]:
 #: ``(source role, output, destination role, input)``: every input of the contract, fed by the
 #: output of the same name
 CONNECTIONS = _connections()
+
+
+def connections_of(mds: dict) -> list[tuple[str, str, str, str]]:
+    """The links of the FMUs ``{role: model description}`` by the master's rule: every input of
+    a role fed by the output of the same name and type of another role (the first in
+    :data:`ROLES` order that has one); the contract's :data:`CONNECTIONS` and the optional
+    ``theta_ref_preview`` when both sides have it, and any other same-named pair."""
+    outputs: dict[tuple[str, str], str] = {}
+    for role in ROLES:
+        for v in mds[role].modelVariables:
+            if v.causality == "output":
+                outputs.setdefault((v.name, v.type), role)
+    links = []
+    for role in ROLES:
+        for v in mds[role].modelVariables:
+            src = outputs.get((v.name, v.type)) if v.causality == "input" else None
+            if src is not None and src != role:
+                links.append((src, v.name, role, v.name))
+    return links
 
 
 def default_fmus(build_dir: str | Path) -> dict[str, Path]:

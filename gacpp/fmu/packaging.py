@@ -48,7 +48,7 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from gacpp.cosim.params import coerce_variable
-from gacpp.cosim.roles import CONNECTIONS, DEFAULT_MODELS, ROLES, variable_unit
+from gacpp.cosim.roles import CONNECTIONS, DEFAULT_MODELS, ROLES, connections_of, variable_unit
 from gacpp.cosim.ssp import SSD_NAMESPACES as _NS
 from gacpp.files import replacing
 
@@ -256,7 +256,7 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
         outputs.append(var)
 
     connections = []
-    for src, out, dst, inp in CONNECTIONS:
+    for src, out, dst, inp in connections_of(mds):
         sv, dv = _variables(mds[src])[out], _variables(mds[dst])[inp]
         if sv.type == "Real":
             # fmpy 0.3.32 bug: write_configuration copies the connector's type ("Real") into
@@ -413,7 +413,7 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, s
                 v = _variables(md)[name]
                 _typed(ET.SubElement(plist, _q("ssv", "Parameter"), {"name": name}), v, "ssv", value)
     connections = ET.SubElement(system, _q("ssd", "Connections"))
-    for src, out, dst, inp in CONNECTIONS:
+    for src, out, dst, inp in connections_of(mds):
         ET.SubElement(connections, _q("ssd", "Connection"), {
             "startElement": src, "startConnector": out, "endElement": dst, "endConnector": inp})
     for role, v, name in exposed:

@@ -148,10 +148,12 @@ def reference_signals(duration: float = REF_DURATION) -> dict[str, dict]:
         # the row at t_{k+1} holds the outputs computed in the step from t_k; row 0: start values
         return {name: np.concatenate([[start[name]], d[name]]) for name in names}
 
-    pattern_out = {"time": time[:-1], "theta_ref": d["theta_ref"], "stance": d["stance"].astype(int)}
-    ctrl_inputs = {"time": time[:-1], "theta_ref": d["theta_ref"], "theta": d["theta"], "stance": d["stance"].astype(int)}
-    ctrl_out = {"time": time[:-1], **{k: v[:-1] for k, v in shifted(
-        ("tau", "d_hat", "r", "theta_hat", "u_c"), dict.fromkeys(("tau", "d_hat", "r", "theta_hat", "u_c"), 0.0)).items()}}
+    pattern_out = {"time": time[:-1], "theta_ref": d["theta_ref"], "stance": d["stance"].astype(int),
+                   "theta_ref_preview": d["theta_ref_preview"]}
+    ctrl_inputs = {"time": time[:-1], "theta_ref": d["theta_ref"], "theta_ref_preview": d["theta_ref_preview"],
+                   "theta": d["theta"], "stance": d["stance"].astype(int)}
+    ctrl_outputs = ("tau", "d_hat", "r", "theta_hat", "u_c", "dither")
+    ctrl_out = {"time": time[:-1], **{k: v[:-1] for k, v in shifted(ctrl_outputs, dict.fromkeys(ctrl_outputs, 0.0)).items()}}
     plant_inputs = {"time": time[:-1], "tau": d["tau"], "stance": d["stance"].astype(int)}
     # plant outputs at t_k are the recorded plant signals at t_k (they are the state after step k-1)
     plant_out = {"time": time[:-1], **{k: d[k] for k in ("theta", "omega", "theta_true", "tau_applied", "d_human", "J", "B")}}

@@ -45,8 +45,8 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "dob-mean": ("dob", ["controller.nominal=mean"]),
     "hybrid": ("hybrid", []),
     "hybrid-par": ("hybrid", ["controller.switching=parallel"]),
-    "gacpp": ("gacpp", []),
-    "gacpp-par": ("gacpp", ["controller.switching=parallel"]),
+    "gacpp": ("gacpp", ["controller.allowance=paper"]),
+    "gacpp-par": ("gacpp", ["controller.allowance=paper", "controller.switching=parallel"]),
     "gacpp-dc": ("gacpp", ["controller.allowance=dc"]),
     "gacpp-dc-par": ("gacpp", ["controller.allowance=dc", "controller.switching=parallel"]),
 }
@@ -80,7 +80,8 @@ def run_comparison(
     """Run every variant for every seed and return one row per variant.
 
     ``runner(mode, scenario, duration, sets) -> summary`` runs one simulation (default: the
-    in-process engine); ``extra_sets`` are applied to every run (e.g. ``plant.delay=false``).
+    in-process engine); ``extra_sets`` are applied to every run (e.g. ``plant.delay=false``),
+    before the variant's own parameters, which win.
     """
     runner = runner or _inprocess
     names = variants or list(VARIANTS)
@@ -94,7 +95,7 @@ def run_comparison(
         for seed in seeds:
             if progress:
                 progress(f"{name} seed {seed}")
-            runs.append(runner(mode, scenario, duration, [*sets, *extra_sets, f"plant.seed={seed}"]))
+            runs.append(runner(mode, scenario, duration, [*extra_sets, *sets, f"plant.seed={seed}"]))
         row = {"variant": name, "scenario": scenario, "seeds": len(seeds)}
         for m in METRICS:
             vals = np.array([r.get(m, math.nan) for r in runs], dtype=float)
