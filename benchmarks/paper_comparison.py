@@ -1,20 +1,31 @@
 """Rebuild the paper's evidence (Sec. 4.3, Figs. 3 and 8-12) in simulation and go past it.
 
-One command writes everything ``docs/reproduction.md`` quotes, and the document itself:
+One command writes every file ``docs/reproduction.md`` quotes (``benchmarks/reproduction_doc.py``
+then writes the document from them):
 
     python benchmarks/paper_comparison.py [--out docs] [--engine fmu|inprocess] [--quick]
 
-* ``comparison.csv``: every controller variant on the ``ideal`` and ``walkon`` plants, three seeds
-  of the human disturbance and parameter variation (one for ``ideal``, which has no randomness);
-* ``ablation.csv``: the walkon plant with one effect switched off at a time, for the main variants;
-* ``sweep_q.csv``, ``sweep_ts.csv``: RMS error and stability against the Q cut-off (10-150 Hz) and
-  the sampling period (0.25-2 ms) for each DOB variant;
-* figures ``figures/fig3_pole_zero.png``, ``fig8_adaptation.png``, ``fig9_dob.png``,
-  ``fig11_hybrid.png``, ``fig12_gacpp.png``, ``fig12_gacpp_dc.png``, ``fig10_switching.png``,
-  ``sweep_q.png``, ``sweep_ts.png``, ``comparison.png``.
+* ``comparison.csv``: every controller variant on the ``ideal``, ``walkon`` and ``backlash``
+  plants (the last with a first-order Q and with the default Q of relative degree 2), three
+  seeds of the human disturbance and parameter variation (one for ``ideal``, which has none);
+  the paper's variants run with the controller's ``paper`` preset;
+* ``ablation.csv``: the walkon plant with one effect switched off at a time, main variants;
+* ``sweep_q.csv``, ``sweep_ts.csv``: RMS error and stability against the Q cut-off (10-150 Hz)
+  and the sampling period (0.25-2 ms), walkon, seed 1;
+* ``alpha0.csv``: the paper's allowance filter with alpha0 from -1 to 0, walkon and backlash;
+* ``damping.csv``: the backlash plant's contact damping from 0 to the walkon value;
+* ``preview.csv``: the feedforward with the extrapolated and with the exact reference preview;
+* ``identification.csv``: per-phase identification by encoder, excitation and transmission;
+* ``reproduction.json``: the loop analysis, Fig. 3 and Fig. 10 numbers, chatter bursts, and
+  everything above;
+* figures: ``fig3_pole_zero``, ``fig8_adaptation``, ``fig9_dob``, ``fig10_switching``,
+  ``fig11_hybrid``, ``fig12_gacpp``, ``fig12_gacpp_dc`` (walkon) and ``fig11_hybrid_backlash``,
+  ``fig12_gacpp_backlash``, ``fig12_gacpp_dc_backlash`` (backlash, first-order Q),
+  ``sweep_q``, ``sweep_ts``, ``comparison``.
 
 The table uses the FMU engine by default (the same trajectories as the in-process engine to
-1e-12 rad, a tested property); the sweeps and the ablation use the in-process engine for speed.
+1e-12 rad, a tested property); everything else uses the in-process engine for speed. Nothing
+written depends on the machine or the time of the run, so a second run writes the same files.
 """
 
 from __future__ import annotations
@@ -22,21 +33,64 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from scipy import signal
 
-from gacpp.core.analysis import analyze, stability_table
-from gacpp.study.compare import VARIANTS, format_table, run_comparison, write_comparison
-from gacpp.study.figures import fig3_pole_zero, fig8_adaptation, fig10_switching, fig_sweep, sweep
+from gacpp.core.analysis import analyze, loop_analysis, plant_model, stability_table
+from gacpp.core.controller import ControllerConfig, GacppController
 from gacpp.core.identify import identify
-from gacpp.study.plotting import plot_run
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.study.compare import PAPER_PRESET, VARIANTS, format_table, run_comparison, write_comparison
+from gacpp.study.figures import fig3_pole_zero, fig8_adaptation, fig10_switching, fig_sweep, sweep
+from gacpp.study.plotting import plot_run
+from gacpp.plants import GaitPattern, KneePlant
+from gacpp.plants.config import ARCMIN
 
 DOB_VARIANTS = ("dob-mean", "hybrid", "gacpp", "gacpp-dc")
 ABLATION = ("actuator", "compliance", "quantization", "delay", "variation", "disturbance")
+Q1 = ["controller.q_order=1", "controller.q_rel_degree=1"]
+#: (scenario, extra sets, setting label) of the main table
+TABLE = (
+    ("ideal", [], ""),
+    ("walkon", [], ""),
+    ("backlash", Q1, "Q order 1, rel. degree 1"),
+    ("backlash", [], "Q order 3, rel. degree 2"),
+)
+ALPHA0 = (-1.0, -0.75, -0.5, -0.25, 0.0)
+DAMPING = (0.0, 0.05, 0.1, 0.2, 0.5)
+#: identification cases: (name, plant sets, dither N m, torque column, tau_delay)
+IDENT = (
+    ("walkon, 14 bit, no dither", [], 0.0, "tau", 1),
+    ("walkon, 14 bit, dither", [], 10.0, "tau", 1),
+    ("walkon, 22 bit, dither", ["plant.encoder_counts=4194304"], 10.0, "tau", 1),
+    ("rigid, no lag, 14 bit, dither", ["plant.compliance=false", "plant.actuator=false"], 10.0, "tau", 1),
+    ("rigid, no lag, 22 bit, dither", ["plant.compliance=false", "plant.actuator=false",
+                                       "plant.encoder_counts=4194304"], 10.0, "tau", 1),
+    ("rigid, no lag, 22 bit, dither, no wearer", ["plant.compliance=false", "plant.actuator=false",
+                                                  "plant.encoder_counts=4194304", "plant.disturbance=false"],
+     10.0, "tau", 1),
+    ("same, torque delay ignored", ["plant.compliance=false", "plant.actuator=false",
+                                    "plant.encoder_counts=4194304", "plant.disturbance=false"], 10.0, "tau", 0),
+)
+IDENT_FIG8 = 5  # the case drawn as Fig. 8
+
+
+def _plain(obj):
+    """``obj`` as JSON data: numpy scalars as numbers, NaN and infinities as None."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, (np.generic,)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
 
 
 def _inproc(mode, scenario, duration, sets):
@@ -49,7 +103,88 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+            w.writerow({k: (f"{v:.10g}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def _mean_over_seeds(mode, scenario, duration, sets, seeds):
+    runs = [_inproc(mode, scenario, duration, [*sets, f"plant.seed={s}"]) for s in seeds]
+    return {"rms_error_deg": float(np.mean([r["rms_error_deg"] for r in runs])),
+            "chatter_index": float(np.mean([r["chatter_index"] for r in runs])),
+            "max_phase_chatter": float(np.max([r["max_phase_chatter"] for r in runs])),
+            "stable_runs": sum(bool(r["stable"]) for r in runs), "seeds": len(seeds)}
+
+
+def _bursts(data: dict, Ts: float) -> dict:
+    """The chatter of a run's torque per phase (after the first gait cycle): RMS and peak of its
+    part above 100 Hz, and where its spectrum peaks."""
+    sos = signal.butter(4, 100.0, btype="highpass", fs=1.0 / Ts, output="sos")
+    hp = signal.sosfiltfilt(sos, np.asarray(data["tau"], float))
+    after = np.asarray(data["time"]) >= 2.0
+    stance = np.asarray(data["stance"]) > 0.5
+    out = {}
+    for ph, mask in (("stance", after & stance), ("swing", after & ~stance)):
+        f, pxx = signal.welch(hp[mask], fs=1.0 / Ts, nperseg=512)
+        out[ph] = {"rms_nm": float(np.sqrt(np.mean(hp[mask] ** 2))), "peak_nm": float(np.max(np.abs(hp[mask]))),
+                   "spectrum_peak_hz": float(f[np.argmax(pxx)])}
+    return out
+
+
+def _time_in_play(variant: str, duration: float) -> float:
+    """Fraction of the mid-stance samples (0.2-0.8 s into each stance after the first cycle) at
+    which the backlash plant's transmission is inside its play (first-order Q, seed 1)."""
+    mode, sets = VARIANTS[variant]
+    setup = make_setup(mode, "backlash", duration, [*sets, *Q1, "plant.seed=1"])
+    plant, ctrl, pattern = KneePlant(setup.plant), GacppController(setup.controller), GaitPattern(setup.gait)
+    half = 0.5 * setup.plant.backlash_arcmin * ARCMIN
+    inside = []
+    for k in range(setup.n_steps):
+        t = k * setup.Ts
+        ref, stance = pattern.reference(t)
+        plant.step(ctrl.step(ref, plant.theta, stance, pattern.reference(t + 2 * setup.Ts)[0]), stance, setup.Ts)
+        if stance and t >= 2.0 and 0.2 <= t % 2.0 <= 0.8:
+            inside.append(abs(plant.theta_motor - plant.theta_true) <= half)
+    return float(np.mean(inside))
+
+
+def _identification(duration: float) -> tuple[list[dict], object]:
+    rows, fig8 = [], None
+    for i, (name, sets, dither, column, delay) in enumerate(IDENT):
+        d = simulate_inprocess(make_setup("pd", "walkon", duration, [
+            *sets, f"controller.dither_amplitude={dither}", "plant.seed=1"])).data
+        res = identify(d["time"], d["theta"], d[column], d["stance"] > 0.5, tau_delay=delay)
+        row = {"case": name, "dither_nm": dither, "tau_column": column, "tau_delay": delay}
+        for ph in ("stance", "swing"):
+            pe = res.phase(ph)
+            errs, errs_b = [], []
+            for s in pe.steps:
+                if s.valid:
+                    inside = (d["time"] >= s.t_start) & (d["time"] <= s.t_end)
+                    errs.append(s.J / d["J"][inside].mean() - 1.0)
+                    errs_b.append(s.B / d["B"][inside].mean() - 1.0)
+            row[f"{ph}_valid"] = pe.n_steps
+            row[f"{ph}_steps"] = len(pe.steps)
+            row[f"{ph}_J_mean"] = pe.J_mean
+            row[f"{ph}_J_err_pct"] = 100 * float(np.mean(errs)) if errs else math.nan
+            row[f"{ph}_J_err_sd_pct"] = 100 * float(np.std(errs)) if errs else math.nan
+            row[f"{ph}_B_mean"] = pe.B_mean
+            row[f"{ph}_B_err_max_pct"] = 100 * float(np.max(np.abs(errs_b))) if errs_b else math.nan
+            row[f"{ph}_cause"] = ("" if pe.identifiable else
+                                  "quantum against motion" if "quantum against motion" in pe.reason else
+                                  "model mismatch" if "model mismatch" in pe.reason else pe.reason.split(":")[0])
+        rows.append(row)
+        if i == IDENT_FIG8:
+            fig8 = res
+    return rows, fig8
+
+
+def _loop(q_order: int, q_rel: int, **plant) -> dict:
+    res = loop_analysis(ControllerConfig(q_order=q_order, q_rel_degree=q_rel), plant_model("walkon", **plant))
+    return {name: {ph: {"near_nyquist": r["near_nyquist"], "slow": r["slow"], "max_modulus": r["max_modulus"],
+                        "stable": r["stable"], "h2_noise_to_tau": r["h2_noise_to_tau"],
+                        "tau_rms_quantization": r["tau_rms_quantization"], "hf_noise_gain": r["hf_noise_gain"],
+                        "hf_noise_gain_hz": r["hf_noise_gain_hz"], "vector_margin": r["vector_margin"]}
+                   for ph, r in rows.items()}
+            for name, rows in res["variants"].items()} | {"plant": res["plant"]}
 
 
 def main() -> int:
@@ -68,17 +203,21 @@ def main() -> int:
     runner = _inproc
     if args.engine == "fmu":
         from gacpp.cosim.fmu_engine import run_cosimulation
+        from gacpp.fmu.registry import ensure_built
+
+        ensure_built("build")  # the FMUs of these sources, not those of an older build
 
         def runner(mode, scenario, duration, sets):
             return run_cosimulation(mode=mode, scenario=scenario, duration=duration, sets=sets).summary
 
     # 1. the table
     rows = []
-    for scen in ("ideal", "walkon"):
-        rows += run_comparison(scen, seeds=(1,) if scen == "ideal" else seeds, duration=args.duration, runner=runner)
+    for scen, extra, setting in TABLE:
+        rows += run_comparison(scen, seeds=(1,) if scen == "ideal" else seeds, duration=args.duration,
+                               runner=runner, extra_sets=extra, setting=setting)
     write_comparison(rows, figs, figure=True)
     (figs / "comparison.csv").replace(out / "comparison.csv")
-    print(format_table(rows))
+    print(format_table(rows), flush=True)
 
     # 2. ablation: walkon with one effect off at a time
     abl = []
@@ -111,39 +250,87 @@ def main() -> int:
             r["value"] *= 1e3
     fig_sweep(figs / "sweep_ts.png", st, "sampling period Ts [ms]", "walkon plant, seed 1: RMS error against Ts")
 
-    # 4. figures of runs (walkon, seed 1, 5 s as in Fig. 12)
+    # 4. alpha0 ladder of the paper's allowance filter, and the hybrid DOB beside it
+    ladder = []
+    for scen, extra, setting in (("walkon", [], "Q order 3, rel. degree 2"), ("backlash", Q1, "Q order 1, rel. degree 1"),
+                                 ("backlash", [], "Q order 3, rel. degree 2")):
+        for a0 in ALPHA0:
+            m = _mean_over_seeds("gacpp", scen, args.duration, [*PAPER_PRESET, *extra, f"controller.alpha0={a0}"], seeds)
+            ladder.append({"scenario": scen, "setting": setting, "variant": "gacpp", "alpha0": a0, **m})
+        m = _mean_over_seeds("hybrid", scen, args.duration, [*VARIANTS["hybrid"][1], *extra], seeds)
+        ladder.append({"scenario": scen, "setting": setting, "variant": "hybrid", "alpha0": math.nan, **m})
+    _write_csv(out / "alpha0.csv", ladder)
+
+    # 5. contact damping of the backlash plant (the scenario's calibrated value is 0.05)
+    damping = []
+    for c in DAMPING:
+        for name in DOB_VARIANTS:
+            mode, sets = VARIANTS[name]
+            m = _mean_over_seeds(mode, "backlash", args.duration, [*sets, *Q1, f"plant.transmission_damping={c}"], seeds)
+            damping.append({"transmission_damping": c, "variant": name, **m})
+    _write_csv(out / "damping.csv", damping)
+    # ... and which of its two changes makes the chatter: the play, the light contact damping, or both
+    ingredients = []
+    for label, scen, extra in (("no play, damping 0.5 (walkon)", "walkon", []),
+                               ("no play, damping 0.05", "walkon", ["plant.transmission_damping=0.05"]),
+                               ("3-arcmin play, damping 0.5", "backlash", ["plant.transmission_damping=0.5"]),
+                               ("3-arcmin play, damping 0.05 (backlash)", "backlash", [])):
+        for name in ("hybrid", "gacpp", "gacpp-dc"):
+            mode, sets = VARIANTS[name]
+            m = _mean_over_seeds(mode, scen, args.duration, [*sets, *Q1, *extra], seeds)
+            ingredients.append({"plant": label, "variant": name, **m})
+    in_play = {name: _time_in_play(name, args.duration) for name in ("hybrid", "gacpp-dc")}
+
+    # 6. the feedforward's reference preview: extrapolated (the paper preset) or exact
+    preview = []
+    for scen in ("ideal", "walkon"):
+        for name in ("hybrid", "gacpp-dc"):
+            mode, sets = VARIANTS[name]
+            for exact in (False, True):
+                s1 = _inproc(mode, scen, args.duration, [*sets, f"controller.ff_preview={exact}", "plant.seed=1"])
+                m = _mean_over_seeds(mode, scen, args.duration, [*sets, f"controller.ff_preview={exact}"],
+                                     (1,) if scen == "ideal" else seeds)
+                preview.append({"variant": name, "scenario": scen, "exact_preview": exact,
+                                "rms_error_deg_seed1": s1["rms_error_deg"], **m})
+    _write_csv(out / "preview.csv", preview)
+
+    # 7. figures of runs (seed 1, 5 s as in Fig. 12)
     runs = {}
-    for fname, variant in (("fig9_dob", "dob-mean"), ("fig11_hybrid", "hybrid"), ("fig12_gacpp", "gacpp"),
-                           ("fig12_gacpp_dc", "gacpp-dc")):
+    bursts = {}
+    for fname, variant, scen, extra in (("fig9_dob", "dob-mean", "walkon", []), ("fig11_hybrid", "hybrid", "walkon", []),
+                                        ("fig12_gacpp", "gacpp", "walkon", []), ("fig12_gacpp_dc", "gacpp-dc", "walkon", []),
+                                        ("fig11_hybrid_backlash", "hybrid", "backlash", Q1),
+                                        ("fig12_gacpp_backlash", "gacpp", "backlash", Q1),
+                                        ("fig12_gacpp_dc_backlash", "gacpp-dc", "backlash", Q1)):
         mode, sets = VARIANTS[variant]
-        res = simulate_inprocess(make_setup(mode, "walkon", 5.0, [*sets, "plant.seed=1"]))
-        plot_run(res.data, {**res.summary, "mode": variant}, figs / f"{fname}.png")
-        runs[variant] = res
-    f10 = fig10_switching(figs / "fig10_switching.png", runs["hybrid"].data["theta_ref"], runs["hybrid"].data["stance"])
+        res = simulate_inprocess(make_setup(mode, scen, 5.0, [*sets, *extra, "plant.seed=1"]))
+        plot_run(res.data, {**res.summary, "mode": f"{variant} ({scen}{', first-order Q' if extra else ''})"},
+                 figs / f"{fname}.png")
+        runs[fname] = res
+    for variant in ("hybrid", "gacpp", "gacpp-dc"):  # the chatter of the backlash plant, 10 s of seed 1
+        mode, sets = VARIANTS[variant]
+        res = simulate_inprocess(make_setup(mode, "backlash", args.duration, [*sets, *Q1, "plant.seed=1"]))
+        bursts[variant] = _bursts(res.data, res.summary["Ts"])
+    f10 = fig10_switching(figs / "fig10_switching.png", runs["fig11_hybrid"].data["theta_ref"],
+                          runs["fig11_hybrid"].data["stance"])
     pz = fig3_pole_zero(figs / "fig3_pole_zero.png")
 
-    # 5. Fig. 8: identification on a walkon log of 40 s (20 steps per phase) walked with PD alone,
-    #    as the paper identified under feedback control before the DOB experiments
-    log = simulate_inprocess(make_setup("pd", "walkon", 40.0, ["plant.seed=1"])).data
-    ident = identify(log["time"], log["theta"], log["tau_applied"], log["stance"] > 0.5)
-    fig8_adaptation(figs / "fig8_adaptation.png", ident)
-    truth = {p: {"J": (float(np.mean(log["J"][(log["stance"] > 0.5) == (p == "stance")])),),
-                 "B": (float(np.mean(log["B"][(log["stance"] > 0.5) == (p == "stance")])),)} for p in ("stance", "swing")}
+    # 8. identification by encoder, excitation and transmission; Fig. 8 of the case both phases pass
+    ident_rows, fig8 = _identification(20.0 if args.quick else 40.0)
+    _write_csv(out / "identification.csv", ident_rows)
+    fig8_adaptation(figs / "fig8_adaptation.png", fig8, f"identified J and B per step: {IDENT[IDENT_FIG8][0]}")
 
     summary = {
-        "table": rows, "ablation": abl, "sweep_q": sweep_rows_q, "sweep_ts": sweep_rows_ts,
-        "fig10": f10, "fig3": pz, "analysis": analyze(),
-        "identification": {p: {"J_mean": ident.phase(p).J_mean, "B_mean": ident.phase(p).B_mean,
-                               "J_min": ident.phase(p).J_min, "J_max": ident.phase(p).J_max,
-                               "B_min": ident.phase(p).B_min, "B_max": ident.phase(p).B_max,
-                               "n_steps": ident.phase(p).n_steps, "true_J_mean": truth[p]["J"][0],
-                               "true_B_mean": truth[p]["B"][0]} for p in ("stance", "swing")},
+        "table": rows, "ablation": abl, "sweep_q": sweep_rows_q, "sweep_ts": sweep_rows_ts, "alpha0": ladder,
+        "damping": damping, "ingredients": ingredients, "in_play_mid_stance": in_play, "preview": preview, "identification": ident_rows, "ident_fig8_case": IDENT[IDENT_FIG8][0],
+        "fig10": f10, "fig3": pz, "analysis": analyze(), "bursts_backlash_q1": bursts,
+        "loop_q1": _loop(1, 1), "loop_q2": _loop(3, 2), "loop_q1_soft": _loop(1, 1, transmission_stiffness=1.5e4),
         "stability_delay1": [r.__dict__ | {"stable": r.stable} for r in stability_table(delay_samples=1)],
-        "engine": args.engine, "seeds": list(seeds), "duration": args.duration, "wall_s": time.perf_counter() - t0,
+        "engine": args.engine, "seeds": list(seeds), "duration": args.duration,
     }
-    (out / "reproduction.json").write_text(json.dumps(summary, indent=1, default=float))
-    print(f"wrote {out}/comparison.csv, ablation.csv, sweep_q.csv, sweep_ts.csv, reproduction.json, figures/ "
-          f"in {summary['wall_s']:.0f} s")
+    (out / "reproduction.json").write_text(json.dumps(_plain(summary), indent=1) + "\n")
+    print(f"wrote {out}/comparison.csv, ablation.csv, sweep_q.csv, sweep_ts.csv, alpha0.csv, damping.csv, preview.csv, "
+          f"identification.csv, reproduction.json, figures/ in {time.perf_counter() - t0:.0f} s")
     return 0
 
 

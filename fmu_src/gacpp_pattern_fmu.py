@@ -8,15 +8,22 @@ angle with zero velocity::
 
 so value and velocity are continuous at every switch.  With ``csv_path`` set, the pattern is read
 from that CSV file instead (columns time [s], theta_ref [rad], stance [1/0]; theta_ref linear
-between rows, stance held; the last row is held after the end).  Outputs at a communication point
-are the pattern at that time (on the grid ``t0 + k h``).  The algorithm is ``plants.GaitPattern``.
+between rows, stance held; the last row is held after the end); only a regular file of at most
+16 MiB is read (``plants.MAX_CSV_BYTES``).  Every numeric parameter has a physical range (its min
+and max; ``plants.GAIT_BOUNDS``).  Outputs at a communication point are the pattern at that time
+(on the grid ``t0 + k h``).  The algorithm is ``plants.GaitPattern``.
 """
 
-from gacpp.fmu_src.base import FmuSlaveBase, Var, positive
-from gacpp.plants import GaitConfig, GaitPattern
+from gacpp.fmu_src.base import FmuSlaveBase, Var
+from gacpp.plants import GAIT_BOUNDS, GaitConfig, GaitPattern
 from pythonfmu import DefaultExperiment
 
 _D = GaitConfig()
+
+
+def _real(name: str, description: str) -> Var:
+    lo, hi, unit = GAIT_BOUNDS[name]
+    return Var.parameter(name, getattr(_D, name), unit=unit, min=lo, max=hi, description=description)
 
 
 class GaitPatternSlave(FmuSlaveBase):
@@ -26,21 +33,17 @@ class GaitPatternSlave(FmuSlaveBase):
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
 
     variables = (
-        Var.parameter("stance_duration", _D.stance_duration, unit="s", validator=positive,
-                      description="duration of every stance phase"),
-        Var.parameter("swing_duration", _D.swing_duration, unit="s", validator=positive,
-                      description="duration of every swing phase"),
+        _real("stance_duration", "duration of every stance phase"),
+        _real("swing_duration", "duration of every swing phase"),
         Var.parameter("start_in_stance", _D.start_in_stance, type="Boolean",
                       description="true: the pattern starts with a stance phase"),
-        Var.parameter("base_angle", _D.base_angle, unit="rad",
-                      description="knee flexion at every switching instant"),
-        Var.parameter("stance_bump", _D.stance_bump, unit="rad",
-                      description="peak extra flexion in stance (loading response)"),
-        Var.parameter("swing_bump", _D.swing_bump, unit="rad",
-                      description="peak extra flexion in swing"),
+        _real("base_angle", "knee flexion at every switching instant"),
+        _real("stance_bump", "peak extra flexion in stance (loading response)"),
+        _real("swing_bump", "peak extra flexion in swing"),
         Var.parameter("csv_path", "", type="String",
-                      description="CSV file with columns time,theta_ref,stance; empty: the analytic pattern"),
-        Var.parameter("preview_s", 2e-3, unit="s", validator=positive,
+                      description="CSV file (a regular file of at most 16 MiB) with columns time,theta_ref,stance; "
+                                  "empty: the analytic pattern"),
+        Var.parameter("preview_s", 2e-3, unit="s", min=1e-6, max=1.0,
                       description="how far ahead theta_ref_preview looks: two samples of the controller (2 Ts)"),
         Var.output("theta_ref", unit="rad", depends_on=(), initial_depends_on=("base_angle",),
                    description="planned knee angle"),

@@ -5,21 +5,25 @@
 
 theta is knee flexion (0 straight, positive flexing).  The input torque is saturated at
 ``tau_max`` and held over each step; the phase input ``stance`` is held too.  Switchable effects
-(``scenario`` 0 = ideal: all off, 1 = walkon: all on; each switch parameter -1 follows the
-scenario, 0 forces off, 1 forces on): actuator torque lag, two-mass transmission compliance,
+(``scenario``: the codes of ``plants.SCENARIOS``, 0 = ideal: all off, 1 = walkon: the six
+hardware effects on, 2 = backlash: walkon with a 3-arcmin play; each switch parameter -1 follows
+the scenario, 0 forces off, 1 forces on): actuator torque lag, two-mass transmission compliance,
 load-side encoder quantisation, computation/bus delay, step-to-step variation of J and B within
-Table 2, human disturbance in stance (upper-body slant, crutch impacts; seeded).  The plant is
-integrated by an exponential integrator exact for the linear part (see ``plants/README.md``).
-The algorithm is ``plants.KneePlant``.
+Table 2, human disturbance in stance (upper-body slant, crutch impacts; seeded), backlash (a
+dead zone in the transmission), Coulomb friction.  A parameter the host does not set takes the
+scenario's value: the start values are those of ideal and walkon, and backlash changes two of
+them (``transmission_damping`` 0.05 N.m.s/rad, ``backlash_arcmin`` 3).  Every parameter has a
+physical range (its min and max; ``plants.BOUNDS``), refused outside it.  The plant is integrated by an exponential
+integrator exact for the linear part (see ``plants/README.md``).  The algorithm is
+``plants.KneePlant``.
 """
 
 from gacpp.fmu_src.base import FmuSlaveBase, Var
-from gacpp.plants import KneePlant, KneePlantConfig, scenario
+from gacpp.plants import BOUNDS, SCENARIOS, SWITCHES, KneePlant, KneePlantConfig, scenario
 from pythonfmu import DefaultExperiment
 
 _D = KneePlantConfig()
-_SWITCHES = ("actuator", "compliance", "quantization", "delay", "variation", "disturbance")
-SCENARIO_CODES = ("ideal", "walkon")
+SCENARIO_CODES = SCENARIOS
 
 # name -> (unit, description) of every physical parameter of plants.KneePlantConfig
 _PARAMS = {
@@ -38,7 +42,7 @@ _PARAMS = {
     "actuator_bandwidth_hz": ("Hz", "bandwidth of the first-order torque (current-loop) lag"),
     "motor_inertia": ("kg.m2", "motor-side inertia of the two-mass transmission (part of J)"),
     "transmission_stiffness": ("N.m/rad", "torsional stiffness of reducer and structure"),
-    "transmission_damping": ("N.m.s/rad", "damping of the transmission spring"),
+    "transmission_damping": ("N.m.s/rad", "damping of the transmission spring (not set: the scenario's; backlash: 0.05)"),
     "encoder_counts": (None, "load-side encoder counts per revolution"),
     "delay_s": ("s", "computation/bus delay of the torque command"),
     "J_stance_min": ("kg.m2", "smallest stance inertia drawn by the variation"),
@@ -58,18 +62,22 @@ _PARAMS = {
     "crutch_torque_max": ("N.m", "largest crutch-impact torque"),
     "crutch_duration_min": ("s", "shortest crutch impact"),
     "crutch_duration_max": ("s", "longest crutch impact"),
-    "crutch_onset_min": ("1", "earliest impact, as a fraction of the stance"),
-    "crutch_onset_max": ("1", "latest impact, as a fraction of the stance"),
+    "crutch_onset_min": ("s", "earliest impact after the stance onset"),
+    "crutch_onset_max": ("s", "latest impact after the stance onset"),
     "seed": (None, "seed of the random generator (variation and disturbance)"),
+    "backlash_arcmin": ("1", "total play of the transmission in arcmin (the spring is slack within it)"),
+    "friction_torque": ("N.m", "Coulomb friction torque of the drive train, reflected to the joint"),
+    "friction_velocity": ("rad/s", "velocity below which the friction is viscous (regularised sign)"),
 }
 
 
 def _param(name: str) -> Var:
     unit, text = _PARAMS[name]
     default = getattr(_D, name)
+    lo, hi, _ = BOUNDS[name]
     if isinstance(default, int) and not isinstance(default, bool):
-        return Var.parameter(name, default, type="Integer", description=text)
-    return Var.parameter(name, float(default), unit=unit, description=text)
+        return Var.parameter(name, default, type="Integer", min=lo, max=hi, description=text)
+    return Var.parameter(name, float(default), unit=unit, min=float(lo), max=float(hi), description=text)
 
 
 class ExoKneePlantSlave(FmuSlaveBase):
@@ -79,10 +87,11 @@ class ExoKneePlantSlave(FmuSlaveBase):
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
 
     variables = (
-        Var.parameter("scenario", 1, type="Integer", min=0, max=1,
-                      description="defaults of the switches: 0 = ideal (all off), 1 = walkon (all on)"),
+        Var.parameter("scenario", 1, type="Integer", min=0, max=len(SCENARIO_CODES) - 1,
+                      description="defaults of the switches: "
+                                  + ", ".join(f"{i} = {n}" for i, n in enumerate(SCENARIO_CODES))),
         *(Var.parameter(s, -1, type="Integer", min=-1, max=1,
-                        description=f"{s} effect: -1 = as the scenario says, 0 = off, 1 = on") for s in _SWITCHES),
+                        description=f"{s} effect: -1 = as the scenario says, 0 = off, 1 = on") for s in SWITCHES),
         *(_param(name) for name in _PARAMS),
         Var.input("tau", 0.0, unit="N.m", description="torque command, held over the step"),
         Var.input("stance", True, type="Boolean", description="load side: body (stance) or free shank (swing)"),
@@ -106,8 +115,10 @@ class ExoKneePlantSlave(FmuSlaveBase):
         self.plant = None
 
     def _config(self) -> KneePlantConfig:
-        switches = {s: bool(getattr(self, s)) for s in _SWITCHES if getattr(self, s) >= 0}
-        params = {name: getattr(self, name) for name in _PARAMS}
+        switches = {s: bool(getattr(self, s)) for s in SWITCHES if getattr(self, s) >= 0}
+        # a parameter the host did not set takes the scenario's value (the start values are those
+        # of ideal and walkon; backlash has its own contact damping)
+        params = {name: getattr(self, name) for name in _PARAMS if self.was_set(name)}
         return scenario(SCENARIO_CODES[self.scenario], t0=self.start_time, **params, **switches)
 
     def _publish(self):

@@ -2,28 +2,34 @@
 
 Public names:
 
-- :class:`KneePlant`, :func:`required_torque` (``plants.knee``), :class:`KneePlantConfig`,
-  :data:`TABLE2` (``plants.config``): hybrid stance/swing knee plant with switchable hardware
-  effects.
-- :func:`scenario`, :data:`SCENARIOS` (``plants.scenarios``): ``ideal`` and ``walkon``
-  configurations.
-- :class:`GaitPattern`, :class:`GaitConfig` (``plants.gait``): planned knee trajectory.
+- :class:`KneePlant` (``plants.knee``), :class:`KneePlantConfig`, :data:`TABLE2`, :data:`BOUNDS`
+  (``plants.config``): hybrid stance/swing knee plant with switchable hardware effects;
+  :func:`required_torque` (``plants.feasibility``).
+- :func:`scenario`, :data:`SCENARIOS`, :data:`SWITCHES` (``plants.scenarios``): the ``ideal``,
+  ``walkon`` and ``backlash`` configurations and the names of the switchable effects.
+- :class:`GaitPattern`, :class:`GaitConfig`, :data:`GAIT_BOUNDS`, :data:`MAX_CSV_BYTES`
+  (``plants.gait``): planned knee trajectory.
 """
 
-from .gait import DEFAULT_INITIAL_ANGLE, GaitConfig, GaitPattern
-from .config import TABLE2, KneePlantConfig
-from .knee import STATE_VERSION, KneePlant, required_torque
-from .scenarios import SCENARIOS, scenario
+from .gait import DEFAULT_INITIAL_ANGLE, GAIT_BOUNDS, MAX_CSV_BYTES, GaitConfig, GaitPattern
+from .config import BOUNDS, TABLE2, KneePlantConfig
+from .feasibility import required_torque
+from .knee import STATE_VERSION, KneePlant
+from .scenarios import SCENARIOS, SWITCHES, scenario
 
 __all__ = [
     "KneePlant",
     "KneePlantConfig",
     "TABLE2",
+    "BOUNDS",
     "STATE_VERSION",
     "required_torque",
     "scenario",
     "SCENARIOS",
+    "SWITCHES",
     "GaitPattern",
     "GaitConfig",
     "DEFAULT_INITIAL_ANGLE",
+    "GAIT_BOUNDS",
+    "MAX_CSV_BYTES",
 ]

@@ -14,7 +14,7 @@ from gacpp.core import paper as _paper
 
 from .gait import DEFAULT_INITIAL_ANGLE
 
-__all__ = ["KneePlantConfig", "TABLE2"]
+__all__ = ["KneePlantConfig", "TABLE2", "BOUNDS", "ARCMIN"]
 
 #: Table 2 of the paper and its human factors (``gacpp.core.paper.TABLE2``).
 TABLE2 = _paper.TABLE2
@@ -22,6 +22,50 @@ _MEAN, _MAX, _MIN = 0, 1, 2
 
 _ST = TABLE2["stance"]
 _SW = TABLE2["swing"]
+
+#: One minute of arc in rad.
+ARCMIN = math.pi / (180.0 * 60.0)
+
+_INERTIA = (1e-4, 100.0, "kg m^2")       # a shank alone .. a whole body about the knee, x7
+_DAMPING = (0.0, 1e4, "N m s/rad")        # Table 2's stance B is 76.6
+_TIME = (0.0, 10.0, "s")
+
+#: ``name: (min, max, unit)`` of every numeric parameter: physically meaningful ranges, wide
+#: around the knee of a powered exoskeleton (``plants/README.md``, "Bounds"). :meth:`validate`
+#: refuses a value outside them with a message naming the bound; the plant FMU declares them as
+#: the variables' min and max. They also bound the work of a step: no parameter within them
+#: makes a step's loops (balancing, impacts, sub-steps) run long.
+BOUNDS: dict[str, tuple[float, float, str]] = {
+    "J_stance": _INERTIA, "J_swing": _INERTIA,
+    "J_stance_min": _INERTIA, "J_stance_max": _INERTIA,
+    "J_swing_min": _INERTIA, "J_swing_max": _INERTIA,
+    "B_stance": _DAMPING, "B_swing": _DAMPING,
+    "B_stance_min": _DAMPING, "B_stance_max": _DAMPING,
+    "B_swing_min": _DAMPING, "B_swing_max": _DAMPING,
+    "m_stance": (0.0, 300.0, "kg"), "m_swing": (0.0, 300.0, "kg"),
+    "l_stance": (0.0, 2.0, "m"), "l_swing": (0.0, 2.0, "m"),
+    "g": (0.0, 30.0, "m/s^2"),
+    "tau_max": (1e-3, 1e4, "N m"),
+    "theta0": (-math.pi, math.pi, "rad"),
+    "omega0": (-100.0, 100.0, "rad/s"),
+    "t0": (-1e9, 1e9, "s"),
+    "actuator_bandwidth_hz": (1.0, 1e5, "Hz"),
+    "motor_inertia": (1e-6, 100.0, "kg m^2"),
+    "transmission_stiffness": (10.0, 1e8, "N m/rad"),
+    "transmission_damping": (0.0, 1e4, "N m s/rad"),
+    "encoder_counts": (4, 2 ** 30, "counts/rev"),
+    "delay_s": (0.0, 1.0, "s"),
+    "slant_torque_max": (0.0, 1e3, "N m"),
+    "slant_ramp_min": (1e-3, 10.0, "s"), "slant_ramp_max": (1e-3, 10.0, "s"),
+    "crutch_count_min": (0, 10, ""), "crutch_count_max": (0, 10, ""),
+    "crutch_torque_min": (0.0, 1e3, "N m"), "crutch_torque_max": (0.0, 1e3, "N m"),
+    "crutch_duration_min": (1e-3, 1.0, "s"), "crutch_duration_max": (1e-3, 1.0, "s"),
+    "crutch_onset_min": _TIME, "crutch_onset_max": _TIME,
+    "seed": (0, 2 ** 31 - 1, ""),
+    "backlash_arcmin": (0.0, 600.0, "arcmin"),
+    "friction_torque": (0.0, 1e3, "N m"),
+    "friction_velocity": (1e-4, 10.0, "rad/s"),
+}
 
 
 @dataclass
@@ -96,6 +140,21 @@ class KneePlantConfig:
         Range of the impact onset after the stance onset (s).
     seed : int
         Seed of the random draws (variation and disturbance use independent streams).
+    backlash : bool
+        Dead zone in the transmission on/off (needs ``compliance``): the spring and its damper
+        act only once the play is taken up.
+    backlash_arcmin : float
+        Total play of the transmission (arcmin): the spring is slack while
+        ``|theta_m - theta| <= backlash_arcmin / 2`` (in rad).
+    friction : bool
+        Coulomb friction of the transmission on/off (on the motor side with ``compliance``,
+        on the joint without).
+    friction_torque : float
+        Coulomb friction torque reflected to the joint (N m).
+    friction_velocity : float
+        Velocity (rad/s) below which the friction is viscous, ``friction_torque * omega /
+        friction_velocity`` (the usual regularisation of the sign function: a stuck drive
+        train creeps instead of chattering between the two signs).
     """
 
     J_stance: float = _ST["J"][_MEAN]
@@ -143,6 +202,11 @@ class KneePlantConfig:
     crutch_onset_min: float = 0.05
     crutch_onset_max: float = 0.85
     seed: int = 0
+    backlash: bool = False
+    backlash_arcmin: float = 3.0
+    friction: bool = False
+    friction_torque: float = 2.0
+    friction_velocity: float = 0.01
 
     # ------------------------------------------------------------------ validation
     def validate(self) -> None:
@@ -152,8 +216,9 @@ class KneePlantConfig:
         ------
         ValueError
             Naming the parameter, the value received and what was expected: non-finite
-            numbers, J <= 0, B < 0, motor_inertia not below the smallest J (with compliance on),
-            encoder_counts < 1, delay_s < 0, min > max of a range, and so on.
+            numbers, a value outside its :data:`BOUNDS` (the message names the bound),
+            motor_inertia not below the smallest J (with compliance on), min > max of a range,
+            backlash without compliance.
         """
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
@@ -171,26 +236,12 @@ class KneePlantConfig:
                 if not math.isfinite(value):
                     _fail(f.name, value, "a finite number")
 
-        for name, unit in (("J_stance", "kg m^2"), ("J_swing", "kg m^2"),
-                           ("J_stance_min", "kg m^2"), ("J_swing_min", "kg m^2"),
-                           ("tau_max", "N m"), ("actuator_bandwidth_hz", "Hz"),
-                           ("motor_inertia", "kg m^2"), ("transmission_stiffness", "N m/rad"),
-                           ("slant_ramp_min", "s"), ("crutch_duration_min", "s")):
-            if not getattr(self, name) > 0.0:
-                _fail(name, getattr(self, name), f"a value > 0 ({unit})")
-        for name, unit in (("B_stance", "N m s/rad"), ("B_swing", "N m s/rad"),
-                           ("B_stance_min", "N m s/rad"), ("B_swing_min", "N m s/rad"),
-                           ("m_stance", "kg"), ("l_stance", "m"), ("m_swing", "kg"),
-                           ("l_swing", "m"), ("g", "m/s^2"),
-                           ("transmission_damping", "N m s/rad"), ("delay_s", "s"),
-                           ("slant_torque_max", "N m"), ("crutch_torque_min", "N m"),
-                           ("crutch_onset_min", "s"), ("crutch_count_min", ""),
-                           ("seed", "")):
-            if not getattr(self, name) >= 0:
-                _fail(name, getattr(self, name), f"a value >= 0 ({unit})" if unit else
-                      "a value >= 0")
-        if not self.encoder_counts >= 1:
-            _fail("encoder_counts", self.encoder_counts, "at least 1 count per revolution")
+        for name, (lo, hi, unit) in BOUNDS.items():
+            value = getattr(self, name)
+            if not lo <= value <= hi:
+                side, bound = (">=", "minimum") if value < lo else ("<=", "maximum")
+                _fail(name, value, f"a value {side} {lo if value < lo else hi!r}"
+                      f"{' ' + unit if unit else ''}, the {bound} of its range [{lo!r}, {hi!r}]")
         for lo, hi in (("J_stance_min", "J_stance_max"), ("B_stance_min", "B_stance_max"),
                        ("J_swing_min", "J_swing_max"), ("B_swing_min", "B_swing_max"),
                        ("slant_ramp_min", "slant_ramp_max"),
@@ -200,6 +251,9 @@ class KneePlantConfig:
                        ("crutch_onset_min", "crutch_onset_max")):
             if getattr(self, lo) > getattr(self, hi):
                 _fail(hi, getattr(self, hi), f"a value >= {lo} = {getattr(self, lo)!r}")
+        if self.backlash and not self.compliance:
+            _fail("backlash", self.backlash, "False without compliance (the play sits in the "
+                  "two-mass transmission: set compliance=True)")
         if self.compliance:
             candidates = [("J_stance", self.J_stance), ("J_swing", self.J_swing)]
             if self.variation:

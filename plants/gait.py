@@ -17,15 +17,18 @@ from __future__ import annotations
 
 import bisect
 import csv
+import io
 import logging
 import math
 import os
+import stat
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["GaitConfig", "GaitPattern", "DEFAULT_INITIAL_ANGLE", "SWITCH_TOLERANCE"]
+__all__ = ["GaitConfig", "GaitPattern", "DEFAULT_INITIAL_ANGLE", "SWITCH_TOLERANCE", "GAIT_BOUNDS",
+           "MAX_CSV_BYTES"]
 
 logger = logging.getLogger(__name__)
 
@@ -39,6 +42,23 @@ _SWING_BUMP = math.radians(55.0)
 
 #: Initial reference angle (rad) of the default pattern: the base angle.
 DEFAULT_INITIAL_ANGLE = _BASE
+
+#: ``name: (min, max, unit)`` of every numeric parameter of :class:`GaitConfig`: a phase lasts
+#: from 50 ms to 100 s (a stumble to standing still), the knee flexes from -30 deg
+#: (hyperextension far beyond the joint's stop) to 150 deg (full flexion); a bump may be
+#: negative (extension).
+GAIT_BOUNDS: dict[str, tuple[float, float, str]] = {
+    "stance_duration": (0.05, 100.0, "s"),
+    "swing_duration": (0.05, 100.0, "s"),
+    "base_angle": (-math.radians(30.0), math.radians(150.0), "rad"),
+    "stance_bump": (-math.radians(180.0), math.radians(180.0), "rad"),
+    "swing_bump": (-math.radians(180.0), math.radians(180.0), "rad"),
+}
+
+#: Largest gait CSV file read (bytes): 16 MiB, some 400,000 rows, seven minutes of a 1-kHz
+#: pattern. A larger file, or anything but a regular file (a FIFO would block, /dev/zero never
+#: ends), is refused before it is read.
+MAX_CSV_BYTES = 16 * 1024 * 1024
 
 
 @dataclass
@@ -78,21 +98,48 @@ class GaitConfig:
     def validate(self) -> None:
         """Check every parameter; raise ValueError naming the parameter, its value and the
         expected range."""
-        for name in ("stance_duration", "swing_duration"):
-            value = getattr(self, name)
-            if not _is_real(value) or not math.isfinite(value) or value <= 0.0:
-                raise ValueError(
-                    f"GaitConfig.{name} = {value!r}: expected a finite duration > 0 (s)")
-        for name in ("base_angle", "stance_bump", "swing_bump"):
+        for name, (lo, hi, unit) in GAIT_BOUNDS.items():
             value = getattr(self, name)
             if not _is_real(value) or not math.isfinite(value):
-                raise ValueError(f"GaitConfig.{name} = {value!r}: expected a finite angle (rad)")
+                raise ValueError(f"GaitConfig.{name} = {value!r}: expected a finite number ({unit})")
+            if not lo <= value <= hi:
+                side, bound = (">=", "minimum") if value < lo else ("<=", "maximum")
+                raise ValueError(f"GaitConfig.{name} = {value!r}: expected a value {side} "
+                                 f"{lo if value < lo else hi!r} {unit}, the {bound} of its range "
+                                 f"[{lo!r}, {hi!r}]")
         if not isinstance(self.start_in_stance, (bool, np.bool_)):
             raise ValueError(
                 f"GaitConfig.start_in_stance = {self.start_in_stance!r}: expected a bool")
         if self.csv_path is not None and not isinstance(self.csv_path, (str, os.PathLike)):
             raise ValueError(
                 f"GaitConfig.csv_path = {self.csv_path!r}: expected None or a file path")
+
+
+def _read_bounded(path: str) -> str:
+    """The text of a regular file of at most :data:`MAX_CSV_BYTES`; ValueError otherwise (checked
+    before opening, so a FIFO or a device is never opened, and read with a limit, so a file
+    that grows meanwhile cannot exhaust memory)."""
+    try:
+        info = os.stat(path)
+    except OSError as exc:
+        raise ValueError(f"gait CSV {path!r}: cannot be read ({exc})") from exc
+    if not stat.S_ISREG(info.st_mode):
+        raise ValueError(f"gait CSV {path!r}: not a regular file (a FIFO, device or directory); "
+                         "expected a CSV file")
+    if info.st_size > MAX_CSV_BYTES:
+        raise ValueError(f"gait CSV {path!r}: {info.st_size} bytes, more than the {MAX_CSV_BYTES} "
+                         "bytes (16 MiB) a pattern file may have")
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_CSV_BYTES + 1)
+    except OSError as exc:
+        raise ValueError(f"gait CSV {path!r}: cannot be read ({exc})") from exc
+    if len(data) > MAX_CSV_BYTES:
+        raise ValueError(f"gait CSV {path!r}: grew beyond {MAX_CSV_BYTES} bytes (16 MiB) while read")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"gait CSV {path!r}: not UTF-8 text ({exc})") from None
 
 
 def _is_real(value: object) -> bool:
@@ -170,13 +217,15 @@ class GaitPattern:
         return cls(GaitConfig(csv_path=os.fspath(path)))
 
     def _load_csv(self, path: str) -> None:
-        try:
-            with open(path, newline="", encoding="utf-8") as fh:
-                rows = list(csv.reader(fh))
-        except OSError as exc:
-            raise ValueError(f"gait CSV {path!r}: cannot be read ({exc})") from exc
         # Drop blank lines but remember the original (1-based) line numbers.
-        numbered = [(i + 1, row) for i, row in enumerate(rows) if any(f.strip() for f in row)]
+        numbered = []
+        reader = csv.reader(io.StringIO(_read_bounded(path), newline=""))
+        try:
+            for i, row in enumerate(reader):
+                if any(f.strip() for f in row):
+                    numbered.append((i + 1, row))
+        except csv.Error as exc:
+            raise ValueError(f"gait CSV {path!r}: line {reader.line_num}: not a CSV row ({exc})") from None
         if not numbered:
             raise ValueError(f"gait CSV {path!r}: empty file, expected a header row "
                              "'time,theta_ref,stance' and at least one data row")

@@ -16,7 +16,9 @@ Switchable effects (all off in the ``ideal`` scenario, all on in ``walkon``):
 * load-side encoder quantisation;
 * step-to-step variation of J and B (a new uniform draw within Table 2's min/max at the start
   of every phase segment);
-* human disturbance d_h in stance: upper-body slant and crutch impacts.
+* human disturbance d_h in stance: upper-body slant and crutch impacts;
+* backlash: a dead zone (the transmission's play) in the two-mass transmission;
+* Coulomb friction of the drive train (motor side with compliance, joint without).
 
 Integration
 -----------
@@ -39,10 +41,15 @@ costs three small matrix-vector products, four sines and a few scalings of fixed
 plain Python floats. Keeping the linearised gravity in L matters: with the full gravity in n the
 error at 1 ms was 2e-7 rad over 3 s, with it 4e-10 rad (``plants/README.md``).
 
-The parameters are in ``config.py``, the phi-functions in ``integrators.py``.
+Backlash and friction make the drive train piecewise linear (``drivetrain.py``): each
+(sub-)step, at most a quarter period of the engaged transmission long, is integrated in the mode
+of its start, and a sub-step that leaves its mode (``drivetrain.leaves_mode``) is halved, down to
+``h / 2**_MODE_DEPTH``, so the mode change falls within the finest sub-step.
+The halvings have a fixed depth, so a step costs at most ``2**(_MODE_DEPTH + 1) - 1`` kernel
+calls whatever the state; the sub-step lengths come from a fixed set, so their coefficients are cached.
 
-Over 600 lines: essentially one cohesive class, :class:`KneePlant`, whose step, state and
-coefficient cache share one state vector and time bookkeeping.
+The parameters are in ``config.py``, the linear models in ``drivetrain.py``, the human
+disturbance in ``disturbance.py``, the phi-functions and kernels in ``integrators.py``.
 """
 
 from __future__ import annotations
@@ -51,17 +58,17 @@ import collections
 import dataclasses
 import logging
 import math
-import operator
 from fractions import Fraction
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 from .config import KneePlantConfig
-from .gait import GaitPattern
-from .integrators import phi_functions
+from .disturbance import draw_events, human_torque
+from .drivetrain import NO_MODE, contact_frequency, layout, leaves_mode, linear_model, mode_of
+from .integrators import coefficients, step_any, step_rigid
 
-__all__ = ["KneePlant", "required_torque", "STATE_VERSION"]
+__all__ = ["KneePlant", "STATE_VERSION"]
 
 logger = logging.getLogger(__name__)
 
@@ -72,15 +79,14 @@ STATE_VERSION = 1
 # is taken to coincide with a step boundary: it absorbs rounding in k*h grids, so a delay that
 # is a multiple of h never creates sub-steps of a few 1e-19 s.
 _SNAP = 1e-9
-# Coefficient sets kept per plant (phase parameters x linearisation cell x sub-step length).
+# Coefficient sets kept per plant (phase parameters x linearisation cell x sub-step length, and
+# x mode with backlash or friction).
 _CACHE_SIZE = 512
-# Width (rad) of the cells of the gravity linearisation angle, see KneePlant._linear_model.
+_CACHE_SIZE_MODAL = 4096
+# Width (rad) of the cells of the gravity linearisation angle, see KneePlant._coefficients.
 _CELL = 0.05
-
-
-def _smoothstep7(s: float) -> float:
-    """C^3 ramp 0 -> 1 on [0, 1] (first three derivatives vanish at both ends)."""
-    return s * s * s * s * (35.0 + s * (-84.0 + s * (70.0 - 20.0 * s)))
+# Halvings of a sub-step that leaves its drive-train mode (h / 64 at depth 6).
+_MODE_DEPTH = 6
 
 
 class KneePlant:
@@ -111,16 +117,13 @@ class KneePlant:
         cfg = dataclasses.replace(config)
         self._cfg = cfg
         self._cache.clear()
-        self._compliance = bool(cfg.compliance)
-        self._actuator = bool(cfg.actuator)
-        if self._compliance:
-            self._ith, self._iom = 2, 3
-            n = 4
-        else:
-            self._ith, self._iom = 0, 1
-            n = 2
-        self._ita = n if self._actuator else -1
-        self._n = n + (1 if self._actuator else 0)
+        self._rates: dict = {}
+        lay = self._layout = layout(cfg)
+        self._compliance = lay.compliance
+        self._actuator = lay.actuator
+        self._ith, self._iom, self._ita, self._n = lay.ith, lay.iom, lay.ita, lay.n
+        self._modal = lay.modal
+        self._cache_size = _CACHE_SIZE_MODAL if lay.modal else _CACHE_SIZE
         self._tau_max = float(cfg.tau_max)
         self._delay = bool(cfg.delay)
         self._D = float(cfg.delay_s)
@@ -130,7 +133,12 @@ class KneePlant:
         self._disturbance = bool(cfg.disturbance)
         self._mgl_st = float(cfg.m_stance) * float(cfg.g) * float(cfg.l_stance)
         self._mgl_sw = float(cfg.m_swing) * float(cfg.g) * float(cfg.l_swing)
-        self._advance = self._advance2 if self._n == 2 else self._advance_n
+        if lay.modal:
+            self._advance = self._advance_modal
+        elif self._n == 2:
+            self._advance = self._advance2
+        else:
+            self._advance = self._advance_n
         self._inv_cell = 1.0 / _CELL
 
     @property
@@ -156,6 +164,7 @@ class KneePlant:
         self._stance: bool | None = None
         self._J = float(cfg.J_stance)
         self._B = float(cfg.B_stance)
+        self._f_contact = contact_frequency(self._cfg, self._layout, self._J)
         self._gk = self._mgl_st
         self._segment = 0
         self._segment_start = float(cfg.t0)
@@ -260,21 +269,7 @@ class KneePlant:
 
     # ------------------------------------------------------------------ disturbance
     def _human(self, t: float) -> float:
-        d = 0.0
-        sl = self._slant
-        if sl is not None:
-            s = (t - sl[0]) / sl[1]
-            if s >= 1.0:
-                d = sl[2]
-            elif s > 0.0:
-                d = sl[2] * _smoothstep7(s)
-        for onset, dur, peak in self._pulses:
-            s = (t - onset) / dur
-            if 0.0 < s < 1.0:
-                p = 4.0 * s * (1.0 - s)
-                p *= p
-                d += peak * p * p
-        return d
+        return human_torque(t, self._slant, self._pulses)
 
     def human_torque(self, t: float) -> float:
         """Human disturbance torque (N m) at time t under the current segment's events (zero
@@ -306,22 +301,10 @@ class KneePlant:
         else:
             self._J, self._B = float(nom_j), float(nom_b)
         self._coef_h = None
+        self._f_contact = contact_frequency(self._cfg, self._layout, self._J)
         self._dist_on = self._disturbance and stance
         if self._dist_on:
-            rng = self._rng_dist
-            level = float(rng.uniform(-cfg.slant_torque_max, cfg.slant_torque_max))
-            ramp = float(rng.uniform(cfg.slant_ramp_min, cfg.slant_ramp_max))
-            self._slant = (t, ramp, level)
-            count = int(rng.integers(cfg.crutch_count_min, cfg.crutch_count_max + 1))
-            pulses = []
-            for _ in range(count):
-                onset = t + float(rng.uniform(cfg.crutch_onset_min, cfg.crutch_onset_max))
-                dur = float(rng.uniform(cfg.crutch_duration_min, cfg.crutch_duration_max))
-                peak = float(rng.uniform(cfg.crutch_torque_min, cfg.crutch_torque_max))
-                if rng.random() < 0.5:
-                    peak = -peak
-                pulses.append((onset, dur, peak))
-            self._pulses = tuple(sorted(pulses))
+            self._slant, self._pulses = draw_events(self._rng_dist, cfg, t)
         else:
             self._slant = None
             self._pulses = ()
@@ -329,135 +312,76 @@ class KneePlant:
                      "stance" if stance else "swing", self._J, self._B)
 
     # ------------------------------------------------------------------ coefficients
-    def _linear_model(self, J: float, B: float, gc: float
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """L, G, e of x' = L x + G v + e n for total inertia J, damping B and linearised
-        gravity stiffness gc (N m/rad) on the load side."""
-        cfg = self._cfg
-        n = self._n
-        L = np.zeros((n, n))
-        G = np.zeros(n)
-        e = np.zeros(n)
-        ith, iom, ita = self._ith, self._iom, self._ita
-        if self._compliance:
-            jm = float(cfg.motor_inertia)
-            jl = J - jm
-            k = float(cfg.transmission_stiffness)
-            c = float(cfg.transmission_damping)
-            L[0, 1] = 1.0
-            L[1, 0], L[1, 1], L[1, 2], L[1, 3] = -k / jm, -c / jm, k / jm, c / jm
-            L[2, 3] = 1.0
-            L[3, 0], L[3, 1], L[3, 2], L[3, 3] = k / jl, c / jl, (gc - k) / jl, -(c + B) / jl
-            drive_row, drive_gain = 1, 1.0 / jm
-            e[iom] = 1.0 / jl
-        else:
-            L[ith, iom] = 1.0
-            L[iom, ith] = gc / J
-            L[iom, iom] = -B / J
-            drive_row, drive_gain = iom, 1.0 / J
-            e[iom] = 1.0 / J
-        if self._actuator:
-            wa = 2.0 * math.pi * float(cfg.actuator_bandwidth_hz)
-            L[drive_row, ita] = drive_gain
-            L[ita, ita] = -wa
-            G[ita] = wa
-        else:
-            G[drive_row] = drive_gain
-        return L, G, e
-
-    def _coefficients(self, h: float) -> tuple:
+    def _coefficients(self, h: float, mode: tuple[int, int] = NO_MODE) -> tuple:
         """ETDRK4 coefficients for the current phase parameters, the current gravity
-        linearisation cell and step length h (cached)."""
-        key = (self._J, self._B, self._gk, self._cell, h)
+        linearisation cell, the drive-train mode and step length h (cached)."""
+        key = (self._J, self._B, self._gk, self._cell, h, mode)
         coef = self._cache.get(key)
         if coef is not None:
             self._cache.move_to_end(key)
             return coef
         gc = self._gk * math.cos(self._cell * _CELL)
-        L, G, e = self._linear_model(self._J, self._B, gc)
-        E, P1, P2, P3, E2, P1h = phi_functions(L, h)
-        hq = 0.5 * h * P1h
-        qg = hq @ G
-        qe = hq @ e
-        pg = h * (P1 @ G)
-        f1 = h * ((P1 - 3.0 * P2 + 4.0 * P3) @ e)
-        f2 = 2.0 * h * ((P2 - 2.0 * P3) @ e)        # factor 2 of (N_a + N_b) folded in
-        f3 = h * ((4.0 * P3 - P2) @ e)
-        coef = (tuple(map(tuple, E.tolist())), tuple(map(tuple, E2.tolist())),
-                tuple(qg.tolist()), tuple(qe.tolist()), tuple(pg.tolist()),
-                tuple(f1.tolist()), tuple(f2.tolist()), tuple(f3.tolist()), gc)
+        L, G, e, w = linear_model(self._cfg, self._layout, self._J, self._B, gc, mode)
+        coef = coefficients(L, G, e, w, h, gc)
         self._cache[key] = coef
-        if len(self._cache) > _CACHE_SIZE:
+        if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
+        if self._layout.friction:  # the friction velocity's row, for leaves_mode's rates
+            if len(self._rates) > self._cache_size:
+                self._rates.clear()
+            i = self._layout.ifr
+            self._rates[key[:4] + key[5:]] = (tuple(L[i].tolist()), float(G[i]), float(w[i]), float(e[i]), gc)
         return coef
 
-    # ------------------------------------------------------------------ ETDRK4 kernels
-    # Cox-Matthews ETDRK4 for x' = L x + G v + e n(theta, t) with v constant over the step:
-    #   a = E2 x + qg v + qe n(x, t)
-    #   b = E2 x + qg v + qe n(a, t + h/2)
-    #   c = E2 a + qg v + qe (2 n(b, t + h/2) - n(x, t))
-    #   x+ = E x + pg v + f1 n(x) + 2 f2' (n(a) + n(b)) + f3 n(c)
-    # with E = exp(hL), E2 = exp(hL/2), qg, qe = (h/2) phi1(hL/2) G, e, pg = h phi1(hL) G,
-    # f1 = h (phi1 - 3 phi2 + 4 phi3) e, f2' = h (phi2 - 2 phi3) e, f3 = h (4 phi3 - phi2) e.
-    # n is needed at the load angle only, so of a full a only E2's angle row is used for c.
-    # n = gk (sin(theta) - cos(theta_cell) theta) + d_h: the gravity linearised at the cell
-    # angle is in L, so n varies little along the fast transients of the step.
-
+    # ------------------------------------------------------------------ kernels
     def _advance2(self, v: float, t: float, h: float, coef: tuple) -> None:
-        """One ETDRK4 step of length h for the rigid plant without actuator (x = theta, omega),
-        unrolled."""
-        (E, E2, qg, qe, pg, f1, f2, f3, gc) = coef
-        x0, x1 = self._x
-        gk = self._gk
-        sin = math.sin
-        if self._dist_on:
-            hum = self._human
-            dx, dm, de = hum(t), hum(t + 0.5 * h), hum(t + h)
-        else:
-            dx = dm = de = 0.0
-        e2r0, e2r1 = E2
-        q0, q1 = qe
-        nx = gk * sin(x0) - gc * x0 + dx
-        b0 = e2r0[0] * x0 + e2r0[1] * x1 + qg[0] * v
-        b1 = e2r1[0] * x0 + e2r1[1] * x1 + qg[1] * v
-        a0 = b0 + q0 * nx
-        a1 = b1 + q1 * nx
-        na = gk * sin(a0) - gc * a0 + dm
-        bt = b0 + q0 * na
-        nb = gk * sin(bt) - gc * bt + dm
-        ct = e2r0[0] * a0 + e2r0[1] * a1 + qg[0] * v + q0 * (2.0 * nb - nx)
-        nc = gk * sin(ct) - gc * ct + de
-        s = na + nb
-        er0, er1 = E
-        self._x = [er0[0] * x0 + er0[1] * x1 + pg[0] * v + f1[0] * nx + f2[0] * s + f3[0] * nc,
-                   er1[0] * x0 + er1[1] * x1 + pg[1] * v + f1[1] * nx + f2[1] * s + f3[1] * nc]
+        """One ETDRK4 step of the rigid plant without actuator (x = theta, omega)."""
+        self._x = step_rigid(self._x, v, t, h, coef, self._gk, self._human if self._dist_on else None)
 
     def _advance_n(self, v: float, t: float, h: float, coef: tuple) -> None:
-        """One ETDRK4 step of length h for any state layout."""
-        (E, E2, qg, qe, pg, f1, f2, f3, gc) = coef
-        x = self._x
-        ith = self._ith
-        gk = self._gk
-        sin = math.sin
-        if self._dist_on:
-            hum = self._human
-            dx, dm, de = hum(t), hum(t + 0.5 * h), hum(t + h)
-        else:
-            dx = dm = de = 0.0
-        mul = operator.mul
-        xt = x[ith]
-        nx = gk * sin(xt) - gc * xt + dx
-        base = [sum(map(mul, r, x)) + g * v for r, g in zip(E2, qg)]
-        a = [b + q * nx for b, q in zip(base, qe)]
-        at = a[ith]
-        na = gk * sin(at) - gc * at + dm
-        bt = base[ith] + qe[ith] * na
-        nb = gk * sin(bt) - gc * bt + dm
-        ct = sum(map(mul, E2[ith], a)) + qg[ith] * v + qe[ith] * (2.0 * nb - nx)
-        nc = gk * sin(ct) - gc * ct + de
-        s = na + nb
-        self._x = [sum(map(mul, row, x)) + p * v + c1 * nx + c2 * s + c3 * nc
-                   for row, p, c1, c2, c3 in zip(E, pg, f1, f2, f3)]
+        """One ETDRK4 step for any state layout."""
+        self._x = step_any(self._x, v, t, h, coef, self._gk, self._human if self._dist_on else None,
+                           self._ith)
+
+    def _acceleration(self, mode: tuple[int, int], x: list[float], v: float, t: float) -> float:
+        """Rate of the friction velocity in a mode at state x (the row kept by _coefficients)."""
+        Lr, g, w, e, gc = self._rates[(self._J, self._B, self._gk, self._cell, mode)]
+        acc = sum(a * b for a, b in zip(Lr, x)) + g * v + w
+        if e:
+            th = x[self._ith]
+            acc += e * (self._gk * math.sin(th) - gc * th + (self._human(t) if self._dist_on else 0.0))
+        return acc
+
+    def _advance_modal(self, v: float, t: float, h: float, coef: tuple | None = None) -> None:
+        """Integrate [t, t + h] through the drive-train modes (backlash, friction): in the mode
+        of the start; a sub-step that leaves its mode (:func:`plants.drivetrain.leaves_mode`) is
+        redone as two halves, down to ``h / 2**_MODE_DEPTH``, which is kept as it is (``coef``
+        is not used: each sub-step takes the coefficients of its mode). The first sub-steps are
+        at most a quarter period of the contact resonance long. At most
+        ``2**(_MODE_DEPTH + 1) - 1`` kernel calls (a full binary tree of halvings)."""
+        lay = self._layout
+        hum = self._human if self._dist_on else None
+        ith, gk = self._ith, self._gk
+        # sub-steps of at most a quarter period of the transmission's contact resonance, so that
+        # the cubic interpolants of leaves_mode follow the oscillation (2**first of them)
+        first = min(_MODE_DEPTH, max(0, math.ceil(math.log2(4.0 * h * self._f_contact)))) if self._f_contact else 0
+        hs = h / (1 << first)
+        todo = [(t + i * hs, hs, first) for i in range((1 << first) - 1, -1, -1)]  # last one first
+        while todo:
+            ts, hs, depth = todo.pop()
+            x0 = self._x
+            mode = mode_of(lay, x0)
+            x1 = step_any(x0, v, ts, hs, self._coefficients(hs, mode), gk, hum, ith, True)
+            if depth < _MODE_DEPTH:
+                acc0 = acc1 = 0.0
+                if lay.friction:
+                    acc0, acc1 = self._acceleration(mode, x0, v, ts), self._acceleration(mode, x1, v, ts + hs)
+                if leaves_mode(lay, mode, x0, x1, hs, acc0, acc1):
+                    half = 0.5 * hs
+                    todo.append((ts + half, half, depth + 1))
+                    todo.append((ts, half, depth + 1))
+                    continue
+            self._x = x1
 
     # ------------------------------------------------------------------ stepping
     def step(self, tau: float, stance: bool, h: float) -> None:
@@ -506,12 +430,23 @@ class KneePlant:
         if self._delay:
             self._step_delayed(u, t, h)
         else:
-            coef = self._coef_h
-            if coef is None:
-                coef = self._coef_h = self._coefficients(h)
             self._v = u
-            self._advance(u, t, h, coef)
+            self._advance(u, t, h, self._full_step_coefficients(h))
         self._n_run += 1
+
+    def _full_step_coefficients(self, h: float) -> tuple | None:
+        """Coefficients of a whole step h (kept until the parameters or the cell change); None
+        with backlash or friction, whose sub-steps take those of their mode."""
+        if self._modal:
+            return None
+        coef = self._coef_h
+        if coef is None:
+            coef = self._coef_h = self._coefficients(h)
+        return coef
+
+    def _sub_step(self, v: float, t: float, h: float) -> None:
+        """Integrate a part [t, t + h] of a step (delayed command activating inside it)."""
+        self._advance(v, t, h, None if self._modal else self._coefficients(h))
 
     def _close_run(self) -> None:
         """Add the finished run's duration n_run * h_run to the base time, compensated, so
@@ -550,19 +485,14 @@ class KneePlant:
                 continue
             if off >= h - tol:
                 break
-            length = off - pos
-            self._advance(v, t + pos, length, self._coefficients(length))
+            self._sub_step(v, t + pos, off - pos)
             pos = off
             v = value
             pending.popleft()
         if pos == 0.0:
-            coef = self._coef_h
-            if coef is None:
-                coef = self._coef_h = self._coefficients(h)
-            self._advance(v, t, h, coef)
+            self._advance(v, t, h, self._full_step_coefficients(h))
         else:
-            length = h - pos
-            self._advance(v, t + pos, length, self._coefficients(length))
+            self._sub_step(v, t + pos, h - pos)
         self._v = v
 
     # ------------------------------------------------------------------ state
@@ -635,6 +565,7 @@ class KneePlant:
         self._stance = None if st is None else bool(st)
         self._J = float(state["J"])
         self._B = float(state["B"])
+        self._f_contact = contact_frequency(self._cfg, self._layout, self._J)
         self._gk = -self._mgl_sw if self._stance is False else self._mgl_st
         self._segment = int(state["segment"])
         self._segment_start = float(state["segment_start"])
@@ -666,39 +597,3 @@ def _plain(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return obj.item()
     return obj
-
-
-def required_torque(pattern: GaitPattern, times: Sequence[float] | np.ndarray,
-                    config: KneePlantConfig | None = None) -> np.ndarray:
-    """Torque the nominal rigid plant needs to follow a pattern exactly.
-
-    ``tau = J theta'' + B theta' -/+ m g l sin(theta)`` (minus in stance, plus in swing) with the
-    phase's J and B of ``config`` (default: Table 2 means), from the pattern's analytic
-    derivatives.
-
-    Parameters
-    ----------
-    pattern : GaitPattern
-        Planned gait.
-    times : array_like of float
-        Instants (s).
-    config : KneePlantConfig or None
-        Plant parameters; None gives the defaults.
-
-    Returns
-    -------
-    numpy.ndarray
-        Required joint torque (N m) at each instant.
-    """
-    cfg = KneePlantConfig() if config is None else config
-    out = np.empty(len(times))
-    for i, t in enumerate(times):
-        th, om, al = pattern.derivatives(float(t))
-        _, st = pattern.reference(float(t))
-        if st:
-            out[i] = cfg.J_stance * al + cfg.B_stance * om - cfg.m_stance * cfg.g * \
-                cfg.l_stance * math.sin(th)
-        else:
-            out[i] = cfg.J_swing * al + cfg.B_swing * om + cfg.m_swing * cfg.g * \
-                cfg.l_swing * math.sin(th)
-    return out

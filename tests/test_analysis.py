@@ -1,17 +1,30 @@
 """Fig. 3 data, Zu/Zd, closed-loop stability and the analytic claim of algorithm.md section 4."""
 
+import json
+import math
+
 import control
 import numpy as np
 import pytest
+from scipy import signal
 
 from gacpp.core.analysis import (
     GRAVITY,
+    LOOP_VARIANTS,
+    _controller_tf,
+    _ctf,
     actual_plant,
     analyze,
     closed_loop_poles,
+    format_analysis,
+    format_loop_analysis,
     freqresp,
+    loop_analysis,
+    plant_model,
     pole_zero_data,
+    report,
     stability_table,
+    two_inertia_plant,
     zd_over_g,
 )
 from gacpp.core.controller import ControllerConfig
@@ -20,6 +33,7 @@ from gacpp.core.models import phase_models
 
 TS = 1e-3
 MODELS = phase_models(TS)
+TABLE2_MEANS = {p: (m.J, m.B) for p, m in MODELS.items()}
 
 
 def test_pole_zero_data_fig3():
@@ -109,3 +123,142 @@ def test_stability_table_reproduces_the_papers_ranking():
 
 def test_freqresp_of_pure_delay():
     np.testing.assert_allclose(freqresp(((0.0, 1.0), (1.0,)), [100.0], TS), np.exp(-2j * np.pi * 0.1))
+
+
+
+# ------------------------------------------------------------------------------------------------
+# loop analysis around the two-inertia knee (gacpp analyze)
+
+Q1 = ControllerConfig(q_order=1, q_rel_degree=1)
+WALKON = plant_model("walkon")
+
+
+@pytest.fixture(scope="module")
+def loops():
+    return {"q1": loop_analysis(Q1), "q2": loop_analysis(ControllerConfig())}
+
+
+@pytest.mark.parametrize("phase", ["stance", "swing"])
+def test_rigid_plant_model_is_the_zoh_of_eq_1_2(phase):
+    """Without compliance, lag and delay the analysis plant is actual_plant's 1/(J s^2 + B s + k)."""
+    model = plant_model("walkon", compliance=False, actuator_bandwidth_hz=0.0, delay_samples=0)
+    num, den = two_inertia_plant(model, phase, TS)
+    J, B = TABLE2_MEANS[phase]
+    k = (-1 if phase == "stance" else 1) * GRAVITY[phase] * math.cos(model.theta0)
+    ref = actual_plant(J, B, TS, k=k)
+    f = [0.1, 10.0, 100.0, 400.0]
+    np.testing.assert_allclose(freqresp((num, den), f, TS), freqresp(ref, f, TS), rtol=1e-9)
+
+
+def test_two_inertia_plant_rigid_at_low_frequency_resonant_near_its_resonance():
+    num, den = two_inertia_plant(WALKON, "swing", TS)
+    rigid = two_inertia_plant(plant_model("walkon", compliance=False), "swing", TS)
+    assert abs(freqresp((num, den), [1.0], TS)[0] / freqresp(rigid, [1.0], TS)[0] - 1) < 1e-3
+    poles = np.roots(np.trim_zeros(np.asarray(den), "b"))
+    f_res = WALKON.resonance("swing")
+    assert f_res == pytest.approx(math.sqrt(2e4 * 0.0049783 / (0.0015 * (0.0049783 - 0.0015))) / (2 * math.pi))
+    # the transmission mode, aliased by the 1-kHz sampling to 1000 Hz - f (316 Hz: damped 684 Hz)
+    aliased = [p for p in poles if abs(abs(np.angle(p)) / (2 * math.pi * TS) - (1000 - f_res)) < 20.0]
+    assert aliased and 0.5 < abs(aliased[0]) < 1
+
+
+def test_resonance_override_sets_the_stiffness():
+    m = plant_model("walkon", resonance_hz=400.0)
+    assert m.stiffness == pytest.approx(0.0015 * (2 * math.pi * 400.0) ** 2)
+    with pytest.raises(ValueError, match="plant.transmission_stiffness"):
+        plant_model("walkon", transmission_stiffness=-1.0)
+    with pytest.raises(ValueError, match=r"no parameter\(s\) \['stiffnes'\]"):
+        plant_model("walkon", stiffnes=1.0)
+
+
+@pytest.mark.parametrize("variant", list(LOOP_VARIANTS))
+@pytest.mark.parametrize("phase", ["stance", "swing"])
+def test_loop_poles_of_python_control_agree_with_the_characteristic_polynomial(loops, variant, phase):
+    cfg = ControllerConfig(**LOOP_VARIANTS[variant])
+    poles = closed_loop_poles(cfg, phase, two_inertia_plant(WALKON, phase, TS))
+    assert loops["q2"]["variants"][variant][phase]["max_modulus"] == pytest.approx(np.max(np.abs(poles)), rel=1e-6)
+
+
+def test_chatter_mechanism_first_order_q(loops):
+    """With a first-order Q the hybrid DOB's inverse-model pole (the swing sampling zero, -0.72)
+    is pushed out by the unmodelled lag, delay and compliance to a real pole near -0.84: a
+    lightly damped oscillation at exactly 500 Hz. The allowance filter removes it: its loops
+    have no pole near Nyquist above 0.65 (measured 0.60 paper form, 0.61 DC-matched, both at
+    317 Hz). The review's 0.93 / 0.62 / 0.52 are not reproduced on this plant."""
+    v = loops["q1"]["variants"]
+    nyq = v["hybrid"]["swing"]["near_nyquist"]
+    assert nyq["frequency_hz"] == pytest.approx(500.0) and 0.8 < nyq["modulus"] < 0.87
+    assert nyq["modulus"] > abs(MODELS["swing"].sampling_zero) + 0.08
+    for form in ("gacpp-paper", "gacpp-dc"):
+        other = v[form]["swing"]["near_nyquist"]
+        assert other["modulus"] < 0.65 and other["frequency_hz"] < 400.0
+
+
+def test_chatter_mechanism_in_stance_is_the_noise_gain_near_nyquist(loops):
+    """In stance every variant has the transmission mode near 420 Hz at about the same modulus
+    (0.83); what differs is how much the loop amplifies encoder noise (and backlash impacts)
+    there: with a first-order Q the hybrid's gain from the measured angle to the torque near
+    Nyquist is 2.7 times the DC-matched form's (measured 8.3e4 against 3.1e4 N m/rad), and the
+    default Q divides it by nine."""
+    v = loops["q1"]["variants"]
+    moduli = [v[name]["stance"]["near_nyquist"]["modulus"] for name in ("hybrid", "gacpp-paper", "gacpp-dc")]
+    assert max(moduli) - min(moduli) < 0.02
+    assert v["hybrid"]["stance"]["hf_noise_gain"] > 2.5 * v["gacpp-dc"]["stance"]["hf_noise_gain"]
+    assert v["hybrid"]["stance"]["hf_noise_gain"] > 1.5 * v["gacpp-paper"]["stance"]["hf_noise_gain"]
+    assert 400 < v["hybrid"]["stance"]["hf_noise_gain_hz"] < 480
+    q2 = loops["q2"]["variants"]["hybrid"]["stance"]["hf_noise_gain"]
+    assert q2 < v["hybrid"]["stance"]["hf_noise_gain"] / 5
+
+
+def test_default_q_keeps_the_nyquist_pole_at_the_sampling_zero_and_the_paper_form_rings_at_60_hz(loops):
+    """With the default Q (order 3, relative degree 2) the hybrid's 500-Hz pole stays at the bare
+    sampling zero (0.718 against 0.722); the least damped loop is then the paper form's in swing,
+    a pole of modulus 0.96 near 58 Hz (damping ratio 0.12), with a vector margin of 0.10."""
+    v = loops["q2"]["variants"]
+    nyq = v["hybrid"]["swing"]["near_nyquist"]
+    assert nyq["frequency_hz"] == pytest.approx(500.0)
+    assert nyq["modulus"] == pytest.approx(abs(MODELS["swing"].sampling_zero), abs=0.01)
+    slow = v["gacpp-paper"]["swing"]["slow"]
+    assert 50.0 < slow["frequency_hz"] < 65.0 and slow["damping"] < 0.2
+    oscillatory = [r[ph]["slow"] for name, r in v.items() for ph in r
+                   if r[ph]["stable"] and r[ph]["slow"]["frequency_hz"] > 1.0 and name != "gacpp-paper"]
+    assert all(o["damping"] > slow["damping"] for o in oscillatory)
+    assert v["gacpp-paper"]["swing"]["vector_margin"] < min(
+        v[name]["swing"]["vector_margin"] for name in ("hybrid", "gacpp-dc"))
+
+
+def test_the_conventional_dob_is_unstable_in_swing_and_has_no_noise_gain(loops):
+    for q in ("q1", "q2"):
+        row = loops[q]["variants"]["dob-mean"]["swing"]
+        assert not row["stable"] and row["max_modulus"] > 1 and row["h2_noise_to_tau"] is None
+
+
+def test_h2_noise_gain_is_the_pulse_response_energy(loops):
+    """The H2 gain from encoder noise to torque equals sqrt(sum h_k^2) of the closed loop's
+    pulse response, computed independently with scipy; the first-order Q passes more noise."""
+    cfg = ControllerConfig(mode="hybrid")
+    G = _ctf(two_inertia_plant(WALKON, "stance", TS), TS)
+    T = control.feedback(_controller_tf(cfg, "stance"), G)
+    num, den = np.squeeze(T.num[0][0]), np.squeeze(T.den[0][0])
+    _, (h,) = signal.dimpulse((num, den, TS), n=20000)
+    h2 = loops["q2"]["variants"]["hybrid"]["stance"]["h2_noise_to_tau"]
+    assert h2 == pytest.approx(math.sqrt(np.sum(h ** 2)), rel=1e-4)
+    for phase in ("stance", "swing"):
+        q1 = loops["q1"]["variants"]["hybrid"][phase]["h2_noise_to_tau"]
+        assert q1 > loops["q2"]["variants"]["hybrid"][phase]["h2_noise_to_tau"]
+    row = loops["q2"]["variants"]["hybrid"]["stance"]
+    assert row["tau_rms_quantization"] == pytest.approx(h2 * 2 * math.pi / 16384 / math.sqrt(12))
+
+
+def test_json_and_text_forms(loops):
+    data = json.loads(report(Q1, as_json=True))
+    assert data["phases"]["stance"]["sampling_zero"] == pytest.approx(-0.508, abs=5e-4)
+    moduli = {v: data["loop"]["variants"][v]["swing"]["near_nyquist"]["modulus"] for v in LOOP_VARIANTS}
+    assert moduli["hybrid"] == pytest.approx(loops["q1"]["variants"]["hybrid"]["swing"]["near_nyquist"]["modulus"])
+    assert data["loop"]["q_order"] == 1 and data["loop"]["plant"]["stiffness"] == 2e4
+    text = report(Q1)
+    assert text.startswith(format_analysis(analyze(Q1)))
+    assert format_loop_analysis(loops["q1"]) in text
+    line = next(x for x in text.splitlines() if x.startswith("hybrid       swing"))
+    assert "@   500 Hz" in line
+    assert "unstable" in next(x for x in text.splitlines() if x.startswith("dob-mean     swing"))

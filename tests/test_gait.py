@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 
 import numpy as np
 import pytest
 
-from gacpp.plants import (DEFAULT_INITIAL_ANGLE, GaitConfig, GaitPattern, KneePlantConfig,
-                    required_torque)
+from gacpp.fmu_src.gacpp_pattern_fmu import GaitPatternSlave
+from gacpp.plants import (DEFAULT_INITIAL_ANGLE, GAIT_BOUNDS, MAX_CSV_BYTES, GaitConfig, GaitPattern,
+                          KneePlantConfig, required_torque)
+from support import within
 
 logger = logging.getLogger(__name__)
 
@@ -189,9 +192,12 @@ def test_missing_file(tmp_path):
 
 
 @pytest.mark.parametrize("override,pattern", [
-    ({"stance_duration": 0.0}, r"stance_duration = 0\.0: expected a finite duration > 0"),
+    ({"stance_duration": 0.0}, r"stance_duration = 0\.0: expected a value >= 0\.05 s, the minimum"),
+    ({"stance_duration": 1e-300}, r"stance_duration = 1e-300: expected a value >= 0\.05 s"),
+    ({"swing_duration": 1e9}, r"swing_duration = 1000000000\.0: expected a value <= 100\.0 s, the maximum"),
     ({"swing_duration": float("nan")}, r"swing_duration = nan"),
-    ({"swing_bump": float("inf")}, r"swing_bump = inf: expected a finite angle"),
+    ({"swing_bump": float("inf")}, r"swing_bump = inf: expected a finite number \(rad\)"),
+    ({"base_angle": 7.0}, r"base_angle = 7\.0: expected a value <= 2\.61"),
     ({"start_in_stance": "yes"}, r"start_in_stance = 'yes': expected a bool"),
 ])
 def test_config_validation(override, pattern):
@@ -202,3 +208,85 @@ def test_config_validation(override, pattern):
 def test_to_csv_rejects_bad_times(tmp_path):
     with pytest.raises(ValueError, match="strictly increasing"):
         GaitPattern().to_csv(tmp_path / "x.csv", [0.0, 0.0])
+
+
+# ---------------------------------------------------------------------------- bounds, files
+
+
+def test_dev_zero_is_refused_instead_of_read_forever():
+    """/dev/zero made the pattern read without end, its memory growing without bound."""
+    with within(5), pytest.raises(ValueError, match=r"/dev/zero.*not a regular file"):
+        GaitPattern.from_csv("/dev/zero")
+
+
+def test_fifo_is_refused_instead_of_blocking(tmp_path):
+    """A FIFO nobody writes blocked the open forever."""
+    fifo = tmp_path / "pattern.csv"
+    os.mkfifo(fifo)
+    with within(5), pytest.raises(ValueError, match=r"pattern\.csv.*not a regular file"):
+        GaitPattern(GaitConfig(csv_path=str(fifo)))
+
+
+def test_directory_and_oversized_file_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="not a regular file"):
+        GaitPattern.from_csv(tmp_path)
+    big = tmp_path / "big.csv"
+    with open(big, "wb") as fh:
+        fh.write(b"time,theta_ref,stance\n")
+        fh.truncate(MAX_CSV_BYTES + 1)
+    with within(5), pytest.raises(ValueError, match=r"big\.csv'?: 16777217 bytes, more than the 16777216"):
+        GaitPattern.from_csv(big)
+
+
+def test_a_file_at_the_size_limit_is_read(tmp_path):
+    path = tmp_path / "limit.csv"
+    rows = [b"time,theta_ref,stance,note\n"] + [b"%d,%r,%d,%s\n" % (k, 0.1 + 0.1 * (k % 2), k % 2 == 0, b"x" * 100000)
+                                                 for k in range(150)]
+    text = b"".join(rows)
+    with open(path, "wb") as fh:
+        fh.write(text + b"\n" * (MAX_CSV_BYTES - len(text)))
+    assert os.path.getsize(path) == MAX_CSV_BYTES
+    with within(5):
+        pattern = GaitPattern.from_csv(path)
+    assert pattern.reference(0.5) == (pytest.approx(0.15), True)
+    bad = tmp_path / "field.csv"
+    bad.write_text("time,theta_ref,stance\n" + "1" * 200000 + ",0.1,1\n")
+    with pytest.raises(ValueError, match=r"field\.csv'?: line 2: not a CSV row"):
+        GaitPattern.from_csv(bad)
+
+
+@pytest.mark.parametrize("name", sorted(GAIT_BOUNDS))
+def test_every_parameter_at_its_bounds_gives_a_pattern_in_bounded_time(name):
+    lo, hi, _ = GAIT_BOUNDS[name]
+    for value in (lo, hi):
+        with within(5):
+            pattern = GaitPattern(GaitConfig(**{name: value}))
+            for k in range(1000):
+                theta, _ = pattern.reference(k * 1e-3 * 997.0)
+                assert math.isfinite(theta)
+
+
+def test_pattern_fmu_declares_and_enforces_the_bounds(tmp_path):
+    s = GaitPatternSlave(instance_name="g")
+    s.mirror_to_python_logging = False
+    svs = {sv.get("name"): sv for sv in s.to_xml().find("ModelVariables")}
+    for name, (lo, hi, _) in GAIT_BOUNDS.items():
+        assert float(svs[name][0].get("min")) == lo and float(svs[name][0].get("max")) == hi, name
+    assert float(svs["preview_s"][0].get("min")) > 0 and float(svs["preview_s"][0].get("max")) == 1.0
+    s.set_real([s.value_reference("stance_duration")], [1e-300])
+    msg = [m.msg for m in s.log_queue if m.status >= 2][-1]
+    assert "'stance_duration' = 1e-300 refused: below the minimum 0.05" in msg, msg
+
+
+def test_pattern_fmu_refuses_a_fifo_with_a_message(tmp_path):
+    fifo = tmp_path / "fifo.csv"
+    os.mkfifo(fifo)
+    s = GaitPatternSlave(instance_name="g")
+    s.mirror_to_python_logging = False
+    s.set_string([s.value_reference("csv_path")], [str(fifo)])
+    with within(5):
+        s.setup_experiment(0.0, None, None)
+        s.enter_initialization_mode()
+        s.exit_initialization_mode()
+    errors = [m.msg for m in s.log_queue if m.status >= 2]
+    assert any("not a regular file" in m for m in errors), errors

@@ -13,6 +13,7 @@ Values of J and B differ from the paper's on purpose.
 from __future__ import annotations
 
 import json
+import logging
 import math
 
 import numpy as np
@@ -20,9 +21,13 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.signal import cont2discrete
 
+from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.cosim.results import write_results
+
 from gacpp.core.identify import (
     IdentificationResult,
     PhaseRLS,
+    estimate_quantum,
     format_table,
     identify,
     identify_log,
@@ -482,3 +487,121 @@ def test_load_log_reads_another_torque_column(tmp_path):
         load_log(_bad_log(tmp_path, lines), tau_column="tau_applied")
     with pytest.raises(ValueError, match="missing column 'tau_meas'"):
         identify_log(path, tau_column="tau_meas")
+
+
+# ---------------------------------------------------------------------------------------------
+# held-out: logs of the project's own closed loop (in-process engine), and why a phase is refused
+
+FINE = "plant.encoder_counts=4194304"   # 22 bits: a quantum of 1.5e-6 rad
+RIGID = ["plant.actuator=false", "plant.compliance=false", "plant.disturbance=false"]
+
+
+def _walk(sets, duration=12.0, dither=10.0):
+    """PD walking on the walkon plant with the controller's PRBS dither (seed 1 of the plant)."""
+    return simulate_inprocess(make_setup("pd", "walkon", duration, [
+        *sets, f"controller.dither_amplitude={dither}", "plant.seed=1"])).data
+
+
+@pytest.fixture(scope="module")
+def rigid_log():
+    """Rigid transmission without torque lag, 1-ms delay, Table 2 variation per step, fine
+    encoder, 10 N m dither: what the ZOH model describes, apart from the delay."""
+    return _walk([*RIGID, FINE])
+
+
+def _per_step_errors(result, data, phase):
+    """Relative error of each valid step's J and B against the plant's J and B of that step."""
+    errors = []
+    for s in result.phase(phase).steps:
+        assert s.valid, s.reason
+        inside = (data["time"] >= s.t_start) & (data["time"] <= s.t_end)
+        errors.append((s.J / data["J"][inside].mean() - 1.0, s.B / data["B"][inside].mean() - 1.0))
+    return np.array(errors)
+
+
+def test_command_torque_with_known_delay_identifies_both_phases_within_5_percent(rigid_log):
+    """A drive logs the command torque, which acts one bus cycle later: aligned by tau_delay=1,
+    every step of both phases gives J and B within 5 % of the plant's (measured: 0.2 %)."""
+    d = rigid_log
+    result = identify(d["time"], d["theta"], d["tau"], d["stance"] > 0.5, tau_delay=1)
+    for phase in ("stance", "swing"):
+        errors = _per_step_errors(result, d, phase)
+        assert len(errors) == 6
+        assert np.max(np.abs(errors)) < 0.05, (phase, errors)
+    assert result.options["tau_delay"] == 1
+
+
+def test_the_unaligned_command_torque_is_biased(rigid_log):
+    """The same log with the delay ignored: the fit is off by far more than 5 % in stance."""
+    d = rigid_log
+    result = identify(d["time"], d["theta"], d["tau"], d["stance"] > 0.5)
+    J = result.stance.J_mean
+    assert not math.isfinite(J) or abs(J / d["J"][d["stance"] > 0.5].mean() - 1.0) > 0.5
+
+
+def test_tau_applied_is_the_torque_at_the_end_of_the_previous_interval(rigid_log):
+    d = rigid_log
+    result = identify(d["time"], d["theta"], d["tau_applied"], d["stance"] > 0.5, tau_delay=-1)
+    for phase in ("stance", "swing"):
+        assert np.max(np.abs(_per_step_errors(result, d, phase))) < 0.05
+
+
+def test_a_14_bit_encoder_refuses_stance_for_the_quantum_against_the_motion():
+    """The 14-bit quantum (3.8e-4 rad) is larger than the per-sample motion the dither's torque
+    changes cause in stance (Ts / B_st x 20 N m ~ 2.6e-4 rad): stance is refused and says so;
+    swing, with ten times less damping, is identified."""
+    d = _walk(RIGID)
+    assert estimate_quantum(d["theta"]) == pytest.approx(2 * math.pi / 16384, rel=1e-9)
+    result = identify(d["time"], d["theta"], d["tau"], d["stance"] > 0.5, tau_delay=1)
+    assert not result.stance.identifiable
+    assert "quantum against motion" in result.stance.reason and "0.00038 rad" in result.stance.reason
+    assert result.swing.identifiable
+    assert np.max(np.abs(_per_step_errors(result, d, "swing"))) < 0.05
+
+
+def test_compliance_refuses_stance_as_a_model_mismatch():
+    """With the two-mass transmission (and torque lag) the fine encoder resolves the motion, but
+    the rigid ZOH model does not describe the stance data: refused as a model mismatch."""
+    d = _walk([FINE, "plant.disturbance=false"])
+    result = identify(d["time"], d["theta"], d["tau"], d["stance"] > 0.5, tau_delay=1)
+    assert not result.stance.identifiable
+    assert "model mismatch" in result.stance.reason
+
+
+def test_project_result_csv_and_fmpy_csv_are_read(rigid_log, tmp_path):
+    """result.csv (header 'time [s]', 'theta [rad]', ...) and the CSV of fmpy simulate (quoted
+    names, True/False) give the same identification as the arrays."""
+    d = rigid_log
+    res = simulate_inprocess(make_setup("pd", "walkon", 12.0, [
+        *RIGID, FINE, "controller.dither_amplitude=10.0", "plant.seed=1"]))
+    write_results(res, tmp_path)
+    assert open(tmp_path / "result.csv").readline().startswith("time [s],")
+    direct = identify(d["time"], d["theta"], d["tau"], d["stance"] > 0.5, tau_delay=1)
+    from_csv = identify_log(tmp_path / "result.csv", tau_column="tau", tau_delay=1)
+    assert from_csv.stance.J_mean == pytest.approx(direct.stance.J_mean, rel=1e-9)
+    fmpy_csv = tmp_path / "fmpy.csv"
+    with open(fmpy_csv, "w") as fh:
+        fh.write('"time","theta","stance","tau"\n')
+        for k in range(len(d["time"])):
+            fh.write(f"{float(d['time'][k])!r},{float(d['theta'][k])!r},{bool(d['stance'][k] > 0.5)},"
+                     f"{float(d['tau'][k])!r}\n")
+    from_fmpy = identify_log(fmpy_csv, tau_delay=1)
+    assert from_fmpy.swing.B_mean == pytest.approx(direct.swing.B_mean, rel=1e-9)
+
+
+def test_not_identifiable_is_logged_once_at_info_level(caplog):
+    """The reason is in the result (and in format_table's note), so it is not also a warning."""
+    n = 3000
+    t = TS * np.arange(n)
+    stance = (np.arange(n) // 1000) % 2 == 0
+    with caplog.at_level("INFO", logger="gacpp.core.identify"):
+        result = identify(t, np.full(n, 0.3), np.full(n, 1.0), stance)
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert format_table(result).count("stance not identifiable") == 1
+
+
+def test_tau_delay_is_validated(log):
+    with pytest.raises(ValueError, match="tau_delay must be an integer"):
+        identify(*log, tau_delay=1.5)
+    with pytest.raises(ValueError, match="tau_delay must be an integer"):
+        identify(*log, tau_delay=5000)

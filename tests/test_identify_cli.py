@@ -85,3 +85,16 @@ def test_identify_bad_logs(tmp_path, make, match):
 def test_identify_missing_file(tmp_path):
     r = _run(str(tmp_path / "nope.csv"))
     assert r.returncode != 0 and "not found" in r.stderr
+
+
+def test_identify_reads_result_csv_and_says_once_why_stance_is_refused(tmp_path):
+    """`gacpp identify out/walk/result.csv` on a 14-bit walkon log: the header's units are
+    understood, and the refused stance is reported once (the table's note), with its cause."""
+    from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+    from gacpp.cosim.results import write_results
+
+    write_results(simulate_inprocess(make_setup("pd", "walkon", 6.0, ["plant.seed=1"])), tmp_path)
+    r = _run(str(tmp_path / "result.csv"))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("stance not identifiable") == 1 and "not identifiable" not in r.stderr
+    assert "quantum against motion" in r.stdout

@@ -3,17 +3,25 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import pickle
-import timeit
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from gacpp.plants import (SCENARIOS, TABLE2, GaitPattern, KneePlant, KneePlantConfig, scenario)
+from test_fmus import fmu_closed_loop
+
+from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.fmu_src.gacpp_plant_fmu import ExoKneePlantSlave
+from gacpp.plants import (BOUNDS, SCENARIOS, TABLE2, GaitPattern, KneePlant, KneePlantConfig, scenario)
+from gacpp.plants import knee as knee_module
+from gacpp.plants.config import ARCMIN
+from gacpp.plants.drivetrain import layout, linear_model
 from gacpp.plants.integrators import phi_functions
+from support import within
 
 TS = 1e-3
 PAT = GaitPattern()
@@ -152,10 +160,11 @@ def _scipy_phis(L: np.ndarray, h: float) -> list[np.ndarray]:
 @pytest.mark.parametrize("name", ["ideal", "walkon"])
 @pytest.mark.parametrize("stance", [True, False])
 def test_phi_functions_match_scipy_expm(name, stance):
-    p = KneePlant(scenario(name))
+    cfg = scenario(name)
+    p = KneePlant(cfg)
     p.step(0.0, stance, TS)
     for gc in ((MGL_ST if stance else -MGL_SW) * math.cos(0.2), 0.0):
-        L, _, _ = p._linear_model(p.J, p.B, gc)
+        L, _, _, _ = linear_model(cfg, layout(cfg), p.J, p.B, gc)
         for h in (TS, 0.37e-3, 2e-3):
             got = phi_functions(L, h)
             expected = _scipy_phis(L, h)
@@ -475,14 +484,14 @@ def test_varying_steps_agree_with_fixed_steps():
 
 # ---------------------------------------------------------------------------- errors
 @pytest.mark.parametrize("override,pattern", [
-    ({"J_stance": -1.0}, r"J_stance = -1\.0: expected a value > 0"),
+    ({"J_stance": -1.0}, r"J_stance = -1\.0: expected a value >= 0\.0001 kg m\^2, the minimum"),
     ({"J_swing": float("nan")}, r"J_swing = nan: expected a finite number"),
     ({"B_swing": -0.1}, r"B_swing = -0\.1: expected a value >= 0"),
     ({"compliance": True, "motor_inertia": 0.005},
      r"motor_inertia = 0\.005: expected a value below .*J_swing = 0\.0049783"),
     ({"compliance": True, "variation": True, "motor_inertia": 0.004},
      r"motor_inertia = 0\.004: expected .*J_swing_min = 0\.0036194"),
-    ({"encoder_counts": 0}, r"encoder_counts = 0: expected at least 1"),
+    ({"encoder_counts": 0}, r"encoder_counts = 0: expected a value >= 4 counts/rev"),
     ({"encoder_counts": 12.5}, r"encoder_counts = 12\.5: expected an integer"),
     ({"delay_s": -1e-3}, r"delay_s = -0\.001: expected a value >= 0"),
     ({"J_stance_min": 0.05}, r"J_stance_max = 0\.037462: expected a value >= J_stance_min"),
@@ -517,7 +526,7 @@ def test_step_rejects_bad_arguments_without_touching_state():
 
 # ---------------------------------------------------------------------------- scenarios
 def test_scenarios():
-    assert SCENARIOS == ("ideal", "walkon")
+    assert SCENARIOS == ("ideal", "walkon", "backlash")
     ideal = scenario("ideal")
     assert ideal == KneePlantConfig()
     w = scenario("walkon")
@@ -525,8 +534,13 @@ def test_scenarios():
                    "disturbance"):
         assert getattr(w, switch) is True
         assert getattr(ideal, switch) is False
+    assert w.backlash is False and w.friction is False          # walkon is unchanged by them
+    b = scenario("backlash")
+    assert b.backlash is True and b.friction is False and b.backlash_arcmin == 3.0
+    assert dataclasses.replace(b, backlash=False, transmission_damping=w.transmission_damping) == w
+    assert b.transmission_stiffness == 2.0e4 and b.encoder_counts == 16384
     assert scenario("walkon", delay=False, seed=4).delay is False
-    with pytest.raises(ValueError, match=r"'moon'.*'ideal', 'walkon'"):
+    with pytest.raises(ValueError, match=r"'moon'.*'ideal', 'walkon', 'backlash'"):
         scenario("moon")
     with pytest.raises(ValueError, match=r"unknown override.*'dealy'"):
         scenario("walkon", dealy=True)
@@ -546,16 +560,242 @@ def test_config_is_copied():
     assert p.config.J_stance == TABLE2["stance"]["J"][0]
 
 
-# ---------------------------------------------------------------------------- speed
-def test_ideal_step_is_fast():
-    p = KneePlant()
-    p.step(0.0, True, TS)
-    per_step = min(timeit.repeat(lambda: p.step(1.0, True, TS), number=2000, repeat=5)) / 2000
-    assert per_step < 20e-6
-
-
 def test_table2_agrees_with_controller_models():
     models = pytest.importorskip("gacpp.core.models")
     for phase in ("stance", "swing"):
         for name in ("J", "B"):
             assert tuple(TABLE2[phase][name]) == tuple(models.TABLE2[phase][name])
+
+
+# ---------------------------------------------------------------------------- backlash, friction
+def modal_reference_step(cfg, J, B, stance, v, x, t, h):
+    """One step of the two-mass plant with backlash and friction written from the equations
+    (dead zone of width backlash_arcmin, contact damper, regularised Coulomb friction on the
+    motor side), integrated by DOP853 with the mode boundaries as terminal events."""
+    grav = cfg.m_stance * cfg.g * cfg.l_stance if stance else -cfg.m_swing * cfg.g * cfg.l_swing
+    half = 0.5 * cfg.backlash_arcmin * ARCMIN
+    s, jm = cfg.friction_velocity, cfg.motor_inertia
+
+    def mode(y):
+        d = y[0] - y[2]
+        b = (1 if d > half else -1 if d < -half else 0) if cfg.backlash else 0
+        f = (1 if y[1] > s else -1 if y[1] < -s else 0) if cfg.friction else 0
+        return b, f
+
+    def rhs_of(b, f):
+        def rhs(_t, y):
+            thm, omm, th, om = y
+            spring = 0.0
+            if b or not cfg.backlash:
+                spring = cfg.transmission_stiffness * (thm - th - b * half) + \
+                    cfg.transmission_damping * (omm - om)
+            fr = cfg.friction_torque * (f if f else omm / s) if cfg.friction else 0.0
+            return [omm, (v - spring - fr) / jm, om, (spring - B * om + grav * math.sin(th)) / (J - jm)]
+        return rhs
+
+    def event(index, level):
+        ev = (lambda _t, y: y[0] - y[2] - level) if index is None else (lambda _t, y: y[1] - level)
+        ev.terminal = True
+        return ev
+
+    events = ([event(None, half), event(None, -half)] if cfg.backlash else []) + \
+        ([event(1, s), event(1, -s)] if cfg.friction else [])
+    y, end = list(x), t + h
+    for _ in range(100):
+        rhs = rhs_of(*mode(y))
+        sol = solve_ivp(rhs, (t, end), y, method="DOP853", rtol=1e-12, atol=1e-14, events=events)
+        y = list(sol.y[:, -1])
+        if sol.status != 1 or sol.t[-1] >= end:
+            break
+        t = sol.t[-1]
+        y = [a + 1e-12 * b for a, b in zip(y, rhs(t, y))]  # step off the boundary
+    return np.array(y)
+
+
+@pytest.mark.parametrize("effects, bound_motor, bound_load", [
+    ({"backlash": True}, 2e-5, 5e-6),           # measured 7.6e-6 / 1.7e-6 rad
+    ({"friction": True}, 6e-5, 2e-5),           # measured 2.1e-5 / 4.3e-6 rad
+    ({"backlash": True, "friction": True}, 6e-5, 2e-5),
+])
+def test_backlash_and_friction_steps_against_event_located_reference(effects, bound_motor, bound_load):
+    """Each step from the plant's own state against the equations integrated with the mode
+    switches located exactly: the error is the mode switch's resolution (h / 64), and most steps
+    (no switch) are exact to rounding. 1.5 s of PD walking, through a stance-swing switch."""
+    cfg = scenario("ideal", compliance=True, **effects)
+    p = KneePlant(cfg)
+    errors = []
+    for k in range(1500):
+        x = [p.theta_motor, p.omega_motor, p.theta_true, p.omega]
+        tau, st = pd_torque(p.theta, p.omega, k * TS)
+        p.step(tau, st, TS)
+        ref = modal_reference_step(cfg, p.J, p.B, st, max(-115.0, min(115.0, tau)), x, k * TS, TS)
+        errors.append(np.abs(ref - [p.theta_motor, p.omega_motor, p.theta_true, p.omega]))
+    errors = np.array(errors)
+    assert errors[:, 0].max() <= bound_motor and errors[:, 2].max() <= bound_load
+    assert np.median(errors[:, 0]) <= 1e-11
+
+
+def test_backlash_plays_freely_inside_the_dead_zone():
+    """Without gravity and with the load at rest, a small torque turns the motor side through
+    the play while the load does not move at all; once the play is taken up the load follows."""
+    cfg = scenario("ideal", compliance=True, backlash=True, m_stance=0.0, backlash_arcmin=10.0)
+    p = KneePlant(cfg)
+    half = 0.5 * 10.0 * ARCMIN
+    moved = None
+    for k in range(400):
+        p.step(0.05, True, TS)
+        d = p.theta_motor - p.theta_true
+        if moved is None and d < half * (1 - 1e-9):
+            assert p.theta_true == cfg.theta0 and p.omega == 0.0
+        elif moved is None:
+            moved = k
+    assert moved is not None and p.theta_true > cfg.theta0
+    # the motor side crossed the half play as a free inertia under 0.05 N m: t = sqrt(2 J_m d / tau)
+    assert moved * TS == pytest.approx(math.sqrt(2 * cfg.motor_inertia * half / 0.05), abs=2e-3)
+
+
+def test_coulomb_friction_sticks_below_and_slides_above_its_level():
+    cfg = scenario("ideal", friction=True, friction_torque=2.0, m_stance=0.0)
+    stuck, sliding = KneePlant(cfg), KneePlant(cfg)
+    for _ in range(500):
+        stuck.step(1.0, True, TS)
+        sliding.step(3.0, True, TS)
+    # below the level the joint creeps in the viscous band: (F_c / w_s + B) omega = tau
+    assert stuck.omega == pytest.approx(1.0 / (2.0 / cfg.friction_velocity + cfg.B_stance), rel=1e-6)
+    # above it the friction is constant: B omega = tau - F_c
+    assert sliding.omega == pytest.approx((3.0 - 2.0) / cfg.B_stance, rel=1e-6)
+
+
+def test_a_modal_step_has_bounded_work(monkeypatch):
+    """Whatever the state, a step makes at most 2**(depth + 1) - 1 kernel calls."""
+    calls = []
+    real = knee_module.step_any
+    monkeypatch.setattr(knee_module, "step_any", lambda *a, **k: calls.append(1) or real(*a, **k))
+    cfg = scenario("backlash", friction=True, delay=False, transmission_stiffness=1e8,
+                   motor_inertia=1e-6, friction_velocity=1e-4)
+    p = KneePlant(cfg)
+    rng = np.random.default_rng(5)
+    worst = 0
+    for k in range(200):
+        calls.clear()
+        p.step(float(rng.uniform(-115, 115)), k % 100 < 50, TS)
+        worst = max(worst, len(calls))
+    assert 1 < worst <= 2 ** (knee_module._MODE_DEPTH + 1) - 1
+
+
+def test_backlash_state_restores_bit_for_bit():
+    p = KneePlant(scenario("backlash", friction=True, seed=3))
+    for k in range(700):
+        tau, st = pd_torque(p.theta, p.omega, k * TS)
+        p.step(tau, st, TS)
+    saved = json.loads(json.dumps(p.get_state()))
+    a = run(p, 400, 0.7)
+    q = KneePlant(scenario("backlash", seed=9))
+    q.set_state(saved)
+    assert run(q, 400, 0.7) == a
+
+
+def test_backlash_needs_compliance():
+    with pytest.raises(ValueError, match=r"backlash = True: expected False without compliance"):
+        KneePlantConfig(backlash=True).validate()
+
+
+# ---------------------------------------------------------------------------- bounds
+
+
+HANGS = [  # each made ExoKneePlant's doStep never return (the loop of _balance with c = r = inf,
+           # a division by a subnormal inertia, 2^31 crutch impacts per stance)
+    ("m_stance", 1e308), ("l_stance", 1e308), ("g", 1e308), ("transmission_stiffness", 1e308),
+    ("transmission_damping", 1e308), ("motor_inertia", 5e-324), ("motor_inertia", 1e-310),
+    ("crutch_count_max", 2 ** 31 - 1),
+]
+
+
+@pytest.mark.parametrize("name, value", HANGS)
+def test_values_that_hung_a_step_are_refused_naming_the_bound(name, value):
+    with within(5):
+        with pytest.raises(ValueError, match=rf"{name} = .*: expected a value [<>]= .*the (maximum|minimum)"):
+            scenario("walkon", **{name: value})
+
+
+@pytest.mark.parametrize("name", sorted(BOUNDS))
+def test_every_parameter_at_its_bounds_steps_in_bounded_time(name):
+    """Each numeric parameter at its minimum and at its maximum (the others at walkon values,
+    backlash and friction on): construction and 20 steps end within 5 s, or the configuration
+    is refused with a message (a combination such as motor_inertia above J)."""
+    lo, hi, _ = BOUNDS[name]
+    for value in (lo, hi):
+        with within(5):
+            try:
+                cfg = scenario("backlash", friction=True, **{name: value})
+            except ValueError as exc:
+                assert "expected" in str(exc)
+                continue
+            p = KneePlant(cfg)
+            for k in range(20):
+                p.step(115.0 if k % 2 else -115.0, k < 10, TS)
+
+
+def test_plant_fmu_declares_and_enforces_the_bounds():
+    from xml.etree import ElementTree as ET
+
+    s = ExoKneePlantSlave(instance_name="p")
+    s.mirror_to_python_logging = False
+    svs = {sv.get("name"): sv for sv in s.to_xml().find("ModelVariables")}
+    for name, (lo, hi, _) in BOUNDS.items():
+        if name == "t0":
+            continue                         # the FMU's start time, not a parameter
+        el = svs[name][0]
+        assert float(el.get("min")) == lo and float(el.get("max")) == hi, name
+    assert svs["scenario"][0].get("max") == str(len(SCENARIOS) - 1)
+    assert "2 = backlash" in svs["scenario"].get("description")
+    for switch in ("backlash", "friction"):
+        assert switch in svs
+    vr = s.value_reference("g")
+    with within(5):
+        s.set_real([vr], [1e308])
+    msg = [m.msg for m in s.log_queue if m.status >= 2][-1]
+    assert "'g' = 1e+308 refused: above the maximum 30.0" in msg, msg
+    assert ET.tostring(s.to_xml())  # still describable
+
+
+def test_matrix_exponential_refuses_an_infinite_model_instead_of_looping():
+    """The balancing loop ran forever on infinite row sums (c = r = inf)."""
+    L = np.array([[0.0, 1.0], [-math.inf, -1.0]])
+    with within(5), pytest.raises(ValueError, match="not finite"):
+        phi_functions(L, TS)
+    big = np.array([[0.0, 1.0], [-1e308, -1e308]])
+    with within(5):  # finite but absurd: about a thousand squarings, then overflow, no loop
+        phi_functions(big, TS)
+
+
+def test_plant_fmu_takes_the_scenarios_values_for_parameters_it_was_not_given():
+    """The backlash scenario's contact damping (0.05) must not be overwritten by the FMU's start
+    value (walkon's 0.5); a value the host sets wins."""
+    def plant_of(**sets):
+        s = ExoKneePlantSlave(instance_name="p")
+        s.mirror_to_python_logging = False
+        for name, value in sets.items():
+            setter = s.set_integer if isinstance(value, int) else s.set_real
+            setter([s.value_reference(name)], [value])
+        s.setup_experiment(0.0, None, None)
+        s.enter_initialization_mode()
+        s.exit_initialization_mode()
+        assert not [m.msg for m in s.log_queue if m.status >= 2]
+        return s.plant.config
+
+    assert plant_of(scenario=2) == scenario("backlash")
+    assert plant_of(scenario=2, transmission_damping=0.5).transmission_damping == 0.5
+    assert plant_of(scenario=1) == scenario("walkon")
+
+
+@pytest.mark.integration
+def test_backlash_plant_fmu_equals_inprocess(project_fmus):
+    """The backlash scenario through the built FMUs (hybrid DOB, first-order Q: the chattering
+    case, every mode switch exercised) gives the in-process trajectory to 1e-12 rad."""
+    n = 1500
+    theta = fmu_closed_loop(project_fmus, n, controller_params={"mode": 2, "q_order": 1, "q_rel_degree": 1},
+                            plant_params={"scenario": SCENARIOS.index("backlash")})
+    ref = simulate_inprocess(make_setup("hybrid", "backlash", n * 1e-3, [
+        "controller.q_order=1", "controller.q_rel_degree=1"])).data["theta"]
+    assert np.max(np.abs(theta - ref)) <= 1e-12

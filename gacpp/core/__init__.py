@@ -28,7 +28,8 @@ _NAMES = {
     "design": ("ALLOWANCE_FORMS", "Q_METHODS", "q_filter", "allowance_filter", "dob_filters", "feedforward",
                "pd_filter"),
     "controller": ("MODES", "CHOICES", "ControllerConfig", "GacppController", "controller_design"),
-    "analysis": ("analyze", "closed_loop_poles", "stability_table", "zd_over_g", "pole_zero_data"),
+    "analysis": ("analyze", "closed_loop_poles", "stability_table", "zd_over_g", "pole_zero_data", "loop_analysis",
+                 "report", "plant_model", "PlantModel"),
     "identify": ("identify", "identify_log", "PhaseRLS", "IdentificationResult"),
 }
 _WHERE = {name: module for module, names in _NAMES.items() for name in names}

@@ -1,24 +1,46 @@
-"""Analysis of the design: pole-zero data (Fig. 3), Zu and Zd (eqs. 7-8), closed-loop stability.
+"""Analysis of the design: pole-zero data (Fig. 3), Zu and Zd (eqs. 7-8), closed-loop stability,
+and the loop of every controller variant around a linear two-inertia knee (:func:`loop_analysis`).
 
 Conventions: transfer functions are ``(num, den)`` in ascending powers of ``z^-1``.  The *actual*
 plant of a phase is the ZOH equivalent of ``1 / (J s^2 + B s + k)``, where ``k`` linearises the
 gravity term about an angle: ``k = -m g l cos(theta0)`` in stance (gravity flexes the knee further:
 negative stiffness), ``+m g l cos(theta0)`` in swing (restoring), ``0`` when gravity is left out.
+
+Loop analysis (``gacpp analyze``)
+--------------------------------
+:class:`PlantModel` is the linear part of the simulated knee: the two-mass transmission (motor
+side ``J_m``, spring ``k``, damper ``c``, load side ``J - J_m`` with ``B`` and the linearised
+gravity), the first-order torque lag and an input delay of whole samples, ZOH-discretised; by
+default the ``walkon`` plant's values (backlash, friction and quantisation are not linear: the
+encoder's quantum enters as the noise of :func:`loop_analysis`'s H2 gain). Every variant's loop,
+frozen in a phase, is closed with python-control (``control.feedback``); per variant and phase
+it reports the closed-loop pole of largest modulus near the Nyquist frequency (at least
+``near_nyquist`` of it) and its frequency and damping, the largest pole below 100 Hz, the H2 gain
+from encoder noise to torque (``control.norm``: the torque RMS per rad RMS of white noise on the
+measured angle; times ``q / sqrt(12)`` the torque RMS a quantum ``q`` causes), the largest gain
+of that transfer near Nyquist and where it is, and the loop's phase margin and vector margin
+(``control.stability_margins``). Chatter needs both: a lightly damped pole near Nyquist rings,
+and a high noise gain near Nyquist turns the encoder's quantum and the impacts of backlash into
+torque at those frequencies.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
+import json
 import math
+import warnings
 from dataclasses import dataclass
 
+import control
 import numpy as np
 from scipy import signal
 
 from gacpp.core import paper
 from gacpp.core.controller import ControllerConfig
 from gacpp.core.design import allowance_filter, allowance_numerator, dob_filters, pd_filter, polymul, q_filter
-from gacpp.core.models import TABLE2, DiscreteModel, PhaseModel, discretize, phase_models
+from gacpp.core.models import TABLE2, DiscreteModel, PhaseModel, check_sampling_period, discretize, phase_models
 
 __all__ = [
     "freqresp",
@@ -30,6 +52,15 @@ __all__ = [
     "stability_table",
     "analyze",
     "GRAVITY",
+    "PlantModel",
+    "PLANT_MODELS",
+    "plant_model",
+    "two_inertia_plant",
+    "LOOP_VARIANTS",
+    "loop_analysis",
+    "format_loop_analysis",
+    "format_analysis",
+    "report",
 ]
 
 #: ``m g l`` of each phase [N m] with the paper's human factors (Sec. 4.2).
@@ -215,3 +246,308 @@ def analyze(cfg: ControllerConfig | None = None) -> dict:
             "zd_over_g": zd,
         }
     return out
+
+
+# ------------------------------------------------------------------------------------------------
+# loop analysis around a linear two-inertia knee
+
+@dataclass
+class PlantModel:
+    """The linear part of the knee plant, per phase (SI units; ``plants/README.md`` has the
+    values' reasons). ``resonance_hz``, when > 0, overrides the stiffness: ``k = J_m (2 pi f)^2``,
+    the motor side's resonance against a locked load (581 Hz for the walkon values); the two-mass
+    resonance of each phase is reported beside it."""
+
+    J_stance: float = TABLE2["stance"]["J"][0]
+    B_stance: float = TABLE2["stance"]["B"][0]
+    J_swing: float = TABLE2["swing"]["J"][0]
+    B_swing: float = TABLE2["swing"]["B"][0]
+    gravity: bool = True
+    theta0: float = math.radians(5.0)
+    compliance: bool = True
+    motor_inertia: float = 0.0015
+    transmission_stiffness: float = 2.0e4
+    transmission_damping: float = 0.5
+    resonance_hz: float = 0.0
+    actuator_bandwidth_hz: float = 1000.0      # 0: no torque lag
+    delay_samples: int = 1
+    encoder_counts: int = 16384
+
+    def validate(self) -> None:
+        """Raise ValueError naming a parameter outside its physical range."""
+        for name in ("J_stance", "B_stance", "J_swing", "B_swing", "motor_inertia", "transmission_stiffness"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v < 1e8):
+                raise ValueError(f"plant.{name} must be a finite number in (0, 1e8), got {v!r}")
+        for name in ("transmission_damping", "resonance_hz", "actuator_bandwidth_hz"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 1e6):
+                raise ValueError(f"plant.{name} must be a finite number in [0, 1e6], got {v!r}")
+        if not (isinstance(self.theta0, (int, float)) and abs(self.theta0) <= math.pi):
+            raise ValueError(f"plant.theta0 must be an angle in [-pi, pi] rad, got {self.theta0!r}")
+        if not (isinstance(self.delay_samples, int) and 0 <= self.delay_samples <= 100):
+            raise ValueError(f"plant.delay_samples must be an integer from 0 to 100, got {self.delay_samples!r}")
+        if not (isinstance(self.encoder_counts, int) and 4 <= self.encoder_counts <= 2 ** 30):
+            raise ValueError(f"plant.encoder_counts must be an integer from 4 to 2^30, got {self.encoder_counts!r}")
+        if self.compliance and not self.motor_inertia < min(self.J_stance, self.J_swing):
+            raise ValueError(f"plant.motor_inertia = {self.motor_inertia!r} must be below the smallest J "
+                             f"({min(self.J_stance, self.J_swing)!r} kg m^2): the load side gets J - J_m")
+
+    @property
+    def stiffness(self) -> float:
+        """The transmission stiffness in use [N m/rad]."""
+        if self.resonance_hz > 0:
+            return self.motor_inertia * (2.0 * math.pi * self.resonance_hz) ** 2
+        return float(self.transmission_stiffness)
+
+    def resonance(self, phase: str) -> float:
+        """Undamped two-mass resonance of a phase [Hz] (0 for a rigid transmission)."""
+        if not self.compliance:
+            return 0.0
+        J = getattr(self, f"J_{phase}")
+        jm = self.motor_inertia
+        return math.sqrt(self.stiffness * J / (jm * (J - jm))) / (2.0 * math.pi)
+
+
+#: Named plant models: the nominal rigid model the controller assumes, and the walkon plant's
+#: linear part (two-mass transmission, 1-kHz torque lag, one sample of delay, gravity at 5 deg).
+PLANT_MODELS = {
+    "nominal": dict(gravity=False, compliance=False, actuator_bandwidth_hz=0.0, delay_samples=0),
+    "walkon": {},
+}
+
+
+def plant_model(name: str = "walkon", **overrides) -> PlantModel:
+    """A named :class:`PlantModel` with field overrides (ValueError names an unknown one)."""
+    if name not in PLANT_MODELS:
+        raise ValueError(f"plant model must be one of {list(PLANT_MODELS)}, got {name!r}")
+    known = {f.name for f in dataclasses.fields(PlantModel)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"plant model has no parameter(s) {unknown}; known: {sorted(known)}")
+    model = PlantModel(**{**PLANT_MODELS[name], **overrides})
+    model.validate()
+    return model
+
+
+def two_inertia_plant(model: PlantModel, phase: str, Ts: float) -> TF:
+    """ZOH equivalent from the torque command to the load angle of ``model`` in ``phase``
+    (``stance`` or ``swing``), as ``(num, den)`` in powers of ``z^-1``."""
+    Ts = check_sampling_period(Ts)
+    J, B = getattr(model, f"J_{phase}"), getattr(model, f"B_{phase}")
+    sign = -1.0 if phase == "stance" else 1.0
+    kg = sign * GRAVITY[phase] * math.cos(model.theta0) if model.gravity else 0.0   # restoring stiffness
+    if model.compliance:
+        jm, k, c = model.motor_inertia, model.stiffness, model.transmission_damping
+        jl = J - jm
+        A = [[0, 1, 0, 0], [-k / jm, -c / jm, k / jm, c / jm], [0, 0, 0, 1],
+             [k / jl, c / jl, -(k + kg) / jl, -(c + B) / jl]]
+        Bv, C = [0, 1 / jm, 0, 0], [0, 0, 1, 0]
+    else:
+        A, Bv, C = [[0, 1], [-kg / J, -B / J]], [0, 1 / J], [1, 0]
+    A, Bv, C = np.array(A, float), np.array(Bv, float), np.array(C, float)
+    if model.actuator_bandwidth_hz > 0:
+        wa = 2.0 * math.pi * model.actuator_bandwidth_hz
+        n = len(A)
+        A2 = np.zeros((n + 1, n + 1))
+        A2[:n, :n], A2[:n, n], A2[n, n] = A, Bv, -wa
+        A, Bv, C = A2, np.r_[np.zeros(n), wa], np.r_[C, 0.0]
+    Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, Bv[:, None], C[None, :], np.zeros((1, 1))), Ts, method="zoh")
+    num, den = signal.ss2tf(Ad, Bd, Cd, Dd)
+    num = np.atleast_1d(np.squeeze(num)).astype(float)
+    num[np.abs(num) < 1e-14 * np.max(np.abs(num))] = 0.0
+    d = int(model.delay_samples)
+    num = np.concatenate([np.zeros(d), num])
+    den = np.concatenate([np.asarray(den, float), np.zeros(d)])
+    return tuple(num / den[0]), tuple(den / den[0])
+
+
+def _ctf(tf: TF, Ts: float) -> "control.TransferFunction":
+    """A ``z^-1`` transfer function as python-control's (descending powers of z, same length)."""
+    num, den = (np.asarray(p, float) for p in tf)
+    n = max(len(num), len(den))
+    return control.tf(np.pad(num, (0, n - len(num))), np.pad(den, (0, n - len(den))), Ts)
+
+
+def _controller_tf(cfg: ControllerConfig, phase: str) -> "control.TransferFunction":
+    """The feedback part ``K`` of the controller frozen in ``phase``: ``u = -K theta`` (reference and
+    dither zero), ``K = (Cfb + F_theta) / (1 - F_u)`` for the DOB modes, ``Cfb`` for PD."""
+    Ts = cfg.Ts
+    cfb = _ctf((pd_filter(cfg.Kp, cfg.Kd, Ts), (1.0,)), Ts)
+    if cfg.mode == "pd":
+        return cfb
+    models = phase_models(Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing, B_swing=cfg.B_swing)
+    nominal = models[cfg.nominal if cfg.mode == "dob" else phase]
+    form = cfg.allowance if cfg.mode == "gacpp" else None
+    _, (f_theta, f_u) = _dob(nominal, cfg, form)
+    return (cfb + _ctf(f_theta, Ts)) / (1 - _ctf(f_u, Ts))
+
+
+#: Variants of :func:`loop_analysis`: name -> controller parameters over the given configuration.
+LOOP_VARIANTS = {
+    "pd": {"mode": "pd"},
+    "dob-mean": {"mode": "dob", "nominal": "mean"},
+    "hybrid": {"mode": "hybrid"},
+    "gacpp-paper": {"mode": "gacpp", "allowance": "paper"},
+    "gacpp-dc": {"mode": "gacpp", "allowance": "dc"},
+}
+
+SLOW_HZ = 100.0
+
+
+def _pole_entry(poles: np.ndarray, mask: np.ndarray, Ts: float) -> dict | None:
+    if not np.any(mask):
+        return None
+    sel = poles[mask]
+    z = sel[np.argmax(np.abs(sel))]
+    r = abs(z)
+    zeta = -math.log(r) / math.hypot(math.log(r), abs(np.angle(z))) if 0 < r and (r != 1 or np.angle(z)) else 0.0
+    return {"modulus": float(r), "frequency_hz": float(abs(np.angle(z)) / (2 * math.pi * Ts)),
+            "damping": float(zeta), "real": float(z.real), "imag": float(abs(z.imag))}
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _margins(loop) -> tuple[float | None, float | None, float | None]:
+    """``(phase margin deg, its crossover Hz, vector margin)`` of a loop gain: the phase margin at
+    the highest gain crossover (the loop's bandwidth; the DOB's integral action and the stance
+    plant's unstable pole make crossings near 0 Hz whose margins mean little), and the vector
+    margin ``min |1 + L|`` over frequency."""
+    with warnings.catch_warnings():  # python-control's note that it evaluates the response on a grid
+        warnings.simplefilter("ignore", UserWarning)
+        _, pm, sm, _, wp, _ = control.stability_margins(loop, returnall=True)
+    pm, wp, sm = (np.atleast_1d(np.asarray(a, float)) for a in (pm, wp, sm))
+    ok = np.isfinite(wp) & np.isfinite(pm)
+    vm = _finite(float(np.min(sm))) if sm.size and np.all(np.isfinite(sm)) else None
+    if not np.any(ok):
+        return None, None, vm
+    i = int(np.argmax(np.where(ok, wp, -np.inf)))
+    return float(pm[i]), float(wp[i] / (2 * math.pi)), vm
+
+
+def loop_analysis(cfg: ControllerConfig | None = None, plant: PlantModel | None = None, *,
+                  near_nyquist: float = 0.5, variants: dict | None = None) -> dict:
+    """The closed loop of every variant (:data:`LOOP_VARIANTS`) around ``plant``, per phase.
+
+    Parameters
+    ----------
+    cfg : ControllerConfig, optional
+        Controller parameters shared by the variants (Ts, gains, Q order and relative degree,
+        cut-off, alpha0, nominal models); each variant sets its mode and allowance form.
+    plant : PlantModel, optional
+        The linear knee (default: the walkon plant's linear part, :func:`plant_model`).
+    near_nyquist : float
+        Fraction of the Nyquist frequency from which a pole counts as near Nyquist (0.5: from
+        250 Hz at 1 kHz).
+
+    Returns
+    -------
+    dict
+        ``{"Ts", "q_order", "q_rel_degree", "q_cutoff_hz", "alpha0", "plant": {...},
+        "variants": {name: {phase: {"max_modulus", "stable", "near_nyquist": {"modulus",
+        "frequency_hz", "damping", ...} | None, "slow": {...}, "h2_noise_to_tau",
+        "tau_rms_quantization", "hf_noise_gain", "hf_noise_gain_hz", "phase_margin_deg",
+        "crossover_hz", "vector_margin"}}}}`` (noise gains in N m/rad); the
+        H2 figures are None for an unstable loop, a margin is None when the loop has none.
+    """
+    cfg = cfg or ControllerConfig()
+    plant = plant or plant_model()
+    plant.validate()
+    Ts = cfg.Ts
+    quantum = 2.0 * math.pi / plant.encoder_counts
+    out = {"Ts": Ts, "q_order": cfg.q_order, "q_rel_degree": cfg.q_rel_degree, "q_cutoff_hz": cfg.q_cutoff_hz,
+           "alpha0": cfg.alpha0, "near_nyquist_from_hz": near_nyquist * 0.5 / Ts, "slow_below_hz": SLOW_HZ,
+           "plant": {**dataclasses.asdict(plant), "stiffness": plant.stiffness,
+                     "resonance_hz": {ph: plant.resonance(ph) for ph in ("stance", "swing")},
+                     "quantum_rad": quantum},
+           "variants": {}}
+    for name, params in (variants or LOOP_VARIANTS).items():
+        vcfg = dataclasses.replace(cfg, **params)
+        rows = {}
+        for phase in ("stance", "swing"):
+            G = _ctf(two_inertia_plant(plant, phase, Ts), Ts)
+            K = _controller_tf(vcfg, phase)
+            poles = np.asarray(control.feedback(G, K).poles(), dtype=complex)
+            freq = np.abs(np.angle(poles)) / (2 * math.pi * Ts)
+            stable = bool(np.max(np.abs(poles)) < 1.0)
+            T = control.feedback(K, G)                   # encoder noise -> torque
+            h2 = float(control.norm(T, p=2)) if stable else math.inf
+            f_hf = np.linspace(near_nyquist * 0.5 / Ts, 0.5 / Ts, 1001)
+            gain_hf = np.abs(T(np.exp(2j * math.pi * f_hf * Ts)))
+            pm, wp, vm = _margins(G * K)
+            rows[phase] = {
+                "max_modulus": float(np.max(np.abs(poles))),
+                "stable": stable,
+                "near_nyquist": _pole_entry(poles, freq >= near_nyquist * 0.5 / Ts, Ts),
+                "slow": _pole_entry(poles, freq < SLOW_HZ, Ts),
+                "h2_noise_to_tau": _finite(h2),
+                "hf_noise_gain": _finite(float(np.max(gain_hf))) if stable else None,
+                "hf_noise_gain_hz": float(f_hf[np.argmax(gain_hf)]),
+                "tau_rms_quantization": _finite(h2 * quantum / math.sqrt(12.0)),
+                "phase_margin_deg": pm,
+                "crossover_hz": wp,
+                "vector_margin": vm,
+            }
+        out["variants"][name] = rows
+    return out
+
+
+def _cell(entry: dict | None) -> str:
+    if entry is None:
+        return f"{'-':>21}"
+    return f"{entry['modulus']:6.3f} @ {entry['frequency_hz']:5.0f} Hz z{entry['damping']:5.2f}"
+
+
+def format_loop_analysis(result: dict) -> str:
+    """Text form of :func:`loop_analysis`: one line per variant and phase."""
+    pl = result["plant"]
+    res = pl["resonance_hz"]
+    trans = (f"two-mass transmission, k = {pl['stiffness']:.4g} N m/rad (resonance {res['stance']:.0f} Hz in "
+             f"stance, {res['swing']:.0f} Hz in swing)" if pl["compliance"] else "rigid transmission")
+    lag = f"torque lag {pl['actuator_bandwidth_hz']:g} Hz" if pl["actuator_bandwidth_hz"] > 0 else "no torque lag"
+    grav = f"gravity linearised at {math.degrees(pl['theta0']):.3g} deg" if pl["gravity"] else "no gravity"
+    lines = [f"Closed loops around the linear knee: {trans}, {lag}, {pl['delay_samples']} sample(s) of delay, {grav}",
+             f"Q order {result['q_order']}, relative degree {result['q_rel_degree']}, cut-off {result['q_cutoff_hz']:g} Hz, "
+             f"alpha0 {result['alpha0']:g}; near Nyquist: from {result['near_nyquist_from_hz']:g} Hz; "
+             f"noise: encoder quantum {pl['quantum_rad']:.3g} rad",
+             "",
+             f"{'variant':<12} {'phase':<7} {'max |z|':>8}  {'near-Nyquist pole':<24} {'largest pole < 100 Hz':<24} "
+             f"{'H2 n->tau':>10} {'tau RMS':>8} {'HF gain':>10} {'at':>5} {'PM':>6} {'at':>5} {'VM':>5}",
+             f"{'':<12} {'':<7} {'':>8}  {'|z| @ f, damping':<24} {'|z| @ f, damping':<24} "
+             f"{'N m/rad':>10} {'N m':>8} {'N m/rad':>10} {'Hz':>5} {'deg':>6} {'Hz':>5} {'':>5}"]
+    for name, rows in result["variants"].items():
+        for phase, r in rows.items():
+            h2 = "unstable" if r["h2_noise_to_tau"] is None else f"{r['h2_noise_to_tau']:10.4g}"
+            rms = "-" if r["tau_rms_quantization"] is None else f"{r['tau_rms_quantization']:8.3f}"
+            hf = "-" if r["hf_noise_gain"] is None else f"{r['hf_noise_gain']:10.4g}"
+            hz = "-" if r["hf_noise_gain"] is None else f"{r['hf_noise_gain_hz']:5.0f}"
+            pm = "-" if r["phase_margin_deg"] is None else f"{r['phase_margin_deg']:6.1f}"
+            wp = "-" if r["crossover_hz"] is None else f"{r['crossover_hz']:5.0f}"
+            vm = "-" if r["vector_margin"] is None else f"{r['vector_margin']:5.2f}"
+            lines.append(f"{name:<12} {phase:<7} {r['max_modulus']:8.4f}  {_cell(r['near_nyquist']):<24} "
+                         f"{_cell(r['slow']):<24} {h2:>10} {rms:>8} {hf:>10} {hz:>5} {pm:>6} {wp:>5} {vm:>5}")
+    return "\n".join(lines)
+
+
+def format_analysis(result: dict) -> str:
+    """Text form of :func:`analyze` (the sampling zeros, zeros of Ga and |Zd/G| per phase)."""
+    lines = [f"Ts = {result['Ts']:g} s, Q cut-off {result['q_cutoff_hz']:g} Hz, alpha0 = {result['alpha0']:g}"]
+    for phase, d in result["phases"].items():
+        lines += ["", f"{phase}: J = {d['J']:g} kg m^2, B = {d['B']:g} N m s/rad, p = {d['p']:.6f}",
+                  f"  sampling zero of G       {d['sampling_zero']:+.4f}"]
+        lines += [f"  zero of Ga, {form + ' form':<11} {z:+.4f}" for form, z in d["zero_Ga"].items()]
+        lines.append("  |Zd/G|                  0.1 Hz     10 Hz")
+        lines += [f"    {name:<18} {v['0.1Hz']:9.5f} {v['10Hz']:9.5f}" for name, v in d["zd_over_g"].items()]
+    return "\n".join(lines)
+
+
+def report(cfg: ControllerConfig | None = None, plant: PlantModel | None = None, *, as_json: bool = False) -> str:
+    """What ``gacpp analyze`` prints: :func:`analyze` and :func:`loop_analysis` of ``cfg`` (and
+    ``plant``) as text, or as one JSON object (``analyze``'s keys, and ``loop``)."""
+    cfg = cfg or ControllerConfig()
+    zeros, loop = analyze(cfg), loop_analysis(cfg, plant)
+    if as_json:
+        return json.dumps({**zeros, "loop": loop}, indent=2)
+    return format_analysis(zeros) + "\n\n" + format_loop_analysis(loop)

@@ -1,7 +1,11 @@
 """Every controller variant on the same plant: one table (``comparison.csv``) and one figure.
 
 The variants are the paper's three controllers (Sec. 4.3) with the choices it leaves open spelled
-out, plus PD alone as the floor and the DC-matched allowance filter:
+out, plus PD alone as the floor and the DC-matched allowance filter. The paper's variants (the
+conventional and hybrid DOBs and GACPP, serial and parallel) run with the controller's ``paper``
+preset (``gacpp.core.controller.PRESETS``: eq. 5 with alpha0 = -1, the feedforward's preview
+extrapolated, as the paper's controller had it); the DC-matched variants with the recommended
+defaults (exact preview):
 
 =================  ==========================================================================
 ``pd``             PD alone
@@ -31,22 +35,26 @@ from typing import Callable
 
 import numpy as np
 
+from gacpp.core.controller import PRESETS
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
 from gacpp.files import atomic_write
 from gacpp.study.plotting import _pyplot, save_figure
 
-__all__ = ["VARIANTS", "PAPER", "run_comparison", "write_comparison", "format_table", "METRICS"]
+__all__ = ["VARIANTS", "PAPER", "PAPER_PRESET", "run_comparison", "write_comparison", "format_table", "METRICS"]
+
+#: The controller's ``paper`` preset as ``controller.NAME=VALUE`` assignments.
+PAPER_PRESET: list[str] = [f"controller.{name}={value}" for name, value in PRESETS["paper"].items()]
 
 #: name -> (mode, ["controller.X=Y", ...])
 VARIANTS: dict[str, tuple[str, list[str]]] = {
     "pd": ("pd", []),
-    "dob-stance": ("dob", ["controller.nominal=stance"]),
-    "dob-swing": ("dob", ["controller.nominal=swing"]),
-    "dob-mean": ("dob", ["controller.nominal=mean"]),
-    "hybrid": ("hybrid", []),
-    "hybrid-par": ("hybrid", ["controller.switching=parallel"]),
-    "gacpp": ("gacpp", ["controller.allowance=paper"]),
-    "gacpp-par": ("gacpp", ["controller.allowance=paper", "controller.switching=parallel"]),
+    "dob-stance": ("dob", [*PAPER_PRESET, "controller.nominal=stance"]),
+    "dob-swing": ("dob", [*PAPER_PRESET, "controller.nominal=swing"]),
+    "dob-mean": ("dob", [*PAPER_PRESET, "controller.nominal=mean"]),
+    "hybrid": ("hybrid", [*PAPER_PRESET]),
+    "hybrid-par": ("hybrid", [*PAPER_PRESET, "controller.switching=parallel"]),
+    "gacpp": ("gacpp", [*PAPER_PRESET]),
+    "gacpp-par": ("gacpp", [*PAPER_PRESET, "controller.switching=parallel"]),
     "gacpp-dc": ("gacpp", ["controller.allowance=dc"]),
     "gacpp-dc-par": ("gacpp", ["controller.allowance=dc", "controller.switching=parallel"]),
 }
@@ -76,12 +84,14 @@ def run_comparison(
     extra_sets: list[str] | tuple[str, ...] = (),
     runner: Callable[[str, str, float, list[str]], dict] | None = None,
     progress: Callable[[str], None] | None = None,
+    setting: str = "",
 ) -> list[dict]:
     """Run every variant for every seed and return one row per variant.
 
     ``runner(mode, scenario, duration, sets) -> summary`` runs one simulation (default: the
     in-process engine); ``extra_sets`` are applied to every run (e.g. ``plant.delay=false``),
-    before the variant's own parameters, which win.
+    before the variant's own parameters, which win; ``setting`` names them in the rows (the
+    ``setting`` column, e.g. ``"Q order 1, rel. degree 1"``).
     """
     runner = runner or _inprocess
     names = variants or list(VARIANTS)
@@ -96,7 +106,7 @@ def run_comparison(
             if progress:
                 progress(f"{name} seed {seed}")
             runs.append(runner(mode, scenario, duration, [*extra_sets, *sets, f"plant.seed={seed}"]))
-        row = {"variant": name, "scenario": scenario, "seeds": len(seeds)}
+        row = {"variant": name, "scenario": scenario, "setting": setting, "seeds": len(seeds)}
         for m in METRICS:
             vals = np.array([r.get(m, math.nan) for r in runs], dtype=float)
             row[m] = float(np.mean(vals))
@@ -108,19 +118,20 @@ def run_comparison(
     return rows
 
 
-COLUMNS = ["variant", "scenario", "seeds", "rms_error_deg", "rms_error_deg_max", "max_abs_tau_nm",
+COLUMNS = ["variant", "scenario", "setting", "seeds", "rms_error_deg", "rms_error_deg_max", "max_abs_tau_nm",
            "saturation_fraction", "chatter_index", "chatter_index_max", "stable", "stable_runs", "paper"]
 
 
 def format_table(rows: list[dict]) -> str:
     """A fixed-width text table of the comparison."""
-    head = f"{'variant':<14}{'scenario':<9}{'rms_err_deg':>12}{'max|tau|':>10}{'sat_frac':>10}{'chatter':>9}  {'stable':<8}paper"
+    head = f"{'variant':<14}{'scenario':<10}{'rms_err_deg':>12}{'max|tau|':>10}{'sat_frac':>10}{'chatter':>9}  {'stable':<8}paper"
     lines = [head, "-" * len(head)]
     for r in rows:
         stable = "yes" if r["stable"] else f"no {r['stable_runs']}/{r['seeds']}"
         lines.append(
-            f"{r['variant']:<14}{r['scenario']:<9}{r['rms_error_deg']:>12.4f}{r['max_abs_tau_nm']:>10.1f}"
+            f"{r['variant']:<14}{r['scenario']:<10}{r['rms_error_deg']:>12.4f}{r['max_abs_tau_nm']:>10.1f}"
             f"{r['saturation_fraction']:>10.3f}{r['chatter_index']:>9.3f}  {stable:<8}{r['paper']}"
+            + (f"  [{r['setting']}]" if r.get("setting") else "")
         )
     return "\n".join(lines)
 
@@ -133,7 +144,7 @@ def write_comparison(rows: list[dict], out_dir: str | os.PathLike, *, figure: bo
         w = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
         w.writeheader()
         for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+            w.writerow({k: (f"{v:.10g}" if isinstance(v, float) else v) for k, v in r.items()})
 
     paths = {"csv": out / "comparison.csv"}
     atomic_write(paths["csv"], write)
@@ -144,8 +155,10 @@ def write_comparison(rows: list[dict], out_dir: str | os.PathLike, *, figure: bo
 
 def _figure(rows: list[dict], path: Path) -> Path:
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
-    names = [f"{r['variant']}\n{r['scenario']}" if len({x['scenario'] for x in rows}) > 1 else r["variant"] for r in rows]
+    fig, axes = plt.subplots(1, 3, figsize=(13, max(4.2, 0.17 * len(rows) + 1.2)))
+    many = len({(x["scenario"], x.get("setting", "")) for x in rows}) > 1
+    names = [f"{r['variant']}\n{r['scenario']}{' ' + r['setting'] if r.get('setting') else ''}" if many else r["variant"]
+             for r in rows]
     colors = ["C2" if r["stable"] else "C3" for r in rows]
     y = np.arange(len(rows))
     for ax, key, label in zip(axes, ("rms_error_deg", "chatter_index", "saturation_fraction"),

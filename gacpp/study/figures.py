@@ -50,8 +50,8 @@ def fig3_pole_zero(path: str | Path, Ts: float = 1e-3) -> dict:
             for p, rows in data.items()}
 
 
-def fig8_adaptation(path: str | Path, result) -> dict:
-    """Parameter adaptation over steps (from :func:`gacpp.identify.identify`): J and B per step."""
+def fig8_adaptation(path: str | Path, result, title: str | None = None) -> dict:
+    """Parameter adaptation over steps (from :func:`gacpp.core.identify.identify`): J and B per step."""
     plt = _pyplot()
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     out = {}
@@ -68,7 +68,7 @@ def fig8_adaptation(path: str | Path, result) -> dict:
     a.set_yscale("log")
     b.set_yscale("log")
     a.legend()
-    a.set_title("identified parameters per step (RLS/IV on the simulated walkon plant)")
+    a.set_title(title or "identified parameters per step (RLS/IV on the simulated walkon plant)", fontsize=10)
     fig.tight_layout()
     save_figure(fig, path)
     return out

@@ -114,6 +114,55 @@ rest), or when the relative standard error of J or B exceeds ``max_rel_se``.  Su
 NaN estimates and a reason and are excluded from mean / max / min; a phase without any
 identifiable step is reported as not identifiable (``strict=True`` raises ValueError instead).
 
+Why a phase is refused
+----------------------
+A refused step says which check failed and its cause. *Quantum against motion*: the encoder's
+quantum (``encoder_quantum``, or estimated from the data: the smallest change of theta when every
+change is a multiple of it) is larger than the per-sample motion the torque's sample-to-sample
+changes cause, ``(b1 + b0) dT_rms`` (the step's own b1 + b0 when its J and B are physical, else
+that of Table 2's mean model); the data then cannot resolve the pole. *Model mismatch*: the
+motion is resolved, yet the ZOH model of ``1/(J s^2 + B s)`` does not fit: compliance, a torque
+lag or a torque delay that is not aligned act on the pole's time scale. A phase without a valid
+step reports the causes of its steps (``"3 x no positive J, B: quantum against motion"``); the
+reason is in the result and in :func:`format_table`'s note, and logged at INFO level only, so a
+command that prints the table says it once.
+
+The torque column, and its delay
+--------------------------------
+Row k's torque must be the one held over [t_k, t_k+1]. A drive logs the torque *command* it
+receives, which acts one bus cycle later (CiA 402 cyclic synchronous torque: the command of SYNC k
+acts from SYNC k+1): identify such a log with ``tau_delay=1`` (the walkon plant's delay of one
+1-ms sample; in general ``delay_s / Ts``), which pairs row k's angle with the torque logged
+``tau_delay`` rows earlier and drops the first rows. Without it the fit is wrong by a factor of two
+to three and can still pass every check. The project's ``result.csv`` has both ``tau`` (the
+command: use it with the plant's delay) and ``tau_applied`` (the torque acting at the end of the
+previous interval: ``tau_delay=-1`` aligns it, exact without actuator lag). :func:`load_log` reads
+``result.csv`` (units in brackets in the header) and the CSV files ``fmpy simulate`` writes
+(quoted names, ``True``/``False``) as they are.
+
+Which data identify the stance inertia
+--------------------------------------
+Measured on the project's walkon plant, 40 s of PD walking (``docs/reproduction.md``, section 6,
+``docs/identification.csv``): the swing phase (J/B = 1 ms) is identified from any of these logs;
+the stance phase (J/B = 0.48 ms, p = 0.12) needs all of
+
+* an encoder finer than the per-sample motion: at 14 bits the quantum, 3.8e-4 rad, is larger than
+  what a torque change moves the stance knee in a sample (Ts / B_st = 1.3e-5 rad per N m, 1.3e-4
+  rad for 10 N m): refused as quantum against motion; a 22-bit encoder (1.5e-6 rad) resolves it;
+* excitation: the controller's PRBS dither (``controller.dither_amplitude``, 10 N m held one
+  sample) puts torque changes at every frequency; the walking torque alone changes by 0.25 N m
+  per sample;
+* a rigid transmission without torque lag: with the two-mass transmission of 2e4 N m/rad and the
+  1-kHz torque loop the stance data are a model mismatch even at 22 bits, and the swing J comes
+  out some 19 % low (the motor side's share);
+* an aligned torque delay (above), and few unmeasured torques: with the wearer's crutch impacts
+  and trunk lean the stance J scatters by some 16 % between steps (mean error about +5 %); without
+  them both phases come within 0.2 %.
+
+``tests/test_identify.py`` generates such logs with the in-process engine (22-bit encoder, the
+dither, rigid transmission, 1-ms delay, Table 2 variation) and requires every step's J and B within
+5 % of the plant's; it also checks both refusals and their causes.
+
 References: L. Ljung, *System Identification: Theory for the User*, 2nd ed. (instrumental
 variables, recursive least squares); P. C. Young, *Recursive Estimation and Time-Series Analysis*
 (auxiliary-model instrumental variables).
@@ -122,7 +171,7 @@ variables, recursive least squares); P. C. Young, *Recursive Estimation and Time
 from __future__ import annotations
 
 from gacpp.core.identify.arx import PHASE_NAMES, PhaseRLS, physical_parameters, zoh_coefficients
-from gacpp.core.identify.estimate import IdentificationResult, PhaseEstimate, StepEstimate, identify
+from gacpp.core.identify.estimate import IdentificationResult, PhaseEstimate, StepEstimate, estimate_quantum, identify
 from gacpp.core.identify.logs import format_table, identify_log, load_log, result_to_dict
 
 __all__ = [
@@ -134,6 +183,7 @@ __all__ = [
     "zoh_coefficients",
     "physical_parameters",
     "identify",
+    "estimate_quantum",
     "load_log",
     "identify_log",
     "format_table",

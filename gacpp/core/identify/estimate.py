@@ -15,7 +15,8 @@ import numpy as np
 from gacpp.core.identify.arx import PHASE_NAMES, PhaseRLS, _check_finite
 from gacpp.core.paper import G, TABLE2
 
-__all__ = ["StepEstimate", "PhaseEstimate", "IdentificationResult", "identify", "validate_series"]
+__all__ = ["StepEstimate", "PhaseEstimate", "IdentificationResult", "identify", "validate_series",
+           "estimate_quantum"]
 
 logger = logging.getLogger(__name__)
 
@@ -272,6 +273,8 @@ def identify(
     initial: dict[str, tuple[float, float]] | None = None,
     strict: bool = False,
     source: str = "<arrays>",
+    tau_delay: int = 0,
+    encoder_quantum: float | None = None,
 ) -> IdentificationResult:
     """Identify J and B of both gait phases from a sampled log.
 
@@ -319,9 +322,21 @@ def identify(
     initial : dict, optional
         Initial guesses ``{"stance": (J, B), "swing": (J, B)}`` [kg m^2, N m s/rad].
     strict : bool, optional
-        Raise ValueError when a phase is not identifiable (default: report it, log a warning).
+        Raise ValueError when a phase is not identifiable (default: report it in the result;
+        the reason is logged at INFO level, so a table that prints it shows it once).
     source : str, optional
         Name of the data used in messages.
+    tau_delay : int, optional
+        Samples by which the logged torque precedes the torque acting on the knee: the torque
+        held over row k's interval is ``tau[k - tau_delay]`` (default 0). A drive logs the
+        command it receives, which acts one bus cycle later (``tau_delay=1`` for the walkon
+        plant's 1-ms delay); the first ``tau_delay`` rows are dropped. A negative value takes the
+        torque from later rows: the plant's ``tau_applied`` of result.csv is the torque at the
+        end of the previous interval, so ``tau_delay=-1`` aligns it (without actuator lag).
+    encoder_quantum : float, optional
+        Resolution of the angle [rad], used to say why a step is refused; default: estimated
+        from the data (the smallest change of theta when every change is a multiple of it,
+        else 0).
 
     Returns
     -------
@@ -366,6 +381,19 @@ def identify(
                 f"{source}: sampling period of the data {Ts_data!r} s does not match Ts={Ts!r} s"
             )
     Ts = Ts_data
+    if isinstance(tau_delay, bool) or not isinstance(tau_delay, (int, np.integer)) or not -1000 <= tau_delay <= 1000:
+        raise ValueError(f"tau_delay must be an integer from -1000 to 1000 samples, got {tau_delay!r}")
+    tau_delay = int(tau_delay)
+    if tau_delay:
+        d = abs(tau_delay)
+        if t.size - d < min_rows + 3:
+            raise ValueError(f"{source}: too few samples after tau_delay={tau_delay}: {t.size - d}")
+        if tau_delay > 0:   # the torque over row k's interval was logged d rows earlier
+            t, th, tq, st = t[d:], th[d:], tq[:-d], st[d:]
+        else:               # ... or d rows later (a torque logged at the end of its interval)
+            t, th, tq, st = t[:-d], th[:-d], tq[d:], st[:-d]
+    quantum = (estimate_quantum(th) if encoder_quantum is None
+               else _check_finite("encoder_quantum", encoder_quantum, nonneg=True))
     n = t.size
     th_list = th.tolist()
     tq_list = tq.tolist()
@@ -414,14 +442,17 @@ def identify(
             tt.append(t[last])
             tJ.append(J_i)
             tB.append(B_i)
-        steps[ph].append(_step_estimate(rls, index, t[first], t[last], max_rel_se, min_excitation))
+        dT = float(np.sqrt(np.mean(np.diff(tq[first:last]) ** 2))) if last - first > 1 else 0.0
+        steps[ph].append(_step_estimate(rls, index, t[first], t[last], max_rel_se, min_excitation,
+                                        quantum, dT, ph))
 
     phases = {}
     for ph in PHASE_NAMES:
         phases[ph] = _phase_estimate(ph, steps[ph], n_segments[ph], traces[ph], source, strict)
     options = dict(masses, method=method, restart=restart, lam=lam, p0=p0, guard=guard,
                    min_rows=min_rows, gravity_hold=gravity_hold, max_rel_se=max_rel_se,
-                   min_excitation=min_excitation, ts_rtol=ts_rtol)
+                   min_excitation=min_excitation, ts_rtol=ts_rtol, tau_delay=tau_delay,
+                   encoder_quantum=quantum)
     result = IdentificationResult(phases["stance"], phases["swing"], Ts, n, options, source)
     for ph in PHASE_NAMES:
         pe = phases[ph]
@@ -431,8 +462,42 @@ def identify(
     return result
 
 
+def estimate_quantum(theta: np.ndarray) -> float:
+    """Resolution of a quantised angle [rad]: the smallest change between samples when every
+    change is a whole multiple of it (to 1e-6), else 0 (not quantised, or unknown)."""
+    d = np.abs(np.diff(np.asarray(theta, float)))
+    d = d[d > 0]
+    if not d.size:
+        return 0.0
+    q = float(np.min(d))
+    ratio = d / q
+    return q if np.all(np.abs(ratio - np.round(ratio)) <= 1e-6 * np.maximum(ratio, 1.0)) else 0.0
+
+
+def _nominal_gain(phase: str, Ts: float) -> float:
+    """Per-sample motion per N m of a held torque change at the paper's mean J, B [rad/(N m)]:
+    ``Ts (1 - p) / B``, the b1 + b0 of the ZOH model."""
+    J, B = TABLE2[phase]["J"][0], TABLE2[phase]["B"][0]
+    return Ts * -math.expm1(-B * Ts / J) / B
+
+
+def _why(reason: str, quantum: float, motion: float, dT: float) -> str:
+    """The cause of a refusal: the encoder quantum against the motion the torque's changes cause
+    per sample, or (with a quantum small enough) a model that does not describe the data."""
+    if quantum > motion:
+        return (f"quantum against motion: the encoder quantum {quantum:.2g} rad is larger than the "
+                f"per-sample motion {motion:.2g} rad that the torque's sample-to-sample change "
+                f"({dT:.3g} N m RMS) causes: a finer encoder or more excitation (the controller's "
+                f"dither) is needed ({reason})")
+    return (f"model mismatch: the per-sample motion {motion:.2g} rad exceeds the encoder quantum "
+            f"{quantum:.2g} rad, yet the ZOH model of 1/(J s^2 + B s) does not fit ({reason}); "
+            "transmission compliance, actuator lag or a torque delay not aligned (tau_delay) act on "
+            "the pole's time scale")
+
+
 def _step_estimate(rls: PhaseRLS, index: int, t0: float, t1: float,
-                   max_rel_se: float, min_excitation: float) -> StepEstimate:
+                   max_rel_se: float, min_excitation: float, quantum: float = 0.0,
+                   dT: float = 0.0, phase: str = "stance") -> StepEstimate:
     J, B = rls.estimate
     p, b1, b0 = rls.parameters
     exc = rls.excitation()
@@ -450,6 +515,9 @@ def _step_estimate(rls: PhaseRLS, index: int, t0: float, t1: float,
                   f"B {se_B / B:.3g} exceed max_rel_se={max_rel_se:.3g}")
     valid = not reason
     if not valid:
+        if exc >= min_excitation:  # say why: the encoder, or the model
+            gain = b1 + b0 if math.isfinite(J) else _nominal_gain(phase, rls.Ts)
+            reason = f"{reason.split(':', 1)[0]}: {_why(reason, quantum, gain * dT, dT)}"
         J = B = math.nan
     return StepEstimate(index, float(t0), float(t1), rls.segment_rows, J, B, se_J, se_B,
                         p, b1, b0, exc, valid, reason)
@@ -469,14 +537,14 @@ def _phase_estimate(ph: str, steps: list[StepEstimate], n_segments: int, trace, 
         else:
             kinds: dict[str, int] = {}
             for s in steps:
-                kind = s.reason.split(":", 1)[0]
+                kind = ": ".join(s.reason.split(": ")[:2])  # the check, and the cause
                 kinds[kind] = kinds.get(kind, 0) + 1
             summary = ", ".join(f"{count} x {kind}" for kind, count in kinds.items())
             reason = (f"none of {len(steps)} {ph} steps is identifiable ({summary}); "
                       f"first: {steps[0].reason}")
         if strict:
             raise ValueError(f"{source}: {ph} phase not identifiable: {reason}")
-        logger.warning("%s: %s phase not identifiable: %s", source, ph, reason)
+        logger.info("%s: %s phase not identifiable: %s", source, ph, reason)
     tt, tJ, tB = trace
     return PhaseEstimate(
         ph, steps, n_segments, *Js, *Bs, bool(good), reason,

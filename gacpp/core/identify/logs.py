@@ -7,6 +7,7 @@ import csv
 import logging
 import math
 import os
+import re
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,17 @@ logger = logging.getLogger(__name__)
 # logs
 
 
+_UNIT = re.compile(r"^(.*?)\s*\[[^\]]*\]$")
+
+
+def _column_name(cell: str) -> str:
+    """A header cell without quotes and unit: ``time [s]`` (the project's result.csv) and
+    ``"time"`` (``fmpy simulate``) are both ``time``."""
+    name = cell.strip().strip('"').strip()
+    m = _UNIT.match(name)
+    return m.group(1) if m else name
+
+
 def load_log(
     path: str | os.PathLike,
     *,
@@ -30,6 +42,11 @@ def load_log(
     tau_column: str = "tau",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Read a log CSV with columns ``time, theta, tau, stance`` (extra columns ignored).
+
+    The project's ``result.csv`` (header ``time [s],theta [rad],...``, torque columns ``tau``,
+    the command, and ``tau_applied``) and the CSV files ``fmpy simulate`` writes (quoted names,
+    ``True``/``False`` for a Boolean) are read as they are: a header cell's unit in brackets and
+    its quotes are ignored.
 
     Parameters
     ----------
@@ -77,7 +94,7 @@ def load_log(
                 f"{name}: file is empty (expected a header with columns "
                 f"{', '.join(wanted.values())})"
             )
-        names = [h.strip() for h in header]
+        names = [_column_name(h) for h in header]
         cols = {}
         for role, col in wanted.items():
             if col not in names:
@@ -129,8 +146,10 @@ def identify_log(path: str | os.PathLike, **kw: Any) -> IdentificationResult:
     path : str or path-like
         Log CSV (see :func:`load_log`).
     **kw
-        Options of :func:`identify` (``m_stance``, ``method``, ``restart``, ...), and
-        ``tau_column`` of :func:`load_log`.
+        Options of :func:`identify` (``m_stance``, ``method``, ``restart``, ``tau_delay``, ...),
+        and ``tau_column`` of :func:`load_log`. A hardware log holds the command torque, which
+        acts ``tau_delay`` samples later: ``identify_log(log, tau_column="tau", tau_delay=1)``
+        for the walkon plant's result.csv.
 
     Returns
     -------
@@ -138,8 +157,9 @@ def identify_log(path: str | os.PathLike, **kw: Any) -> IdentificationResult:
     """
     name = os.fspath(path)
     load_kw = {k: kw[k] for k in ("ts_rtol",) if k in kw}
-    if "tau_column" in kw:
+    if kw.get("tau_column") is not None:
         load_kw["tau_column"] = kw.pop("tau_column")
+    kw.pop("tau_column", None)
     t, th, tq, st = load_log(name, **load_kw)
     kw.setdefault("source", name)
     return identify(t, th, tq, st, **kw)
@@ -169,7 +189,9 @@ def format_table(result: IdentificationResult) -> str:
     head = ("Identified physical parameters "
             f"({result.source}, Ts = {result.Ts * 1e3:.6g} ms, "
             f"{st.n_steps} stance / {sw.n_steps} swing steps, "
-            f"method {result.options.get('method')})")
+            f"method {result.options.get('method')}"
+            + (f", torque delay {result.options['tau_delay']} sample(s)" if result.options.get("tau_delay") else "")
+            + ")")
     rows = [("Model parameter", "", "Units", "Stance", "Swing")]
     for qty, label, unit in (("J", "Load inertia J", "kg m^2"), ("B", "Damping B", "N m s/rad")):
         for i, stat in enumerate(("mean", "max", "min")):
