@@ -54,7 +54,6 @@ from math import comb
 from typing import Sequence
 
 import numpy as np
-from scipy import signal
 
 from gacpp.core.models import DiscreteModel, check_sampling_period
 
@@ -163,27 +162,121 @@ def q_filter(
         raise ValueError(f"q_discretization must be one of {Q_METHODS}, got {method!r}")
     order, rel_degree = int(order), int(rel_degree)
     tau = 1.0 / (2.0 * math.pi * cutoff_hz)
-    # continuous polynomials in descending powers of s
-    num_s = [comb(order, k) * tau**k for k in range(order - rel_degree, -1, -1)]
-    den_s = [comb(order, k) * tau**k for k in range(order, -1, -1)]
-    num_z, den_z, _ = signal.cont2discrete((num_s, den_s), Ts, method="bilinear" if method == "tustin" else "zoh")
-    num_z = np.atleast_1d(np.squeeze(num_z)).astype(float)
-    den_z = np.atleast_1d(np.squeeze(den_z)).astype(float)
-    # same length: coefficients are those of z^-k; clean numerically zero leading terms
-    num_z = np.concatenate([np.zeros(len(den_z) - len(num_z)), num_z])
-    scale = max(abs(num_z)) or 1.0
-    num_z[np.abs(num_z) < 1e-13 * scale] = 0.0
-    # exact unit DC gain (ZOH keeps it analytically; remove rounding)
-    num_z *= den_z.sum() / num_z.sum()
-    rd = relative_degree(num_z, den_z)
+    x = Ts / tau
+    num, den = (_binomial_tustin if method == "tustin" else _binomial_zoh)(order, rel_degree, x)
+    # clean numerically zero terms
+    scale = max(abs(v) for v in num) or 1.0
+    num = [0.0 if abs(v) < 1e-13 * scale else v for v in num]
+    # exact unit DC gain of the coefficients as stored (ZOH keeps it analytically; remove rounding)
+    total = _sum(num)
+    gain = _sum(den) / total if total != 0.0 else math.inf
+    if not (math.isfinite(gain) and gain > 0.0):
+        raise ValueError(
+            f"Q filter (q_order={order}, q_cutoff_hz={cutoff_hz!r}, Ts={Ts!r}) cannot be represented by "
+            f"coefficients in powers of z^-1: they lose every digit of its DC gain (Ts / tau = {x:.3g} is too small "
+            "for this order)"
+        )
+    num = [v * gain for v in num]
+    rd = relative_degree(num, den)
     if rd < 1:
         raise ValueError(
             f"Q filter (q_order={order}, q_rel_degree={rel_degree}, q_discretization={method!r}) has discrete "
             f"relative degree {rd}; at least 1 is needed so that Q Ga^-1 is proper and the u-path of the DOB "
             "is strictly proper (no algebraic loop)"
         )
-    b, a = num_z / den_z[0], den_z / den_z[0]
-    return tuple(float(v) for v in b), tuple(float(v) for v in a)
+    a0 = den[0]
+    return tuple(v / a0 for v in num), tuple(v / a0 for v in den)
+
+
+# The discretisations of the binomial Q below are written in plain floats, loop by loop, so that
+# the C controller (fmu_src/native/GacppControllerC/gacpp_controller.c) repeats them operation
+# for operation and gets the same coefficients bit for bit.  In normalised time (sigma = tau s,
+# step x = Ts / tau) Q is N(sigma) / (sigma + 1)^n, N = sum_{k <= n - r} C(n, k) sigma^k.
+
+def _sum(values: Sequence[float]) -> float:
+    """Left-to-right sum (the order the C port uses)."""
+    acc = 0.0
+    for v in values:
+        acc += v
+    return acc
+
+
+def _exp_tail(k: int, x: float) -> float:
+    """``sum_{j > k} x^j / j!`` (positive terms, no cancellation), for ``0 < x < pi``."""
+    t = 1.0
+    for j in range(1, k + 2):
+        t = t * x / j
+    s = 0.0
+    j = k + 1
+    while j < 400:
+        s += t
+        j += 1
+        t = t * x / j
+        if t <= 1e-17 * s:
+            s += t
+            break
+    return s
+
+
+def _binomial_zoh(n: int, r: int, x: float) -> tuple[list[float], list[float]]:
+    """Exact ZOH of the binomial Q through its Jordan form; ``(num, den)`` in powers of ``z^-1``.
+
+    Partial fractions: ``N(w - 1) = sum_j nu_j w^j`` (``w = sigma + 1``, exact integers) gives
+    ``Q = D + sum_l c_l / w^(n - l)``, the output of the Jordan chain ``xi' = (N - I) xi + e_n u``
+    (``N`` the upper shift). Its ZOH is ``Phi = exp(x (N - I)) = p exp(x N)``, ``p = e^-x``
+    (``Phi[l, l + k] = p x^k / k!``), and ``Gamma[l] = int_0^x e^-s s^(n-1-l) / (n-1-l)! ds =
+    p sum_{j > n-1-l} x^j / j!``. The impulse response ``h_0 = D``, ``h_k = c Phi^(k-1) Gamma``
+    times the denominator ``(1 - p z^-1)^n`` gives the numerator.
+    """
+    m = n - r
+    nu = [sum(comb(n, k) * comb(k, j) * (-1) ** (k - j) for k in range(j, m + 1)) for j in range(m + 1)]
+    d = float(nu[n]) if m == n else 0.0
+    c = [float(nu[i]) if i <= m else 0.0 for i in range(n)]
+    p = math.exp(-x)
+    phi = []
+    t = 1.0
+    for k in range(n):
+        phi.append(p * t)
+        t = t * x / (k + 1)
+    v = [p * _exp_tail(n - 1 - i, x) for i in range(n)]
+    h = [d]
+    for _ in range(n):
+        acc = 0.0
+        for i in range(n):
+            acc += c[i] * v[i]
+        h.append(acc)
+        w = []
+        for i in range(n):
+            acc = 0.0
+            for k in range(i, n):
+                acc += phi[k - i] * v[k]
+            w.append(acc)
+        v = w
+    den = [comb(n, i) * (-p) ** i for i in range(n + 1)]
+    num = []
+    for j in range(n + 1):
+        acc = 0.0
+        for i in range(j + 1):
+            acc += den[i] * h[j - i]
+        num.append(acc)
+    return num, den
+
+
+def _binomial_tustin(n: int, r: int, x: float) -> tuple[list[float], list[float]]:
+    """Tustin of the binomial Q: ``sigma = (2 / x) (1 - z^-1) / (1 + z^-1)``, times ``(1 + z^-1)^n``."""
+    kappa = 2.0 / x
+    num = [0.0] * (n + 1)
+    den = [0.0] * (n + 1)
+    for k in range(n + 1):
+        # (1 - z^-1)^k (1 + z^-1)^(n - k): exact integers
+        poly = [sum(comb(k, i) * (-1) ** i * comb(n - k, j - i) for i in range(max(0, j - n + k), min(j, k) + 1))
+                for j in range(n + 1)]
+        coef = comb(n, k) * kappa ** k
+        for j in range(n + 1):
+            den[j] += coef * poly[j]
+            if k <= n - r:
+                num[j] += coef * poly[j]
+    return num, den
 
 
 def allowance_numerator(model: DiscreteModel, form: str | None, alpha0: float = -1.0) -> tuple[float, float]:

@@ -1,5 +1,5 @@
 <?xml version="1.0" encoding="UTF-8"?>
-<!-- Template of the model description of ExoKneeIdealC (gacpp/cplant.py replaces @GUID@).
+<!-- Template of the model description of ExoKneeIdealC (gacpp/fmu/native.py replaces @GUID@).
      The value references and start values must agree with exoknee_ideal.c (tests/test_c_plant.py
      checks it through the binary). -->
 <fmiModelDescription
@@ -9,7 +9,7 @@
   description="Rigid two-phase knee plant (ideal scenario of the gacpp knee plant), written in C (ETDRK4, 16 sub-steps per ms)"
   author="gacpp project"
   version="1.0"
-  generationTool="gacpp.cplant (hand-written C source FMU)"
+  generationTool="gacpp.fmu.native (hand-written C source FMU on fmu_src/native)"
   variableNamingConvention="structured"
   numberOfEventIndicators="0">
   <CoSimulation

@@ -1,0 +1,186 @@
+"""The native FMUs against the pythonfmu FMUs, side by side in one run.
+
+1. doStep of the controller, GacppControllerC.fmu against GacppController.fmu, both through
+   fmpy's FMU2Slave in this process: the ``FMU2Slave.doStep`` method (fmpy's Python wrapper:
+   status check, optional call logging) and the raw ctypes binding ``slave.dll.fmi2DoStep``
+   (what fmpy's wrapper calls). The inputs change every step (set before the timed call, not
+   timed), GACPP defaults, the walking reference. Medians of ``--repeats`` blocks of
+   ``--steps`` steps, alternating the two FMUs so machine noise hits both. Each timed call
+   includes the timer's own overhead and the ctypes call, printed too (``timer_overhead_us``,
+   ``ctypes_call_floor_us``: fmi2DoStep on a NULL component, which returns at once).
+2. The walking loop (GACPP, ideal plant, default gait, ``--duration`` s) under the project's
+   master with its C stepping loop: the all-native loop (GacppControllerC, ExoKneeIdealC,
+   GaitPatternC) against the pythonfmu loop (GacppController, ExoKneePlant with the ideal
+   scenario, GaitPattern); ``realtime_factor`` is the simulated time over the loop's wall time
+   (``gacpp.cosim.fmu_engine.run_cosimulation``), ``master_loop`` which stepping loop ran.
+
+Targets (issue 17): C controller doStep <= 1 us through fmpy, all-native real-time factor >= 500.
+
+    python benchmarks/native.py [--steps N] [--repeats R] [--duration S] [--build-dir DIR] [--no-rebuild]
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import gc
+import math
+import statistics
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+from fmpy import read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+from gacpp.cosim.fmu_engine import run_cosimulation
+from gacpp.fmu.native import build_native, native_spec
+from gacpp.fmu.registry import ensure_built
+
+H = 1e-3
+
+
+class Controller:
+    """One controller FMU through FMU2Slave, initialised with its defaults."""
+
+    def __init__(self, fmu: Path, unzip: Path):
+        with zipfile.ZipFile(fmu) as zf:
+            zf.extractall(unzip)
+        md = read_model_description(str(unzip))
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.f = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip), modelIdentifier=md.coSimulation.modelIdentifier,
+                           instanceName=md.modelName)
+        self.f.instantiate()
+        self.f.setupExperiment(startTime=0.0)
+        self.f.enterInitializationMode()
+        self.f.exitInitializationMode()
+        self.k = 0
+        self.in_vr = (ctypes.c_uint * 3)(*[self.vr[n] for n in ("theta_ref", "theta_ref_preview", "theta")])
+        self.values = (ctypes.c_double * 3)()
+
+    def block(self, n: int, raw: bool) -> float:
+        """Mean wall time of n doSteps [us]; the inputs are set before each (not timed)."""
+        f, dll, c = self.f, self.f.dll, self.f.component
+        set_real, do_step, vr, values = dll.fmi2SetReal, dll.fmi2DoStep, self.in_vr, self.values
+        total = 0.0
+        clock = time.perf_counter
+        for _ in range(n):
+            k = self.k
+            values[0] = 0.1 + 0.5 * math.sin(1e-3 * k) ** 2
+            values[1] = 0.1 + 0.5 * math.sin(1e-3 * (k + 2)) ** 2
+            values[2] = values[0] - 1e-3
+            set_real(c, vr, 3, values)
+            t = k * H
+            if raw:
+                t0 = clock()
+                do_step(c, t, H, 1)
+                total += clock() - t0
+            else:
+                t0 = clock()
+                f.doStep(t, H)
+                total += clock() - t0
+            self.k = k + 1
+        return total / n * 1e6
+
+    def close(self) -> None:
+        self.f.terminate()
+        self.f.freeInstance()
+
+
+def floor_figures(dll, n: int) -> dict[str, float]:
+    """What every timed call above pays besides the FMU: the two perf_counter calls, and the ctypes
+    call itself (fmi2DoStep on a NULL component returns at once) [us]."""
+    clock = time.perf_counter
+    timer = ctype = 0.0
+    for _ in range(n):
+        t0 = clock()
+        timer += clock() - t0
+    do_step = dll.fmi2DoStep
+    for k in range(n):
+        t0 = clock()
+        do_step(None, k * H, H, 1)
+        ctype += clock() - t0
+    return {"timer_overhead_us": timer / n * 1e6, "ctypes_call_floor_us": ctype / n * 1e6}
+
+
+def do_step_figures(fmus: dict, steps: int, repeats: int) -> dict[str, float]:
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="gacpp-bench-") as tmp:
+        ctls = {name: Controller(fmus[name], Path(tmp) / name) for name in ("GacppControllerC", "GacppController")}
+        try:
+            times = {(name, raw): [] for name in ctls for raw in (False, True)}
+            gc.disable()
+            try:
+                for name, c in ctls.items():  # warm up
+                    c.block(500, False)
+                for _ in range(repeats):
+                    for raw in (False, True):
+                        for name, c in ctls.items():
+                            times[(name, raw)].append(c.block(steps, raw))
+                floors = [floor_figures(ctls["GacppControllerC"].f.dll, steps) for _ in range(repeats)]
+            finally:
+                gc.enable()
+        finally:
+            for c in ctls.values():
+                c.close()
+    for (name, raw), values in times.items():
+        key = f"{name}_doStep_{'raw_fmi2DoStep' if raw else 'FMU2Slave'}_us"
+        out[key] = statistics.median(values)
+        out[key.replace("_us", "_min_us")] = min(values)
+    for key in floors[0]:
+        out[key] = statistics.median(f[key] for f in floors)
+    return out
+
+
+def loop_figures(fmus: dict, duration: float, repeats: int) -> dict[str, float | str]:
+    native = {"controller": fmus["GacppControllerC"], "plant": fmus["ExoKneeIdealC"], "pattern": fmus["GaitPatternC"]}
+    python = {"controller": fmus["GacppController"], "plant": fmus["ExoKneePlant"], "pattern": fmus["GaitPattern"]}
+    rtf: dict[str, list] = {"native": [], "pythonfmu": []}
+    loops = {}
+    for _ in range(repeats):
+        for name, roles in (("native", native), ("pythonfmu", python)):
+            res = run_cosimulation(mode="gacpp", scenario="ideal", duration=duration, fmus=roles)
+            if res.summary.get("error"):
+                raise RuntimeError(f"the {name} loop failed: {res.summary['error']}")
+            rtf[name].append(res.summary["realtime_factor"])
+            loops[name] = res.summary["master_loop"]
+    out: dict[str, float | str] = {}
+    for name, values in rtf.items():
+        out[f"{name}_loop_realtime_factor"] = statistics.median(values)
+        out[f"{name}_loop_realtime_factor_max"] = max(values)
+        out[f"{name}_loop_us_per_step"] = 1e6 * H / statistics.median(values)
+        out[f"{name}_master_loop"] = loops[name]
+    out["realtime_factor_ratio_native_over_pythonfmu"] = (out["native_loop_realtime_factor"]
+                                                          / out["pythonfmu_loop_realtime_factor"])
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=20000, help="doSteps per timed block")
+    ap.add_argument("--repeats", type=int, default=7, help="blocks per FMU (and loop runs per kind, at most 3)")
+    ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds of each walking loop")
+    ap.add_argument("--build-dir", default="build")
+    ap.add_argument("--no-rebuild", action="store_true", help="use the pythonfmu FMUs in --build-dir as they are")
+    args = ap.parse_args()
+    if not args.no_rebuild:
+        ensure_built(args.build_dir)  # the pythonfmu FMUs, built once outside the timing
+    fmus = {"GacppController": Path(args.build_dir) / "GacppController.fmu",
+            "ExoKneePlant": Path(args.build_dir) / "ExoKneePlant.fmu",
+            "GaitPattern": Path(args.build_dir) / "GaitPattern.fmu"}
+    with tempfile.TemporaryDirectory(prefix="gacpp-native-") as tmp:
+        for model, mirrored in (("GacppControllerC", fmus["GacppController"]), ("ExoKneeIdealC", None),
+                                ("GaitPatternC", fmus["GaitPattern"])):
+            path = build_native(native_spec(model), tmp, mirrored=mirrored)
+            if path is None:
+                raise SystemExit(f"{model}.fmu cannot be built here (no C compiler?)")
+            fmus[model] = path
+        for key, value in do_step_figures(fmus, args.steps, args.repeats).items():
+            print(f"{key}: {value:.3f}")
+        for key, value in loop_figures(fmus, args.duration, min(args.repeats, 3)).items():
+            print(f"{key}: {value:.1f}" if isinstance(value, float) else f"{key}: {value}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,100 @@
+/*
+ * fmi2_cs.h: the project's small FMI 2.0 co-simulation framework for FMUs written in C.
+ *
+ * Layout as in the Modelica Association's Reference-FMUs: fmi2_cs.c is the thin layer of the
+ * FMI 2.0 functions over one shared co-simulation core (state machine, variable table, get/set,
+ * FMU state, logging); each model is one file of its own that defines
+ *
+ *     const cs_model CS_MODEL = { ... };
+ *
+ * with its declarative variable table and its hooks.  The values of the variables live in one
+ * struct of the model (``vars_size`` bytes; a cs_variable gives the offset of each value: a
+ * double for Real, an int for Integer and Boolean), the model's memory in another
+ * (``memory_size`` bytes, plain data only); both, with the core's state machine, form the FMU
+ * state.  ``derived_size`` bytes hold what ``setup`` computes from the parameters (a design,
+ * caches): not part of the FMU state, rebuilt by ``setup`` when a state is restored.
+ *
+ * The rules are those of the project's Python slave base (fmu_src/base/slave.py): an illegal
+ * call or refused value returns fmi2Error with the reason logged and starts the error state,
+ * which only fmi2Reset and fmi2SetFMUstate leave; a step that cannot be computed returns
+ * fmi2Discard (fmi2Terminate stays legal); fmi2Fatal is never returned.  See README.md here.
+ *
+ * The build (gacpp/fmu/native.py) compiles the framework and one model as a single translation
+ * unit, which is also what a source FMU ships (sources/<model>.c).
+ */
+#ifndef GACPP_FMI2_CS_H
+#define GACPP_FMI2_CS_H
+
+#include <stddef.h>
+
+#include "fmi2Functions.h"
+
+#define CS_REASON_SIZE 512  /* the first reason of the error state, kept in the FMU state */
+#define CS_MESSAGE_SIZE 1024
+#define CS_NUM_SIZE 48      /* buffer of cs_num */
+
+typedef enum { CS_REAL = 0, CS_INTEGER, CS_BOOLEAN } cs_type;
+typedef enum { CS_PARAMETER = 0, CS_INPUT, CS_OUTPUT, CS_LOCAL } cs_causality;
+typedef enum { CS_FIXED = 0, CS_TUNABLE, CS_DISCRETE, CS_CONTINUOUS } cs_variability;
+
+/* A further refusal of a Real or Integer value: NULL if acceptable, else the reason. */
+typedef const char *(*cs_check)(double value);
+const char *cs_positive(double value);    /* "must be > 0" (the Python base's `positive`) */
+const char *cs_nonnegative(double value); /* "must be >= 0" */
+
+/* One variable; its value reference is its index in the table. */
+typedef struct {
+    const char *name;
+    cs_type type;
+    cs_causality causality;
+    cs_variability variability;
+    size_t offset;  /* of its value in the model's variable struct */
+    int has_start;  /* parameters, inputs and outputs with initial="exact" */
+    double start;
+    int has_min, has_max;
+    double min, max;
+    cs_check check;
+    int has_safe;   /* outputs: the value taken when the error state begins */
+    double safe;
+} cs_variable;
+
+typedef struct cs_instance cs_instance;
+
+typedef enum {
+    CS_OK = 0,  /* done */
+    CS_DISCARD, /* a step that could not be computed (fmi2Discard, FMI "stepFailed") */
+    CS_ERROR    /* refused (fmi2Error, the error state) */
+} cs_result;
+
+typedef struct {
+    const char *identifier;         /* modelIdentifier */
+    const char *guid;
+    unsigned int version;           /* of the model's part of the FMU state */
+    const cs_variable *variables;
+    size_t n_variables;
+    size_t vars_size, memory_size, derived_size;
+    int step_size_vr;               /* a Real parameter every step size must equal (rel. 1e-6), or -1 */
+    /* optional: outputs read in initialization mode (after a set since the last call) */
+    void (*initial_outputs)(cs_instance *inst);
+    /* at fmi2ExitInitializationMode and when a state is restored: compute the derived data
+     * (and, at initialisation, memory and outputs) from the parameters; CS_ERROR with the
+     * reason in `why` refuses the parameters */
+    cs_result (*setup)(cs_instance *inst, char *why, size_t size);
+    /* advance from t to t + h: inputs -> memory -> outputs */
+    cs_result (*step)(cs_instance *inst, double t, double h, char *why, size_t size);
+    /* optional: NULL if the memory of a deserialized state is consistent, else the problem */
+    const char *(*memory_problem)(const cs_instance *inst);
+} cs_model;
+
+extern const cs_model CS_MODEL; /* defined by the model file */
+
+void *cs_vars(const cs_instance *inst);
+void *cs_memory(const cs_instance *inst);
+void *cs_derived(const cs_instance *inst);
+double cs_start_time(const cs_instance *inst);
+/* whether the host set variable vr since instantiation or reset (e.g. an input it connected) */
+int cs_was_set(const cs_instance *inst, size_t vr);
+/* the shortest text that reads back as the same double, laid out as Python's repr */
+const char *cs_num(double value, char buf[CS_NUM_SIZE]);
+
+#endif
