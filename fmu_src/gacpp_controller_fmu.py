@@ -42,30 +42,30 @@ class GacppControllerSlave(FmuSlaveBase):
 
     variables = (
         _choice("mode", "controller mode"),
-        Var.parameter("Ts", _D.Ts, unit="s", validator=positive, description="sampling period = communication step"),
-        Var.parameter("Kp", _D.Kp, unit="N.m/rad", min=0.0, description="proportional gain of the PD"),
-        Var.parameter("Kd", _D.Kd, unit="N.m.s/rad", min=0.0, description="derivative gain of the PD"),
-        Var.parameter("tau_max", _D.tau_max, unit="N.m", validator=positive, description="torque saturation"),
-        Var.parameter("q_cutoff_hz", _D.q_cutoff_hz, unit="Hz", validator=positive,
+        Var.parameter("Ts", _D.Ts, unit="s", max=0.1, validator=positive, description="sampling period = communication step"),
+        Var.parameter("Kp", _D.Kp, unit="N.m/rad", min=0.0, max=1e6, description="proportional gain of the PD"),
+        Var.parameter("Kd", _D.Kd, unit="N.m.s/rad", min=0.0, max=1e4, description="derivative gain of the PD"),
+        Var.parameter("tau_max", _D.tau_max, unit="N.m", max=10000.0, validator=positive, description="torque saturation"),
+        Var.parameter("q_cutoff_hz", _D.q_cutoff_hz, unit="Hz", max=1e5, validator=positive,
                       description="Q-filter cut-off, below the Nyquist frequency 1/(2 Ts)"),
         Var.parameter("q_order", _D.q_order, type="Integer", min=1, max=8, description="Q-filter denominator order"),
         Var.parameter("q_rel_degree", _D.q_rel_degree, type="Integer", min=0, max=8,
                       description="Q-filter continuous relative degree (discrete relative degree must be >= 1)"),
         _choice("q_discretization", "Q-filter discretisation"),
         _choice("allowance", "allowance-filter form in gacpp mode"),
-        Var.parameter("alpha0", _D.alpha0, unit="1", description="static gain of the paper's allowance filter"),
+        Var.parameter("alpha0", _D.alpha0, unit="1", min=-10.0, max=10.0, description="static gain of the paper's allowance filter"),
         _choice("switching", "block switching of the hybrid modes"),
         _choice("nominal", "fixed nominal model of the dob mode"),
         Var.parameter("feedforward", _D.feedforward, type="Boolean", description="hybrid feedforward on (DOB modes)"),
         Var.parameter("ff_extrapolation", _D.ff_extrapolation, type="Integer", min=-1, max=6,
                       description="order of the reference extrapolation giving the feedforward its 2-sample preview (-1: none)"),
-        Var.parameter("J_stance", _D.J_stance, unit="kg.m2", validator=positive, description="nominal stance inertia"),
-        Var.parameter("B_stance", _D.B_stance, unit="N.m.s/rad", validator=positive, description="nominal stance damping"),
-        Var.parameter("J_swing", _D.J_swing, unit="kg.m2", validator=positive, description="nominal swing inertia"),
-        Var.parameter("B_swing", _D.B_swing, unit="N.m.s/rad", validator=positive, description="nominal swing damping"),
+        Var.parameter("J_stance", _D.J_stance, unit="kg.m2", max=100.0, validator=positive, description="nominal stance inertia"),
+        Var.parameter("B_stance", _D.B_stance, unit="N.m.s/rad", max=1e5, validator=positive, description="nominal stance damping"),
+        Var.parameter("J_swing", _D.J_swing, unit="kg.m2", max=100.0, validator=positive, description="nominal swing inertia"),
+        Var.parameter("B_swing", _D.B_swing, unit="N.m.s/rad", max=1e5, validator=positive, description="nominal swing damping"),
         Var.parameter("ff_preview", _D.ff_preview, type="Boolean",
                       description="use theta_ref_preview when the master sets it before the first step"),
-        Var.parameter("dither_amplitude", _D.dither_amplitude, unit="N.m", min=0.0,
+        Var.parameter("dither_amplitude", _D.dither_amplitude, unit="N.m", min=0.0, max=10000.0,
                       description="pseudo-random binary torque added for identification (0: off)"),
         Var.parameter("dither_hold", _D.dither_hold, type="Integer", min=1, max=1000000,
                       description="samples each dither level is held"),
@@ -109,7 +109,10 @@ class GacppControllerSlave(FmuSlaveBase):
         self.d_hat, self.r, self.theta_hat, self.u_c, self.dither = c.d_hat, c.r, c.theta_hat, c.u_c, c.dither
 
     def _memory(self):
-        return self.ctrl.get_state()
+        # the preview decision (made at the first step) is part of the state: a state saved
+        # after it and restored into a fresh instance must continue with the same inputs
+        return {"ctrl": self.ctrl.get_state(), "preview": self._preview}
 
     def _restore(self, memory):
-        self.ctrl.set_state(memory)
+        self.ctrl.set_state(memory["ctrl"])
+        self._preview = memory["preview"]

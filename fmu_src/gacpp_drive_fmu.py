@@ -32,7 +32,11 @@ from gacpp.fmu_src.base import FmuSlaveBase, Mode, Var, in_range, positive
 from pythonfmu import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
-from gacpp.drive import DEFAULT_EDS, DEFAULT_RESOLUTION, AdapterConfig, DriveAdapter, DriveConfig, DriveError, EmulatorConfig
+from gacpp.drive.adapter import AdapterConfig, DriveAdapter
+from gacpp.drive.cia402 import DEFAULT_RESOLUTION, DriveConfig
+from gacpp.drive.emulator import EmulatorConfig
+from gacpp.drive.od import DEFAULT_EDS
+from gacpp.errors import DriveError
 from gacpp.drive.emulator import parse_options
 from gacpp.errors import DriveUnavailable
 from gacpp.plants import DEFAULT_INITIAL_ANGLE, SCENARIOS
@@ -51,11 +55,22 @@ def _close(holder: list) -> None:
             pass
 
 
+def _resolution(value: float):
+    """A scale of 0x6064 / 0x606C: a sign (the drive's counting direction) and 1e-12 ... 1 in magnitude."""
+    return None if 1e-12 <= abs(value) <= 1.0 else "must be between 1e-12 and 1 in magnitude (its sign sets the direction)"
+
+
+#: the largest object dictionary (EDS/DCF) read [bytes]: real ones are well under 1 MB
+MAX_EDS_BYTES = 4 << 20
+
+
 class CanopenDriveSlave(FmuSlaveBase):
     author = "gacpp project"
     description = "CiA 402 CANopen drive (cyclic synchronous torque) in the plant role, or its emulation"
     model_name = "CanopenDrive"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
+    # 1 s = 1000 steps: fmpy simulate keeps stepSize as its communication step only up to 1000 steps,
+    # and any other step than sync_period is refused
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
     step_size_parameter = "sync_period"
 
     variables = (
@@ -73,24 +88,24 @@ class CanopenDriveSlave(FmuSlaveBase):
         Var.parameter("sync_period", 1e-3, unit="s", validator=in_range(1e-4, 1.0),
                       description="SYNC period = communication step (written to 0x1006 and 0x60C2)"),
         # ---- scaling
-        Var.parameter("position_resolution", DEFAULT_RESOLUTION, unit="rad",
-                      validator=lambda v: None if v != 0 else "must not be 0",
+        Var.parameter("position_resolution", DEFAULT_RESOLUTION, unit="rad", min=-1.0, max=1.0,
+                      validator=_resolution,
                       description="knee angle of one position unit of 0x6064 (2 pi / 524288 for the emulated drive)"),
-        Var.parameter("velocity_resolution", DEFAULT_RESOLUTION, unit="rad/s",
-                      validator=lambda v: None if v != 0 else "must not be 0",
+        Var.parameter("velocity_resolution", DEFAULT_RESOLUTION, unit="rad/s", min=-1.0, max=1.0,
+                      validator=_resolution,
                       description="knee velocity of one velocity unit of 0x606C"),
-        Var.parameter("rated_torque", 0.0, unit="N.m", min=0.0,
+        Var.parameter("rated_torque", 0.0, unit="N.m", min=0.0, max=10000.0,
                       description="joint torque of 1000 per mille of 0x6071/0x6077; 0 = the drive's 0x6076 (mN m)"),
-        Var.parameter("max_torque", 115.0, unit="N.m", validator=positive,
+        Var.parameter("max_torque", 115.0, unit="N.m", max=10000.0, validator=positive,
                       description="torque limit: tau is clamped to it and 0x6072 is set to it"),
         # ---- timing and supervision
-        Var.parameter("tpdo_timeout", 0.05, unit="s", validator=positive,
+        Var.parameter("tpdo_timeout", 0.05, unit="s", max=1.0, validator=positive,
                       description="wait for the TPDOs of a SYNC before the cycle counts as missed"),
         Var.parameter("allowed_misses", 3, type="Integer", min=0, max=1000000,
                       description="missed cycles in a row that hold the last values; one more is an error"),
-        Var.parameter("boot_timeout", 1.0, unit="s", validator=positive,
+        Var.parameter("boot_timeout", 1.0, unit="s", max=10.0, validator=positive,
                       description="wait for the boot-up after the NMT reset at initialisation"),
-        Var.parameter("sdo_timeout", 0.3, unit="s", validator=positive, description="wait for each SDO answer"),
+        Var.parameter("sdo_timeout", 0.3, unit="s", max=5.0, validator=positive, description="wait for each SDO answer"),
         Var.parameter("pacing", 0, type="Integer", min=0, max=2,
                       description="SYNC timing (0 = auto, 1 = lockstep, 2 = wallclock): auto is lockstep with the "
                                   "emulator and wallclock with a real drive"),
@@ -108,14 +123,15 @@ class CanopenDriveSlave(FmuSlaveBase):
           for s in _SWITCHES),
         Var.parameter("seed", 0, type="Integer", min=0, max=2147483647,
                       description="seed of the emulated plant's random effects"),
-        Var.parameter("theta0", DEFAULT_INITIAL_ANGLE, unit="rad", description="emulated plant's initial knee angle"),
-        Var.parameter("omega0", 0.0, unit="rad/s", description="emulated plant's initial knee velocity"),
+        Var.parameter("theta0", DEFAULT_INITIAL_ANGLE, unit="rad", min=-1.0, max=3.0,
+                      description="emulated plant's initial knee angle"),
+        Var.parameter("omega0", 0.0, unit="rad/s", min=-50.0, max=50.0, description="emulated plant's initial knee velocity"),
         Var.parameter("emulator_options", "", type="String",
                       description="more emulator settings, NAME=VALUE separated by ';': a plants.KneePlantConfig "
                                   "field without a parameter here, fault_at (s), fault_code, silent_at (s), "
                                   "silent_cycles (0 = for good)"),
         # ---- inputs
-        Var.input("tau", 0.0, unit="N.m", description="joint torque command, held over the step"),
+        Var.input("tau", 0.0, unit="N.m", description="joint torque command, held over the step (clamped to max_torque)"),
         Var.input("stance", True, type="Boolean",
                   description="load side: body (stance) or free shank (swing); sent to the emulated drive only"),
         Var.input("fault_reset", False, type="Boolean",
@@ -156,6 +172,9 @@ class CanopenDriveSlave(FmuSlaveBase):
             inside = Path(self.resources) / path
             if inside.is_file():
                 return str(inside)
+        if path.exists() and (not path.is_file() or path.stat().st_size > MAX_EDS_BYTES):
+            raise ValueError(f"parameter 'object_dictionary' = {text!r}: not a regular file of at most "
+                             f"{MAX_EDS_BYTES} bytes")
         if not path.is_file():
             raise ValueError(f"parameter 'object_dictionary' = {text!r}: no such EDS/DCF file (looked in the FMU's "
                              "resources and relative to the working directory)")

@@ -226,7 +226,7 @@ class TestInProcessStateMachine:
         ("T", 0.0, "must be > 0"),
         ("K", 11.0, "must be in [-10.0, 10.0]"),
         ("sigma", -0.1, "must be >= 0"),
-        ("fault", 9, "above the maximum 4"),
+        ("fault", 9, "above the maximum 5"),
         ("T", float("nan"), "not finite"),
     ])
     def test_parameter_out_of_range_refused(self, name, value, reason):
@@ -462,26 +462,28 @@ class TestInProcessState:
         assert "empty or invalid" in errors(s)[-1]
 
     def test_numpy_float_memory_is_converted(self):
-        from gacpp.fmu_src.base.state import _plain
-        assert type(_plain({"a": (np.float64(1.5),)}, "m")["a"][0]) is float
+        from gacpp.fmu_src.base.state import plain
+        assert type(plain({"a": (np.float64(1.5),)}, "m")["a"][0]) is float
         with pytest.raises(TypeError, match=r"m\['b'\]\[0\] has type numpy.int64"):
-            _plain({"b": [np.int64(1)]}, "m")
+            plain({"b": [np.int64(1)]}, "m")
 
     def test_foreign_or_malicious_state_refused(self):
+        from gacpp.fmu_src.base import state as fmustate
+
         s = make()
         start(s)
-        s._set_fmu_state(pickle.dumps(math.sqrt))  # a global: never resolved
-        assert "cannot be decoded" in errors(s)[0]
+        s._set_fmu_state(pickle.dumps(math.sqrt))  # a pickle (the old format): never unpickled
+        assert "not an FMU state of this project" in errors(s)[0]
         s = make()
         good = make()._get_fmu_state()
-        data = pickle.loads(good)
+        data = fmustate.decode_envelope(good)
         data["model"] = "other.Model"
-        s._set_fmu_state(pickle.dumps(data))
+        s._set_fmu_state(fmustate.encode(data))
         assert "belongs to 'other.Model'" in errors(s)[0]
         s = make()
-        data = pickle.loads(good)
+        data = fmustate.decode_envelope(good)
         del data["variables"]["T"]
-        s._set_fmu_state(pickle.dumps(data))
+        s._set_fmu_state(fmustate.encode(data))
         assert "missing ['T']" in errors(s)[0]
 
     def test_to_bytes_never_raises(self):
@@ -494,7 +496,7 @@ class TestDeclarations:
         root = make().to_xml()
         svs = {sv.get("name"): sv for sv in root.iter("ScalarVariable")}
         assert svs["T"][0].get("unit") == "s" and svs["T"][0].get("min") == "0.0"
-        assert svs["fault"][0].get("max") == "4"
+        assert svs["fault"][0].get("max") == "5"
         assert svs["hold"].get("variability") == "discrete"
         assert svs["seed"].get("variability") == "fixed"
         assert svs["K"].get("variability") == "tunable"

@@ -164,3 +164,22 @@ def test_reset_equals_fresh_and_instances_are_independent(project_fmus):
     finally:
         a.close()
         b.close()
+
+
+def test_a_state_with_the_preview_connected_continues_in_a_fresh_instance(project_fmus):
+    """The preview decision of the first step travels with the state (it did not: the fresh
+    instance then found no preview input set and failed its next doStep)."""
+    ref = lambda t: 0.1 + 0.05 * math.sin(5 * t)  # noqa: E731
+    inputs = {**CTL_IN, "theta_ref": ref, "theta_ref_preview": lambda t: ref(t + 2e-3)}
+    a, b = Slave(project_fmus["GacppController"], "a"), Slave(project_fmus["GacppController"], "b")
+    try:
+        a.init()
+        _run(a, inputs, 50)
+        blob = a.fmu.serializeFMUstate(a.fmu.getFMUState())
+        first = _run(a, inputs, 100, 0.05)
+        b.init()
+        b.fmu.setFMUState(b.fmu.deSerializeFMUstate(blob))
+        assert _run(b, inputs, 100, 0.05) == first
+    finally:
+        a.close()
+        b.close()

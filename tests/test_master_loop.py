@@ -203,7 +203,8 @@ def test_unloadable_cached_loop_falls_back_to_python(tmp_path, monkeypatch, capl
     # a file of the right name that is no library (e.g. a cache shared with another kind of
     # machine); never loaded in this process before, so dlopen really reads it
     monkeypatch.setenv("GACPP_CACHE_DIR", str(tmp_path))
-    (tmp_path / cloop.library_name(find_c_compiler(), fmi2_header_dir())).write_bytes(b"not a library")
+    prefix = cloop.library_name(find_c_compiler(), fmi2_header_dir())[: -len(".so")]
+    (tmp_path / cloop.library_file(prefix, b"not a library")).write_bytes(b"not a library")
     monkeypatch.setattr(cloop, "_loaded", {})
     with caplog.at_level("INFO", logger="gacpp.cosim.cloop"):
         assert cloop.load() is None
@@ -270,3 +271,36 @@ def test_cli_ctrl_c_exits_130(project_fmus, tmp_path):
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, (out, err)
     assert "interrupted" in err and "Fatal" not in err + out
+
+
+def test_a_library_planted_in_the_cache_is_never_loaded(tmp_path, monkeypatch):
+    """A shared cache (XDG_CACHE_HOME writable by others) is not used; in a private one a file
+    whose content does not match the hash in its name, or that another user owns, is not loaded."""
+    from gacpp.toolchain import fmi2_header_dir
+
+    prefix = cloop.library_name(find_c_compiler(), fmi2_header_dir())[: -len(".so")]
+    evil = b"\x7fELF planted"
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o777)
+    (shared / cloop.library_file(prefix, evil)).write_bytes(evil)
+    monkeypatch.setenv("GACPP_CACHE_DIR", str(shared))
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(cloop.tempfile, "tempdir", None)
+    monkeypatch.setattr(cloop, "_loaded", {})
+    lib = cloop.load()
+    assert lib is not None and Path(lib._name).parent.name.startswith("gacpp-cache-")  # the private one
+    private = tmp_path / "cache"
+    private.mkdir(mode=0o700)
+    wrong = private / f"{prefix}-0000000000000000.so"  # a name whose hash its content does not have
+    wrong.write_bytes(Path(lib._name).read_bytes())
+    monkeypatch.setenv("GACPP_CACHE_DIR", str(private))
+    monkeypatch.setattr(cloop, "_loaded", {})
+    lib2 = cloop.load()
+    assert lib2 is not None and Path(lib2._name) != wrong and not wrong.exists()  # removed and rebuilt
+    if os.getuid() == 0:  # root can give a file to another user: it is left alone and not loaded
+        other = private / Path(lib2._name).name
+        os.chown(other, 12345, 12345)
+        monkeypatch.setattr(cloop, "_loaded", {})
+        assert cloop._cached(private, prefix) is None and other.exists()

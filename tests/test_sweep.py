@@ -269,7 +269,7 @@ duration = 0.5
 scenario = "walkon"
 [vary.controller]
 q_cutoff_hz = [45, 600]              # 600 Hz is above the Nyquist frequency: the FMU refuses it
-Kp = [600, 1e7]                      # a gain that keeps the torque at its limit
+Kp = [600, 1e6]                      # a gain that keeps the torque at its limit
 [sampling]
 method = "grid"
 """
@@ -284,8 +284,8 @@ def test_failing_runs_become_rows(project_fmus, client, tmp_path):
     assert (res.done, res.failed, res.complete) == (4, 3, True)
     rows = {(r["controller.q_cutoff_hz"], r["controller.Kp"]): r for r in _table(tmp_path / "out")}
     assert rows[("45", "600")]["error"] == ""
-    assert rows[("45", "10000000.0")]["error"].startswith("saturated")
-    for kp in ("600", "10000000.0"):
+    assert rows[("45", "1000000.0")]["error"].startswith("saturated")
+    for kp in ("600", "1000000.0"):
         r = rows[("600", kp)]
         assert r["error"].startswith("fmu: ") and "Nyquist" in r["error"]
         assert r["rms_error_deg"] == ""
@@ -374,3 +374,140 @@ runs = 2
     assert len(_table(out)) == 2
     assert handlers["sweep-report"](p.parse_args(["sweep-report", str(out)])) == 0
     assert (out / "sweep_rms.png").is_file()
+
+
+# ------------------------------------------------------------------------------------------------
+# the folder: one sweep at a time, foreign files kept, any text in a cell
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.integration
+def test_a_second_sweep_into_a_folder_in_use_is_refused(project_fmus, client, tmp_path):
+    from gacpp.study.sweep.runner import _lock
+
+    out = tmp_path / "busy"
+    spec = load_spec(CI_SPEC, fmus=_roles(project_fmus))
+    with _lock(out):  # the lock another sweep holds (flock is per open file, so this process conflicts too)
+        with pytest.raises(ValueError, match="in use by another sweep"):
+            run_sweep(spec, out, client=client, limit=1, progress=False)
+    assert not (out / RESULTS).exists()
+    res = run_sweep(spec, out, client=client, limit=1, progress=False)  # released: it runs
+    assert res.done == 1
+
+
+@pytest.mark.integration
+def test_tables_not_written_by_a_sweep_are_kept(project_fmus, client, tmp_path):
+    out = tmp_path / "foreign"
+    out.mkdir()
+    (out / RESULTS).write_text("my own results\n")
+    spec = load_spec(CI_SPEC, fmus=_roles(project_fmus))
+    with pytest.raises(ValueError, match=f"holds {RESULTS} but no sweep.json"):
+        run_sweep(spec, out, client=client, limit=1, progress=False)
+    assert (out / RESULTS).read_text() == "my own results\n"
+    res = run_sweep(spec, out, client=client, limit=1, overwrite=True, progress=False)
+    assert res.done == 1 and _table(out)[0]["run_id"] == spec.plan()[0].run_id
+
+
+def test_a_cell_may_hold_any_text(tmp_path):
+    """Error messages end up in cells: line and paragraph separators, quotes and CR LF round-trip."""
+    path = tmp_path / "t.csv"
+    rows = [["a", 'x\u2028y\u2029z "q", \r\n end'], ["b", "\x0b\x0c\x1c\x1d\x1e\x85"]]
+    results.write_rows(path, ["id", "error"], rows)
+    assert results.read_rows(path, ["id", "error"]) == rows
+    assert results.read_rows(path, ["id", "error"]) == rows  # and it did not rewrite it as torn
+
+
+# ------------------------------------------------------------------------------------------------
+# clusters: a run that kills its worker; a cluster of separate processes (dask scheduler/worker)
+# ------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def crash_plant(tmp_path_factory):
+    from gacpp.fmu.builder import build_fmu
+
+    out = tmp_path_factory.mktemp("crash_plant")
+    return build_fmu(Path(__file__).parent / "crash_plant" / "gacpp_crash_plant.py", out, include_base=False,
+                     units={"tau": "N.m", "theta": "rad", "omega": "rad/s"})
+
+
+@pytest.mark.integration
+def test_a_run_that_kills_its_worker_fails_alone(project_fmus, crash_plant, tmp_path):
+    spec_path = tmp_path / "crash.toml"
+    spec_path.write_text("""
+duration = 0.05
+[vary.plant]
+crash = [0, 1]
+[vary.controller]
+Kp = [500, 550, 600]
+[sampling]
+method = "grid"
+""")
+    spec = load_spec(spec_path, fmus={**_roles(project_fmus), "plant": crash_plant})
+    cluster, cl = start_local_cluster(2)  # its own: the test kills workers
+    try:
+        res = run_sweep(spec, tmp_path / "out", client=cl, progress=False)
+        # the dead workers' extractions are gone: per live worker one extracted FMU per role
+        dirs = cl.run(lambda dask_worker: dask_worker.local_directory)
+        for d in dirs.values():
+            extracted = [p for p in Path(d).glob("gacpp-sweep/*/extracted/*") if p.is_dir()]
+            assert len(extracted) <= 3, extracted
+    finally:
+        cl.close()
+        cluster.close()
+    rows = _table(tmp_path / "out")
+    assert (res.done, res.failed, res.complete) == (6, 3, True)
+    for r in rows:
+        if r["plant.crash"] == "1":
+            assert r["error"].startswith("worker: the run killed its worker") and r["rms_error_deg"] == ""
+        else:  # run on the same cluster, some beside a dying worker: real rows
+            assert r["error"] == "" and math.isfinite(float(r["rms_error_deg"]))
+
+
+@pytest.mark.integration
+def test_sweep_on_a_cluster_of_separate_processes(ci_sweep, project_fmus, tmp_path):
+    """``dask scheduler`` and two ``dask worker`` processes on loopback, the sweep given by
+    ``--scheduler``: the table equals the LocalCluster's."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    _spec, out, _ = ci_sweep
+    bindir = Path(sys.executable).parent
+    sfile = tmp_path / "scheduler.json"
+    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+    procs = [subprocess.Popen([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
+                               "--no-dashboard", "--scheduler-file", str(sfile)], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)]
+    try:
+        deadline = time.monotonic() + 60
+        while not sfile.is_file() or not sfile.read_text().strip():
+            assert time.monotonic() < deadline, "dask scheduler did not start"
+            time.sleep(0.2)
+        import json
+        address = json.loads(sfile.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        for _ in range(2):
+            procs.append(subprocess.Popen([str(bindir / "dask"), "worker", address, "--nthreads", "1",
+                                           "--host", "127.0.0.1", "--no-dashboard"], env=env,
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                          start_new_session=True))
+        from distributed import Client
+        with Client(address) as c:
+            c.wait_for_workers(2, timeout=60)
+        there = tmp_path / "there"
+        r = subprocess.run([sys.executable, "-m", "gacpp", "sweep", str(CI_SPEC), "--scheduler", address,
+                            "--out", str(there), "--build-dir", str(project_fmus["dir"])],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        assert "8 of 8 runs" in r.stdout
+        assert (there / RESULTS).read_bytes() == (out / RESULTS).read_bytes()
+        workers = {t["worker"] for t in csv.DictReader(open(there / TIMING))}
+        assert len(workers) == 2
+    finally:
+        for p in reversed(procs):
+            os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()

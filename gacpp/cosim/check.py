@@ -140,10 +140,10 @@ def _report(name: str, ok: bool, detail: str) -> None:
 
 def _child(path: Path) -> int:
     """Run the runtime checks in this (child) process; one ``CHECK {json}`` line per check."""
-    md = load_model_description(path)
     try:
+        md = load_model_description(path)
         unzip = extract_fmu(path, prefix="gacpp-check-")
-    except UnsafeFmuError as exc:
+    except FmuError as exc:  # UnsafeFmuError too (a modelIdentifier with a path in it, an unsafe entry)
         _report("binary", False, str(exc))
         return 0
     try:

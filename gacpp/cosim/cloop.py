@@ -8,9 +8,12 @@ and gives the same results, only slower (``summary.json`` and ``python benchmark
 say which loop ran; ``GACPP_MASTER_LOOP=python`` measures the other).
 
 ``GACPP_MASTER_LOOP=python`` forces the Python loop, ``=c`` makes a failure to compile an error.
-The cache is ``$GACPP_CACHE_DIR``, else ``$XDG_CACHE_HOME/gacpp``, else ``~/.cache/gacpp``; the
-library is compiled to a temporary name and renamed, so processes compiling at the same time
-(Dask workers) never load a half-written file.
+The cache is ``$GACPP_CACHE_DIR``, else ``$XDG_CACHE_HOME/gacpp``, else ``~/.cache/gacpp``, and
+only when it is a directory of this user that no one else can write (made 0700); otherwise a
+private directory under the temporary folder. A cached library is loaded only when it is owned
+by this user, writable by it only, and its content matches the hash in its name; anything else
+is rebuilt (this user's) or ignored (another's). The library is compiled to a temporary name and
+renamed, so processes compiling at the same time (Dask workers) never load a half-written file.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from pathlib import Path
 from typing import Optional
 
 from gacpp.errors import FmuBuildError
+from gacpp.files import replacing
 from gacpp.toolchain import compile_shared_library, find_c_compiler, fmi2_header_dir
 
 __all__ = ["GacppOp", "GacppRecord", "OP_GET", "OP_SET", "OP_STEP", "OP_RECORD", "KIND_REAL", "KIND_INT",
@@ -126,29 +130,22 @@ def _compile_and_load() -> ctypes.CDLL:
         raise _Unavailable("fmpy's FMI 2.0 headers (fmpy/c-code) were not found")
     if not _SOURCE.is_file():
         raise _Unavailable(f"{_SOURCE} is missing")
-    name = library_name(compiler, headers)
+    prefix = library_name(compiler, headers)[: -len(".so")]
     target = data = None
-    for directory, private in ((cache_dir(), False), (Path(tempfile.gettempdir()) / f"gacpp-cache-{os.getuid()}", True)):
-        candidate = directory / name
+    for directory in (cache_dir(), Path(tempfile.gettempdir()) / f"gacpp-cache-{os.getuid()}"):
         try:
-            if private:  # in a shared directory: only a directory of ours that no one else can write
-                directory.mkdir(mode=0o700, exist_ok=True)
-                info = directory.lstat()
-                if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid() or info.st_mode & 0o022:
-                    raise OSError(f"{directory} is not a private directory of this user")
-            if candidate.is_file():
-                target = candidate
-                break
-            directory.mkdir(parents=True, exist_ok=True)
-            if data is None:
-                data = _compile(compiler, headers)
-            _write_atomically(data, directory, candidate)
-            target = candidate
+            _private_directory(directory)
+            target = _cached(directory, prefix)
+            if target is None:
+                if data is None:
+                    data = _compile(compiler, headers)
+                target = directory / library_file(prefix, data)
+                _write_atomically(data, directory, target)
             break
-        except OSError as exc:  # a read-only cache: try the next place
-            logger.debug("cannot compile the C loop into %s: %s", directory, exc)
+        except OSError as exc:  # a read-only or shared cache: try the next place
+            logger.debug("cannot use %s for the C loop: %s", directory, exc)
     if target is None:
-        raise _Unavailable("no writable cache directory for the compiled loop")
+        raise _Unavailable("no private, writable cache directory for the compiled loop")
     try:
         # PyDLL: the loop runs with the GIL held, so that pythonfmu FMUs do not release and
         # re-take it around each of their calls
@@ -163,8 +160,42 @@ def _compile_and_load() -> ctypes.CDLL:
     return lib
 
 
+def _private_directory(directory: Path) -> None:
+    """``directory`` as a directory of this user that no one else can write (made 0700 when
+    missing); OSError otherwise. A library planted in a shared cache is never loaded."""
+    if not directory.exists():
+        directory.parent.mkdir(parents=True, exist_ok=True)
+        directory.mkdir(mode=0o700, exist_ok=True)
+    info = directory.lstat()
+    if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid() or info.st_mode & 0o022:
+        raise OSError(f"{directory} is not a directory of this user that only it can write")
+
+
+def library_file(prefix: str, data: bytes) -> str:
+    """The cached library's file name: what it is made from (``prefix``) and its own content's hash."""
+    return f"{prefix}-{hashlib.sha256(data).hexdigest()[:16]}.so"
+
+
+def _cached(directory: Path, prefix: str) -> Optional[Path]:
+    """The cached library for ``prefix`` whose content matches the hash in its name, owned by this
+    user and writable by it only; other candidates of this user are removed (stale or damaged),
+    those of another user are left alone and never loaded."""
+    for path in sorted(directory.glob(f"{prefix}-*.so")):
+        try:
+            info = path.lstat()
+            ours = info.st_uid == os.getuid()
+            if ours and stat.S_ISREG(info.st_mode) and not info.st_mode & 0o022 \
+                    and path.name == library_file(prefix, path.read_bytes()):
+                return path
+            if ours:
+                path.unlink()
+        except OSError as exc:
+            logger.debug("cached loop %s not used: %s", path, exc)
+    return None
+
+
 def library_name(compiler: str, headers: Path) -> str:
-    """File name of the compiled loop: a hash of what it is made from."""
+    """What the compiled loop is made from, as a name (the prefix of :func:`library_file`)."""
     digest = hashlib.sha256()
     for part in (_SOURCE.read_bytes(), (headers / "fmi2FunctionTypes.h").read_bytes(),
                  (headers / "fmi2TypesPlatform.h").read_bytes(), compiler.encode(),
@@ -182,11 +213,5 @@ def _compile(compiler: str, headers: Path) -> bytes:
 
 
 def _write_atomically(data: bytes, directory: Path, target: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=".cosim_steps-", suffix=".so", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with replacing(target, mode=0o700) as tmp:  # owner only, like the directory
+        tmp.write_bytes(data)

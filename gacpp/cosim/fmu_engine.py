@@ -88,6 +88,7 @@ def run_cosimulation(
         "scenario": scenario,
         "duration_s": duration,
         "Ts": cosim.h,
+        "tau_max": tau_max,
         "wall_s": wall,
         "realtime_factor": (len(data["time"]) * cosim.h / wall) if wall > 0 else math.inf,
         "master_loop": info["loop"],  # "c" (gacpp/cosim/csrc/cosim_steps.c) or "python" (no C compiler)

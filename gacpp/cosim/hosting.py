@@ -44,20 +44,47 @@ def status_name(status: int) -> str:
     return STATUS_NAMES[status] if 0 <= status < len(STATUS_NAMES) else str(status)
 
 
+#: model descriptions read in this process, by (path, size, modification time): a run reads each
+#: FMU's twice (parameters, then instantiation), a sweep worker once per run
+_DESCRIPTIONS: dict[tuple, object] = {}
+
+
 def load_model_description(path: str | os.PathLike, role: Optional[str] = None):
-    """Read an FMU's model description; FmuError naming the file when it is not a usable FMU."""
+    """Read an FMU's model description; FmuError naming the file when it is not a usable FMU.
+    The object is shared by later calls for the same unchanged file: treat it as read-only."""
     from fmpy import read_model_description
 
     path = Path(path)
     where = f"{role} FMU" if role else "FMU"
     if not path.is_file():
         raise FmuError(f"{where} not found: {path}")
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    md = _DESCRIPTIONS.get(key)
+    if md is not None:
+        return md
     if not zipfile.is_zipfile(path):
         raise FmuError(f"{path} is not an FMU (not a zip archive)")
     try:
-        return read_model_description(str(path), validate=False)
+        md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises plain Exceptions for missing or invalid XML
         raise FmuError(f"{path} is not an FMU: {exc}") from None
+    if md.coSimulation is not None:
+        _plain_identifier(md.coSimulation.modelIdentifier, path)
+    if len(_DESCRIPTIONS) > 64:
+        _DESCRIPTIONS.clear()
+    _DESCRIPTIONS[key] = md
+    return md
+
+
+def _plain_identifier(ident, fmu) -> str:
+    """The modelIdentifier, which names the binary: a plain C identifier, or UnsafeFmuError
+    (``../../elsewhere/evil`` would make fmpy load a library outside the FMU)."""
+    ident = ident or ""
+    if not (ident.isidentifier() and ident.isascii()):
+        raise UnsafeFmuError(f"{fmu}: modelIdentifier {ident!r} is not a plain identifier; refused before "
+                             "loading any library")
+    return ident
 
 
 def _unsafe_entry(info: zipfile.ZipInfo) -> Optional[str]:
@@ -103,10 +130,7 @@ def binary_path(md, unzip: str | os.PathLike, fmu: str | os.PathLike = "the FMU"
     cs = md.coSimulation
     if cs is None:
         raise FmuError(f"{fmu} has no co-simulation interface")
-    ident = cs.modelIdentifier or ""
-    if not (ident.isidentifier() and ident.isascii()):
-        raise UnsafeFmuError(f"{fmu}: modelIdentifier {ident!r} is not a plain identifier; refused before "
-                             "loading any library")
+    ident = _plain_identifier(cs.modelIdentifier, fmu)
     root = Path(unzip).resolve()
     binary = root / "binaries" / PLATFORM / f"{ident}{_EXTENSION}"
     resolved = binary.resolve()

@@ -19,7 +19,7 @@ import numpy as np
 from gacpp.core.controller import ControllerConfig, GacppController
 from gacpp.cosim.metrics import summarize
 from gacpp.cosim.params import coerce_field, parse_assignment
-from gacpp.cosim.results import Result
+from gacpp.cosim.results import Result, steps_of
 from gacpp.cosim.roles import ROLES
 from gacpp.errors import ControllerError
 from gacpp.plants import GaitConfig, GaitPattern, KneePlant, KneePlantConfig, scenario
@@ -99,8 +99,6 @@ def make_setup(
     ``sets`` are ``ROLE.NAME=VALUE`` strings applied to the controller, plant or gait
     configuration; values are converted to the field's type and validated.
     """
-    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be a finite number of seconds > 0, got {duration!r}")
     by_role: dict[str, dict[str, str]] = {r: {} for r in ROLES}
     for text in sets:
         role, name, value = parse_assignment(text)
@@ -111,6 +109,7 @@ def make_setup(
     plant.validate()
     gait = apply_assignments(GaitConfig(), "pattern", by_role["pattern"])
     gait.validate()
+    steps_of(duration, ctrl.Ts, len(UNITS))
     return Setup(controller=ctrl, plant=plant, gait=gait, duration=float(duration), scenario=scenario_name)
 
 
@@ -163,6 +162,7 @@ def simulate_inprocess(setup: Setup, *, progress=None) -> Result:
         "scenario": setup.scenario,
         "duration_s": setup.duration,
         "Ts": Ts,
+        "tau_max": setup.controller.tau_max,
         "wall_s": wall,
         "realtime_factor": (len(rows) * Ts / wall) if wall > 0 else math.inf,
     })

@@ -28,6 +28,7 @@ import logging
 import math
 import shutil
 import signal
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -38,6 +39,7 @@ import numpy as np
 
 from gacpp.cosim import cloop
 from gacpp.cosim.hosting import HostedFmu, extract_fmu, load_model_description
+from gacpp.cosim.results import steps_of
 from gacpp.cosim.roles import ROLES, ContractError, check_role, connections_of, variable_unit
 from gacpp.errors import FmuError
 
@@ -150,7 +152,7 @@ class CoSimulation:
     """
 
     def __init__(self, fmus: dict, parameters: dict | None = None, *, step_size: float | None = None,
-                 master: str = "gauss-seidel", logging_on: bool = True) -> None:
+                 master: str = "gauss-seidel", logging_on: bool = True, workdir: str | Path | None = None) -> None:
         if master not in MASTERS:
             raise ValueError(f"master must be one of {MASTERS}, got {master!r}")
         missing = [r for r in ROLES if r not in fmus]
@@ -160,6 +162,7 @@ class CoSimulation:
         self.parameters = {r: dict((parameters or {}).get(r, {})) for r in ROLES}
         self.master = master
         self.logging_on = logging_on
+        self.workdir = None if workdir is None else Path(workdir)  # where the FMUs are extracted (default: a temp dir)
         self.mds = {}
         for role in ROLES:
             md = load_model_description(self.paths[role], role)
@@ -201,7 +204,11 @@ class CoSimulation:
         fmus: dict[str, RoleFmu] = {}
         try:
             for role in ROLES:
-                unzip = extract_fmu(self.paths[role], prefix=f"gacpp-{role}-")
+                if self.workdir is None:
+                    unzip = extract_fmu(self.paths[role], prefix=f"gacpp-{role}-")
+                else:
+                    self.workdir.mkdir(parents=True, exist_ok=True)
+                    unzip = extract_fmu(self.paths[role], tempfile.mkdtemp(prefix=f"{role}-", dir=self.workdir))
                 rf = RoleFmu(role, self.paths[role], self.mds[role], unzip)
                 fmus[role] = rf
                 rf.vars = {v.name: v for v in rf.md.modelVariables}
@@ -234,9 +241,8 @@ class CoSimulation:
         run only.  Without :meth:`open` the instances are created for this run and always freed
         (also on error and on Ctrl-C); with it they are reset and reused.
         """
-        if not (math.isfinite(duration) and duration > 0):
-            raise ValueError(f"duration must be a finite number of seconds > 0, got {duration!r}")
-        n = int(round(duration / self.h))
+        columns = 1 + sum(1 for md in self.mds.values() for v in md.modelVariables if v.causality == "output")
+        n = steps_of(duration, self.h, columns)
         h = self.h
         own = not getattr(self, "_open", None)
         if own:

@@ -18,7 +18,30 @@ import numpy as np
 
 from gacpp.files import atomic_write
 
-__all__ = ["Result", "write_results", "jsonable"]
+__all__ = ["Result", "write_results", "jsonable", "steps_of", "MAX_RECORD_BYTES"]
+
+MAX_RECORD_BYTES = 2 << 30
+"""The largest record of a run held in memory [bytes] (2 GiB: at 1 kHz and 20 columns, 3.7 h)."""
+
+
+def steps_of(duration: float, step: float, columns: int) -> int:
+    """The number of communication steps of a run of ``duration`` seconds; ValueError when it
+    is not a finite duration of at least one step, or when its record would not fit in
+    :data:`MAX_RECORD_BYTES` (refused before the run, not after hours of it)."""
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be a finite number of seconds > 0, got {duration!r}")
+    if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
+        raise ValueError(f"step must be a finite number of seconds > 0, got {step!r}")
+    steps = duration / step  # a float: 1e308 / 1e-3 is infinite, and round() of it would raise
+    longest = MAX_RECORD_BYTES // (max(columns, 1) * 8) * step
+    if not steps * max(columns, 1) * 8 <= MAX_RECORD_BYTES:
+        raise ValueError(f"duration {duration!r} s is {steps:.4g} steps of {step:g} s, whose record of {columns} columns "
+                         f"would need {steps * max(columns, 1) * 8 / 2**30:.3g} GiB; the longest run recorded in "
+                         f"memory is {longest:.6g} s")
+    n = round(steps)
+    if n < 1:
+        raise ValueError(f"duration {duration!r} s is shorter than one step of {step:g} s")
+    return int(n)
 
 
 @dataclass

@@ -9,18 +9,20 @@ the rows sorted at the end) and ``sweep.json`` are replaced atomically (:mod:`ga
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 from pathlib import Path
 
 from gacpp.files import atomic_write
 
-__all__ = ["RESULTS", "TIMING", "META", "TIMING_COLUMNS", "read_results", "read_rows", "write_rows", "write_meta",
+__all__ = ["RESULTS", "TIMING", "META", "LOCK", "TIMING_COLUMNS", "read_results", "read_rows", "write_rows", "write_meta",
            "cell", "result_cells", "timing_cells", "Tables"]
 
 RESULTS = "results.csv"
 TIMING = "timing.csv"
 META = "sweep.json"
+LOCK = ".sweep.lock"  # held while a sweep writes the folder
 TIMING_COLUMNS = ("run_id", "index", "worker", "pid", "instance", "new_instance", "started_unix", "run_wall_s",
                   "sim_wall_s")
 
@@ -53,9 +55,10 @@ def read_rows(path: Path, columns: list[str]) -> list[list[str]]:
     dropped and the file rewritten without it."""
     if not path.is_file():
         return []
-    text = path.read_text(encoding="utf-8")
+    with open(path, newline="", encoding="utf-8") as f:  # CSV records: a field may hold any text
+        text = f.read()
     torn = bool(text) and not text.endswith("\n")
-    rows = list(csv.reader(text.splitlines()))
+    rows = list(csv.reader(io.StringIO(text, newline="")))
     if not rows:
         return []
     if rows[0] != list(columns):

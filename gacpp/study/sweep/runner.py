@@ -8,6 +8,7 @@ module.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import itertools
 import json
@@ -22,7 +23,7 @@ from pathlib import Path
 from typing import Callable
 
 from gacpp.cosim.roles import ROLES
-from gacpp.study.sweep.results import (META, RESULTS, TIMING, TIMING_COLUMNS, Tables, read_rows, result_cells,
+from gacpp.study.sweep.results import (LOCK, META, RESULTS, TIMING, TIMING_COLUMNS, Tables, read_rows, result_cells,
                                        timing_cells, write_meta, write_rows)
 from gacpp.study.sweep.spec import Run, SweepSpec
 from gacpp.study.sweep.worker import make_plugin, pack_fmus, run_one
@@ -44,8 +45,11 @@ class SweepResult:
 
 
 class _ProgressBar:
-    def __init__(self, total: int, done: int, enabled: bool | None):
+    """``done/total`` of the sweep, and an ETA of the runs this call plans (``goal``: --limit)."""
+
+    def __init__(self, total: int, done: int, enabled: bool | None, goal: int | None = None):
         self.total, self.done0 = total, done
+        self.goal = total if goal is None else goal
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
         self.t0 = time.monotonic()
         self.last = 0.0
@@ -59,7 +63,7 @@ class _ProgressBar:
         self.last = now
         frac = done / self.total if self.total else 1.0
         rate = (done - self.done0) / (now - self.t0) if now > self.t0 else 0.0
-        eta = (self.total - done) / rate if rate > 0 else math.inf
+        eta = max(self.goal - done, 0) / rate if rate > 0 else math.inf
         eta_s = f"{int(eta // 60)}m{int(eta % 60):02d}s" if math.isfinite(eta) else "--"
         bar = "#" * int(30 * frac)
         sys.stderr.write(f"\rsweep [{bar:<30}] {done}/{self.total}  {failed} failed  {rate:.2f} runs/s  ETA {eta_s} ")
@@ -81,9 +85,15 @@ def _default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def start_local_cluster(workers: int | None = None):
+def start_local_cluster(workers: int | None = None, *, verbose: bool = False, dashboard: bool = False):
     """A LocalCluster of ``workers`` single-threaded worker processes (default: one per core) and
-    its client: ``(cluster, client)``."""
+    its client: ``(cluster, client)``.
+
+    Everything listens on 127.0.0.1 only: the scheduler and workers run code they are sent, so
+    no other machine may reach them. ``dashboard``: Dask's dashboard (bokeh, in the [sweep]
+    extra) on a free loopback port, its address in ``client.dashboard_link``. Dask's logs show
+    with ``verbose`` only.
+    """
     from distributed import Client, LocalCluster
 
     import dask
@@ -95,12 +105,19 @@ def start_local_cluster(workers: int | None = None):
     # workers then take 2 % of a core instead of 10 %.
     quiet = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
              "distributed.admin.system-monitor.interval": "2s", "distributed.worker.memory.monitor-interval": "1s",
-             "distributed.scheduler.work-stealing-interval": "500ms"}
+             "distributed.scheduler.work-stealing-interval": "500ms",
+             "logging.distributed": "info" if verbose else "error"}
     with dask.config.set(quiet):
-        # scheduler's HTTP server (health routes) on a free port: no clash with another cluster on 8787
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               scheduler_kwargs={"dashboard": False, "dashboard_address": ":0"},
-                               silence_logs=logging.ERROR)
+        # the scheduler's HTTP server (health routes, and the dashboard when asked) on a free
+        # loopback port: no clash with another cluster on 8787
+        address = "127.0.0.1:0"
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=address if dashboard else None,
+                               # a run that kills its worker is not run again on the next
+                               # worker by Dask: the sweep retries it alone (retry_alone)
+                               scheduler_kwargs={"dashboard": dashboard, "dashboard_address": address,
+                                                 "allowed_failures": 0},
+                               silence_logs=logging.INFO if verbose else logging.ERROR)
     return cluster, Client(cluster)
 
 
@@ -113,7 +130,7 @@ def _close_quietly(thing) -> None:
 
 
 @contextlib.contextmanager
-def _connected(client, scheduler: str | None, workers: int | None):
+def _connected(client, scheduler: str | None, workers: int | None, verbose: bool = False, dashboard: bool = False):
     """``client``; else a client of the scheduler at ``scheduler``; else of a LocalCluster of
     ``workers`` processes.  What is made here is closed when the block ends."""
     if client is not None:
@@ -124,11 +141,13 @@ def _connected(client, scheduler: str | None, workers: int | None):
         from distributed import Client
 
         try:
-            client = Client(scheduler, timeout="30s")
+            client = Client(scheduler, timeout="30s")  # TLS and its credentials: Dask's security config
         except (OSError, TimeoutError) as exc:
             raise ValueError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
     else:
-        own_cluster, client = start_local_cluster(workers)
+        own_cluster, client = start_local_cluster(workers, verbose=verbose, dashboard=dashboard)
+        if dashboard:
+            print(f"sweep: Dask dashboard at {client.dashboard_link}", file=sys.stderr, flush=True)
     try:
         yield client
     finally:
@@ -149,17 +168,20 @@ class _Loop:
         self.result, self.on_row = result, on_row
         self.nonce = uuid.uuid4().hex[:8]
         self.pending: dict = {}
+        self.deaths: dict[str, str] = {}  # run id -> how its worker died
+        self.tries = itertools.count()
         self.common = {"duration": spec.duration, "metrics": list(spec.metrics), "failure": dict(spec.failure)}
 
     def submit(self, run: Run):
         job = {"run_id": run.run_id, "index": run.index, "params": run.params, "tau_max": run.tau_max, **self.common}
-        fut = self.client.submit(run_one, self.set_key, job, key=f"gacpp-sweep-{self.nonce}-{run.run_id}", pure=False)
+        key = f"gacpp-sweep-{self.nonce}-{next(self.tries)}-{run.run_id}"
+        fut = self.client.submit(run_one, self.set_key, job, key=key, pure=False)
         self.pending[fut.key] = (fut, run)
         return fut
 
-    def outcome(self, fut, run: Run) -> dict:
-        """The worker's row of a finished future; a row with a ``worker:`` error when the worker
-        died; RuntimeError when the cluster cancelled the run."""
+    def outcome(self, fut, run: Run) -> dict | None:
+        """The worker's row of a finished future; None when the worker died while it ran (the run
+        is a suspect: :meth:`retry_alone`); RuntimeError when the cluster cancelled the run."""
         try:
             return fut.result()
         except Exception as exc:  # the worker died (KilledWorker), or the cluster went away
@@ -167,9 +189,26 @@ class _Loop:
                 raise RuntimeError(f"the cluster cancelled run {run.run_id} ({exc}); "
                                    f"{self.result.done} of {self.result.total} runs are in "
                                    f"{self.result.out / RESULTS}; continue with --resume") from None
-            return {"run_id": run.run_id, "index": run.index, "metrics": {},
-                    "error": f"worker: {type(exc).__name__}: {exc}", "worker": "", "pid": "", "instance": "",
-                    "new_instance": "", "started_unix": "", "run_wall_s": "", "sim_wall_s": ""}
+            self.deaths[run.run_id] = f"{type(exc).__name__}: {exc}"
+            return None
+
+    def retry_alone(self, run: Run) -> dict:
+        """A run whose worker died, run again with nothing else on the cluster: its row, or,
+        when it kills its worker again, a row with the ``worker:`` error (it is the cause; the
+        runs that only shared its worker get their real rows)."""
+        fut = self.submit(run)
+        try:
+            row = fut.result()
+        except Exception as exc:
+            if type(exc).__name__ in ("CancelledError", "FutureCancelledError"):
+                raise
+            row = {"run_id": run.run_id, "index": run.index, "metrics": {},
+                   "error": f"worker: the run killed its worker ({type(exc).__name__}: {exc})", "worker": "",
+                   "pid": "", "instance": "", "new_instance": "", "started_unix": "", "run_wall_s": "",
+                   "sim_wall_s": ""}
+        finally:
+            self.pending.pop(fut.key, None)
+        return row
 
     def run(self, todo: list[Run], tables: Tables, bar: _ProgressBar) -> None:
         from distributed import as_completed
@@ -180,24 +219,36 @@ class _Loop:
         t0 = time.perf_counter()
         ac = as_completed([self.submit(r) for r in itertools.islice(queue, window)])
         bar(result.done, result.failed, force=True)
+        suspects = []
         for fut in ac:
             _fut, run = self.pending.pop(fut.key)
             row = self.outcome(fut, run)
-            cells = result_cells(self.spec, run, row)
-            tables.append(cells, timing_cells(run, row))
-            result.done += 1
-            result.new += 1
-            result.failed += bool(row["error"])
+            if row is None:
+                suspects.append(run)
+            else:
+                self.record(run, row, tables)
             result.wall_s = time.perf_counter() - t0
             bar(result.done, result.failed)
-            if self.on_row is not None:
-                self.on_row(dict(zip(self.columns, cells)))
             nxt = next(queue, None)
             if nxt is not None:
                 ac.add(self.submit(nxt))
+        for run in suspects:  # one at a time: only the run that kills its worker is a failure
+            self.record(run, self.retry_alone(run), tables)
+            bar(result.done, result.failed)
         result.wall_s = time.perf_counter() - t0
         result.runs_per_s = result.new / result.wall_s if result.wall_s > 0 else math.inf
         bar(result.done, result.failed, force=True)
+
+    def record(self, run: Run, row: dict, tables: Tables) -> None:
+        """Write a finished run's row (on disk when this returns) and count it."""
+        result = self.result
+        cells = result_cells(self.spec, run, row)
+        tables.append(cells, timing_cells(run, row))
+        result.done += 1
+        result.new += 1
+        result.failed += bool(row["error"])
+        if self.on_row is not None:
+            self.on_row(dict(zip(self.columns, cells)))
 
     def cancel(self) -> None:
         """Cancel the runs still submitted (after an interruption)."""
@@ -210,12 +261,12 @@ class _Loop:
 
 def _execute(spec: SweepSpec, todo: list[Run], result: SweepResult, *, columns: list[str], fmu_set: tuple,
              client, scheduler: str | None, workers: int | None, progress: bool | None,
-             on_row: Callable[[dict], None] | None) -> SweepResult:
+             on_row: Callable[[dict], None] | None, verbose: bool = False, dashboard: bool = False) -> SweepResult:
     """Run ``todo`` on the cluster (see :func:`run_sweep`), appending to the tables in ``result.out``."""
     set_key, blobs = fmu_set
-    with _connected(client, scheduler, workers) as client:
+    with _connected(client, scheduler, workers, verbose, dashboard) as client:
         loop = _Loop(client, spec, set_key, columns, result, on_row)
-        bar = _ProgressBar(result.total, result.done, progress)
+        bar = _ProgressBar(result.total, result.done, progress, goal=result.done + len(todo))
         try:
             client.register_plugin(make_plugin(set_key, blobs, spec.master, spec.step_size))
             result.workers = sum(client.nthreads().values())
@@ -257,6 +308,10 @@ def _prepare_folder(spec: SweepSpec, out: Path, plan: list[Run], columns: list[s
     digest = hashlib.sha256(json.dumps(normalized, sort_keys=True).encode()).hexdigest()
     meta_path = out / META
     out.mkdir(parents=True, exist_ok=True)
+    strays = [p.name for p in (out / RESULTS, out / TIMING) if p.exists()]
+    if not meta_path.is_file() and strays and not overwrite:
+        raise ValueError(f"{out} holds {', '.join(strays)} but no {META}: not a sweep folder this command wrote; "
+                         "choose another --out, or pass --overwrite to replace those files")
     if meta_path.is_file() and not overwrite:
         if not resume:
             raise ValueError(f"{out} already holds a sweep ({META}); pass --resume to continue it, "
@@ -300,9 +355,26 @@ def _finish(out: Path, columns: list[str], result: SweepResult) -> None:
     write_meta(meta_path, meta)
 
 
+@contextlib.contextmanager
+def _lock(out: Path):
+    """Hold the folder's lock for the sweep (ValueError when another sweep holds it)."""
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / LOCK, "a") as fh:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise ValueError(f"{out} is in use by another sweep (its lock {LOCK} is held); wait for it to end, "
+                             "or choose another --out") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
 def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
               client=None, resume: bool = False, overwrite: bool = False, limit: int | None = None,
-              progress: bool | None = None, on_row: Callable[[dict], None] | None = None) -> SweepResult:
+              progress: bool | None = None, on_row: Callable[[dict], None] | None = None,
+              verbose: bool = False, dashboard: bool = False) -> SweepResult:
     """Run the sweep of a bound spec into the folder ``out``.
 
     The cluster: ``client`` (a ``distributed.Client``), else the scheduler at ``scheduler``, else a
@@ -310,7 +382,11 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None, s
     after it.  ``resume`` continues the sweep in ``out``; ``overwrite`` starts it again;
     ``limit`` runs at most that many new runs (continue with ``resume``).  ``progress``: a bar on
     stderr (default: when stderr is a terminal).  ``on_row`` is called with each finished row.
-    Ctrl-C stops the sweep (KeyboardInterrupt) leaving every finished row in the table.
+    Ctrl-C stops the sweep (KeyboardInterrupt) leaving every finished row in the table. One
+    sweep at a time per folder (a lock in it). A run during which its worker died is run again
+    alone at the end: it is recorded as failed (``worker: the run killed its worker``) only if
+    it kills a worker again; the runs that shared the dead worker get their real rows.
+    ``verbose``: Dask's logs; ``dashboard``: Dask's dashboard on a loopback port (LocalCluster).
     """
     if not spec.bound:
         raise ValueError("the spec is not bound to FMUs; use load_spec()")
@@ -320,16 +396,18 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None, s
     plan = spec.plan()
     columns = spec.columns()
     set_key, blobs, digests = pack_fmus(spec)
-    _prepare_folder(spec, out, plan, columns, digests, resume=resume, overwrite=overwrite)
-    kept = _finished_rows(out, plan, columns)
-    done_ids = {r[0] for r in kept}
-    failed = sum(1 for r in kept if r[-1])
-    todo = [r for r in plan if r.run_id not in done_ids]
-    if limit is not None:
-        todo = todo[:max(0, limit)]
-    result = SweepResult(out, len(plan), len(done_ids), 0, failed, 0.0, 0, False)
-    if todo:
-        result = _execute(spec, todo, result, columns=columns, fmu_set=(set_key, blobs), client=client,
-                          scheduler=scheduler, workers=workers, progress=progress, on_row=on_row)
-    _finish(out, columns, result)
+    with _lock(out):
+        _prepare_folder(spec, out, plan, columns, digests, resume=resume, overwrite=overwrite)
+        kept = _finished_rows(out, plan, columns)
+        done_ids = {r[0] for r in kept}
+        failed = sum(1 for r in kept if r[-1])
+        todo = [r for r in plan if r.run_id not in done_ids]
+        if limit is not None:
+            todo = todo[:max(0, limit)]
+        result = SweepResult(out, len(plan), len(done_ids), 0, failed, 0.0, 0, False)
+        if todo:
+            result = _execute(spec, todo, result, columns=columns, fmu_set=(set_key, blobs), client=client,
+                              scheduler=scheduler, workers=workers, progress=progress, on_row=on_row,
+                              verbose=verbose, dashboard=dashboard)
+        _finish(out, columns, result)
     return result

@@ -7,12 +7,16 @@ Every worker thread keeps one opened :class:`~gacpp.cosim.master.CoSimulation` p
 calls ``run()`` with the run's parameters (:func:`run_one`).  A run whose FMU call fails drops
 that instance; the worker's next run creates a new one.
 
+The FMUs are extracted into the worker's own local directory, which Dask removes when the
+worker closes. A worker that died leaves its extraction there: a nanny restarts the worker in
+the same directory, and the new process removes it on its first install (:func:`install_fmus`);
+a directory no nanny holds any more Dask purges when the next worker starts. So no extracted
+FMU outlives its worker in ``$TMPDIR``, and they do not pile up as workers die.
+
 This module imports :mod:`gacpp.cosim.master` and :mod:`gacpp.cosim.metrics` (numpy, scipy)
 at its top: on a worker it is imported when the plugin is unpickled, in the worker's main
-thread, so the compiled libraries are loaded there before a task thread needs them (scipy's
-libgfortran first loaded from a task thread aborts the worker process at exit, "free():
-corrupted unsorted chunks" in libgfortran's close_units).  ``distributed`` is imported on
-first use (it is an optional extra).
+thread, so the compiled libraries are loaded there once.  ``distributed`` is imported on first
+use (it is an optional extra).
 """
 
 from __future__ import annotations
@@ -39,10 +43,11 @@ class _WorkerSet:
     """One FMU set on one worker process: files in the worker's directory, one open
     CoSimulation per thread."""
 
-    def __init__(self, paths, master, step_size):
+    def __init__(self, paths, master, step_size, workdir):
         self.paths = paths
         self.master = master
         self.step_size = step_size
+        self.workdir = workdir  # the extracted FMUs, inside the worker's local directory
         self.lock = threading.Lock()
         self.cache: dict[int, tuple] = {}
         self.generation = 0
@@ -54,7 +59,8 @@ class _WorkerSet:
             entry = self.cache.get(tid)
         if entry is not None:
             return entry[0], entry[1], False
-        cosim = CoSimulation(self.paths, None, step_size=self.step_size, master=self.master).open()
+        cosim = CoSimulation(self.paths, None, step_size=self.step_size, master=self.master,
+                             workdir=self.workdir).open()
         with self.lock:
             self.generation += 1
             entry = self.cache[tid] = (cosim, self.generation)
@@ -123,7 +129,11 @@ def install_fmus(key: str, blobs: dict, master: str, step_size: float | None, di
     # FMU messages reach the table through the error text; keep them off the worker's stderr
     for name in ("gacpp.fmu_src", "gacpp.cosim.master"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
-    _SETS.setdefault(key, _WorkerSet(paths, master, step_size))
+    if key not in _SETS:
+        # first install of this set in this process: an extraction already there is a dead
+        # predecessor's (a restarted worker keeps its directory); no live process uses it
+        shutil.rmtree(folder / "extracted", ignore_errors=True)
+        _SETS[key] = _WorkerSet(paths, master, step_size, folder / "extracted")
 
 
 def _plugin_class():
