@@ -4,11 +4,11 @@ wall time to the in-process engine's, measured side by side (alternating, median
 Two figures each: the whole command as a user runs it (process start, FMU loading, simulation,
 writing result.csv, summary.json and the plot) and the simulation loop alone; then what the
 command spends beyond its loop (``fmu_command_fixed_s``) and three parts of it.
-Targets on the reference machine: real-time factor >= 20, ratio <= 2.5.
+Target (issue 17): the whole command's real-time factor >= 15.
 
 In the same run, the cost of one plant step through fmpy's FMU2Slave (``setReal`` of tau, then
 ``doStep``, then ``getReal`` of theta and omega) for the C plant ``ExoKneeIdealC.fmu``
-(gacpp/cplant.py) and the Python plant ``ExoKneePlant.fmu`` with ``scenario`` = ideal. The two
+(gacpp/fmu/native.py) and the Python plant ``ExoKneePlant.fmu`` with ``scenario`` = ideal. The two
 are measured alternately, median of the repeats, on the same closed loop (PD with gravity
 compensation, the phase switching every second; the final angles of the two plants are
 printed as a check). ``--plant-only`` runs this measurement alone.
@@ -139,24 +139,30 @@ def plant_step_figures(build_dir: str, steps: int, repeats: int) -> dict[str, fl
 
 
 def fixed_cost_figures(build_dir: str, duration: float) -> dict[str, float]:
-    """Parts of a command's time beyond its loop: importing scipy.signal in a fresh interpreter,
-    and writing the outputs of one FMU run (result.csv and summary.json; then the plot, with
-    matplotlib's import when this process has not imported it yet)."""
-    code = "import time; t = time.perf_counter(); import scipy.signal; print(time.perf_counter() - t)"
-    scipy_s = float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
-                                   text=True).stdout)
+    """Parts of a command's time beyond its loop: its imports in a fresh interpreter, and, for
+    one FMU run, writing result.csv and summary.json, and drawing the plot in this process
+    (matplotlib's import included: a fresh interpreter does it). ``gacpp simulate`` draws in a
+    child process started before the run (gacpp.study.plotting.PlotProcess), so on two cores
+    most of the plot's time overlaps with the loop and the writing."""
+    code = ("import time; t = time.perf_counter(); import gacpp.cli, gacpp.cosim.fmu_engine, gacpp.cosim.results; "
+            "print(time.perf_counter() - t)")
+    imports_s = float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout)
+    code = ("import sys, time; import numpy as np; t0 = time.perf_counter(); from gacpp.study.plotting import plot_run; "
+            "t = np.arange(0, %r, 1e-3); d = dict(time=t, theta_ref=np.sin(t), theta=np.sin(t), tau=np.cos(t), "
+            "d_hat=0 * t, stance=(t %% 2 < 1) * 1.0); plot_run(d, {}, sys.argv[1]); print(time.perf_counter() - t0)"
+            % duration)
     from gacpp.cosim.fmu_engine import run_cosimulation
-    from gacpp.cosim.inprocess import write_outputs
+    from gacpp.cosim.results import write_results
 
     result = run_cosimulation(duration=duration, build_dir=build_dir)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        write_outputs(result, Path(tmp) / "a", plot=False)
+        write_results(result, Path(tmp) / "a")
         t1 = time.perf_counter()
-        write_outputs(result, Path(tmp) / "b", plot=True)
-        t2 = time.perf_counter()
-    return {"import_scipy_signal_s": scipy_s, "write_csv_and_summary_s": t1 - t0,
-            "write_plot_s": (t2 - t1) - (t1 - t0)}
+        plot_s = float(subprocess.run([sys.executable, "-c", code, str(Path(tmp) / "p.png")], check=True,
+                                      capture_output=True, text=True).stdout)
+    return {"import_command_s": imports_s, "write_csv_and_summary_s": t1 - t0,
+            "plot_with_matplotlib_import_s": plot_s}
 
 
 def main() -> None:

@@ -2,14 +2,15 @@
 
 Same configuration (GACPP controller, walkon plant, default gait), measured side by side in one
 run, alternating the two engines so that machine noise hits both; prints ``name: value`` lines:
-the medians and their ratio (target on the reference machine: <= 2.5), and the ratio of the
+the medians and their ratio (target: <= 1.3), and the ratio of the
 fastest runs of each engine (the least disturbed pair on a noisy machine). ``master_loop`` says
 whether the master's C loop ran (gacpp/cloop.py) or its Python fallback.
 
-Then where a step of the FMU loop goes, from inside: the slaves run in this interpreter (fmpy
-loads pythonfmu FMUs in-process), so the time inside each slave's ``do_step`` during the loop
-(``inside_do_step_us``) and of its ``step()`` alone, the computation, on the same objects
-afterwards (``slave_step_us``); their difference is what the slave base adds per doStep.
+Then what a doStep costs beyond the slave's own ``step()`` (the slaves run in this interpreter:
+fmpy loads pythonfmu FMUs in-process): ``base_overhead_us`` (target: <= 1.5) is the FMI shim's
+fast doStep, which calls ``step()`` from C; ``python_path_overhead_us`` the path through
+pythonfmu and the slave base's ``do_step`` that it replaces (:func:`overhead_figures`);
+``slave_step_us`` the computation itself.
 
 Last, the cost of each of the nine FMI calls of a Gauss-Seidel step, each timed from Python
 through ctypes (so each includes about 1 us of ctypes call; the C loop does not pay it). With
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import gc
+import os
 import statistics
 import sys
 import time
@@ -33,16 +35,21 @@ from gacpp.cosim.master import CoSimulation
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
 
 
+def _to_step_mode(opened: dict) -> None:
+    """The opened FMUs of a CoSimulation through setupExperiment and initialisation, directly."""
+    for rf in opened.values():
+        d, c = rf._dll, rf._c
+        d.fmi2SetupExperiment(c, 0, ctypes.c_double(0.0), ctypes.c_double(0.0), 0, ctypes.c_double(0.0))
+        d.fmi2EnterInitializationMode(c)
+        d.fmi2ExitInitializationMode(c)
+
+
 def per_call_us(roles: dict, n: int) -> dict[str, float]:
     """Mean wall time of each FMI call of the Gauss-Seidel step, timed call by call [us]."""
     cs = CoSimulation(roles, {"controller": {"mode": 3}, "plant": {"scenario": 1}})
     with cs:
         f = cs._open
-        for rf in f.values():
-            d, c = rf._dll, rf._c
-            d.fmi2SetupExperiment(c, 0, ctypes.c_double(0.0), ctypes.c_double(0.0), 0, ctypes.c_double(0.0))
-            d.fmi2EnterInitializationMode(c)
-            d.fmi2ExitInitializationMode(c)
+        _to_step_mode(f)
 
         def arr(role, names):
             return (ctypes.c_uint * len(names))(*[f[role].vars[x].valueReference for x in names])
@@ -78,45 +85,79 @@ def per_call_us(roles: dict, n: int) -> dict[str, float]:
 _SLAVES = {"controller": "GacppControllerSlave", "plant": "ExoKneePlantSlave", "pattern": "GaitPatternSlave"}
 
 
-def inside_figures(roles: dict, duration: float) -> dict[str, dict[str, float]]:
-    """Per role: microseconds per step inside the slave's do_step during the loop, and in its
-    step() alone (called afterwards on the same slave object)."""
-    cs = CoSimulation(roles, {"controller": {"mode": 3}, "plant": {"scenario": 1}})
+def _per_call_us(fn, args, n: int, blocks: int = 7) -> float:
+    """Median over ``blocks`` of the mean time of ``fn(*args)`` in a Python loop of ``n`` [us]."""
     clock = time.perf_counter
+    out = []
+    for _ in range(blocks):
+        t0 = clock()
+        for _ in range(n):
+            fn(*args)
+        out.append((clock() - t0) / n * 1e6)
+    return statistics.median(out)
+
+
+def overhead_figures(roles: dict, n: int = 5000) -> dict[str, dict[str, float]]:
+    """Per role: what one doStep costs beyond the slave's own ``step()``.
+
+    Each FMU in step mode; the slave's ``step`` swapped for a function that does nothing; its
+    doStep called in a loop through ctypes with the GIL held (``ctypes.PyDLL`` on the FMU's
+    binary, as the master's C loop holds it), minus the same loop around a call that returns at
+    once (``fmi2GetReal`` of one output, which the shim serves from its mirror: the ctypes call
+    and the loop) and minus the call of
+    the empty function itself. That is the shim's fast doStep (``base_overhead_us``), and with it
+    disarmed, pythonfmu and the slave base's do_step (``python_path_overhead_us``). Then the
+    slave's real ``step()`` alone (``slave_step_us``, in a tight loop, so with warm caches)."""
+    cs = CoSimulation(roles, {"controller": {"mode": 3}, "plant": {"scenario": 1}})
+    out: dict[str, dict[str, float]] = {}
     with cs:
-        cs.run(0.01)  # loads the slave modules
-        base_module = sys.modules.get("gacpp.fmu_src.base.slave")
-        if base_module is None:
-            return {}
-        base = base_module.FmuSlaveBase
-        plain = base.do_step
-        spent: dict[str, float] = {}
+        opened = cs._open
+        _to_step_mode(opened)
+        base = sys.modules["gacpp.fmu_src.base.slave"].FmuSlaveBase
+        mode_step = sys.modules["gacpp.fmu_src.base.declarations"].Mode.STEP
 
-        def timed(self, t, h):
-            t0 = clock()
-            ok = plain(self, t, h)
-            name = type(self).__name__
-            spent[name] = spent.get(name, 0.0) + clock() - t0
-            return ok
+        def nothing(self, t, h):
+            pass
 
-        base.do_step = timed  # the instances of the next run (after fmi2Reset) use it
-        try:
-            _, _, info = cs.run(duration)
-        finally:
-            base.do_step = plain
-        n = info["steps"]
-        out = {}
-        # the instances of that run: the earlier ones (before fmi2Reset) may linger in cycles
-        slaves = {type(o).__name__: o for o in gc.get_objects()
-                  if type(o).__name__ in spent and o.step_count == n}
-        for role, cls in _SLAVES.items():
-            slave = slaves.get(cls)
-            if slave is None or cls not in spent:
+        empty = _per_call_us(nothing, (None, 0.0, 1e-3), n)
+        for role, rf in opened.items():
+            cls_name = _SLAVES.get(role)
+            slaves = [o for o in gc.get_objects() if type(o).__name__ == cls_name and o._mode is mode_step]
+            if len(slaves) != 1:
                 continue
-            t0 = clock()
-            for k in range(n):
-                slave.step(duration + k * 1e-3, 1e-3)
-            out[role] = {"inside": spent[cls] / n * 1e6, "step": (clock() - t0) / n * 1e6}
+            slave = slaves[0]
+            cls, mirror = type(slave), slave._mirror
+            lib = ctypes.PyDLL(rf._dll._name, mode=os.RTLD_NOLOAD)
+            do_step, get_real = lib.fmi2DoStep, lib.fmi2GetReal
+            do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
+            get_real.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
+            comp, h = rf._c, 1e-3
+            clock = [0.0]
+
+            def one_step():
+                t = clock[0]
+                do_step(comp, t, h, 1)
+                clock[0] = t + h
+
+            # a get the shim serves from its mirror: a ctypes call that stays in C
+            first = mirror.out_real[0]
+            vr, buf = (ctypes.c_uint * 1)(first), (ctypes.c_double * 1)()
+            floor = _per_call_us(get_real, (comp, vr, 1, buf), n)
+            real_step = cls.step
+            cls.step = nothing
+            try:
+                one_step()  # the first step goes through Python and arms the shim's path
+                mirror.arm(slave)  # the shim calls the class's step as it is now
+                one_step()
+                fast = _per_call_us(one_step, (), n)
+                mirror.armed = False  # every doStep through pythonfmu and the base's do_step
+                mirror.header.fast = 0
+                python = _per_call_us(one_step, (), n)
+            finally:
+                cls.step = real_step
+            t = clock[0]
+            step = _per_call_us(real_step, (slave, t, h), n) - empty
+            out[role] = {"fast": fast - floor - empty, "python": python - floor - empty, "step": step}
     return out
 
 
@@ -145,10 +186,10 @@ def main() -> None:
     print(f"ratio_fmu_to_inprocess: {f / i:.2f}")
     print(f"ratio_fastest_runs: {min(fmu_us) / min(inproc_us):.2f}")
     print(f"master_loop: {loop}")
-    for role, fig in inside_figures(roles, min(args.duration, 5.0)).items():
-        print(f"inside_do_step_us[{role}]: {fig['inside']:.2f}")
+    for role, fig in overhead_figures(roles).items():
         print(f"slave_step_us[{role}]: {fig['step']:.2f}")
-        print(f"base_overhead_us[{role}]: {fig['inside'] - fig['step']:.2f}")
+        print(f"base_overhead_us[{role}]: {fig['fast']:.2f}")
+        print(f"python_path_overhead_us[{role}]: {fig['python']:.2f}")
     calls = per_call_us(roles, min(n, 3000))
     for name, us in calls.items():
         print(f"call_us[{name}]: {us:.2f}")

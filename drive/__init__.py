@@ -7,16 +7,30 @@ calls (:mod:`drive.adapter`), its build (:mod:`drive.build`) and command line (:
 See ``drive/README.md``.
 """
 
-from .adapter import AdapterConfig, DriveAdapter
-from gacpp.errors import DriveConfigError, DriveError, DriveFaultError, DriveNotFoundError
+import importlib
 
-from .cia402 import DEFAULT_RESOLUTION, Cia402Drive, DriveConfig, Sample
-from .emulator import EmulatedDrive, EmulatorConfig, parse_options
-from .od import DEFAULT_EDS
-from .transport import LoopbackMulticastBus, open_bus
+_NAMES = {
+    ".adapter": ("AdapterConfig", "DriveAdapter"),
+    "gacpp.errors": ("DriveConfigError", "DriveError", "DriveFaultError", "DriveNotFoundError"),
+    ".cia402": ("DEFAULT_RESOLUTION", "Cia402Drive", "DriveConfig", "Sample"),
+    ".emulator": ("EmulatedDrive", "EmulatorConfig", "parse_options"),
+    ".od": ("DEFAULT_EDS",),
+    ".transport": ("LoopbackMulticastBus", "open_bus"),
+}
+_WHERE = {name: module for module, names in _NAMES.items() for name in names}
 
-__all__ = [
-    "AdapterConfig", "DriveAdapter", "Cia402Drive", "DriveConfig", "Sample", "DriveError", "DriveNotFoundError",
-    "DriveConfigError", "DriveFaultError", "DEFAULT_RESOLUTION", "EmulatedDrive", "EmulatorConfig", "parse_options",
-    "DEFAULT_EDS", "LoopbackMulticastBus", "open_bus",
-]
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    # imported when first used: python-can and canopen load only when a drive is used
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'gacpp.drive' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_WHERE))

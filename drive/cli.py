@@ -16,8 +16,7 @@ import time
 
 from gacpp.plants import SCENARIOS
 
-from .emulator import EmulatedDrive, EmulatorConfig, parse_options
-from .transport import DEFAULT_GROUP, DEFAULT_PORT, open_bus
+from .profile import DEFAULT_GROUP, DEFAULT_PORT
 
 __all__ = ["add_drive_commands", "main"]
 
@@ -83,6 +82,11 @@ def add_drive_commands(subparsers, parents=()) -> dict:
 
 
 def _cmd_emulator(args) -> int:
+    # python-can and canopen load only when the command runs: `gacpp --help` and every other
+    # command stay fast, and work without the [drive] extra
+    from .emulator import EmulatedDrive, EmulatorConfig, parse_options
+    from .transport import open_bus
+
     name = "drive-emulator"
     try:
         _, plant = parse_options(";".join(args.sets))

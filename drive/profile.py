@@ -182,3 +182,8 @@ def describe_error(code: int) -> str:
     if text is None:
         text = next((name for mask, value, name in _CLASSES if code & mask == value), "unknown error class")
     return f"0x{code:04X} ({text})"
+
+
+#: the loopback bus of the emulated drive (drive.transport): its multicast group and UDP port
+DEFAULT_GROUP = "239.74.163.2"
+DEFAULT_PORT = 43113

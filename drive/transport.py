@@ -27,10 +27,10 @@ from typing import Any, Optional
 
 import can
 
+from .profile import DEFAULT_GROUP, DEFAULT_PORT
+
 __all__ = ["open_bus", "LoopbackMulticastBus", "DEFAULT_GROUP", "DEFAULT_PORT", "parse_multicast_channel"]
 
-DEFAULT_GROUP = "239.74.163.2"
-DEFAULT_PORT = 43113
 _LOOPBACK = "127.0.0.1"
 _IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # Linux; not exported by Python's socket
 

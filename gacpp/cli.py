@@ -10,6 +10,7 @@ imports this module (``python -m gacpp`` runs :func:`entry`).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import logging
 import sys
@@ -64,12 +65,13 @@ examples:
 """,
     "analyze": """\
 examples:
-  gacpp analyze                                sampling zeros, zeros of Ga, |Zd/G| per phase
-  gacpp analyze --set controller.Ts=0.0005 --json
+  gacpp analyze                                poles, margins, noise gain, zeros, |Zd/G| per phase
+  gacpp analyze --set controller.q_rel_degree=1 --set plant.resonance_hz=300
+  gacpp analyze --plant nominal --set controller.Ts=0.0005 --json
 """,
     "identify": """\
 examples:
-  gacpp identify out/walk/result.csv           per-phase RLS estimates of J and B from a run
+  gacpp identify out/walk/result.csv --tau-delay 1   per-phase RLS estimates of J and B from a run
   gacpp identify log.csv --json                a log with columns time, theta, tau, stance
 """,
     "sweep": """\
@@ -176,10 +178,15 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--role", choices=ROLES, help="also check this role's contract")
     k.add_argument("--json", action="store_true", help="machine-readable output")
 
-    a = _command(sub, "analyze", "print sampling zeros, zeros of Ga and |Zd/G| per phase", common)
+    a = _command(sub, "analyze", "loop analysis per phase: poles, margins, noise gain, sampling zeros, |Zd/G|",
+                 common)
     a.add_argument("--json", action="store_true", help="machine-readable output")
-    a.add_argument("--set", dest="sets", action="append", default=[], metavar="controller.NAME=VALUE",
-                   help="override a controller parameter (e.g. controller.Ts=0.0005)")
+    a.add_argument("--plant", default="walkon", choices=("walkon", "nominal"),
+                   help="linear plant model: walkon (two-mass transmission, torque lag, one sample of delay; "
+                        "default) or nominal (the rigid model the controller assumes)")
+    a.add_argument("--set", dest="sets", action="append", default=[], metavar="ROLE.NAME=VALUE",
+                   help="override a controller parameter (controller.q_rel_degree=1) or a field of the plant model "
+                        "(plant.resonance_hz=300)")
 
     i = _command(sub, "identify", "per-phase RLS identification of J and B from a log", common)
     i.add_argument("log", help="CSV with columns time, theta, tau (or tau_applied), stance (s, rad, N m, 1/0)")
@@ -188,6 +195,12 @@ def build_parser() -> argparse.ArgumentParser:
         m, l_ = TABLE2[phase]["m"], TABLE2[phase]["l"]
         i.add_argument(f"--m-{phase}", type=_positive_float, default=m, help=f"{phase} gravity mass in kg (default {m})")
         i.add_argument(f"--l-{phase}", type=_positive_float, default=l_, help=f"{phase} lever arm in m (default {l_})")
+    i.add_argument("--tau-column", default="tau", metavar="NAME",
+                   help="the torque column (default tau: the command; tau_applied: what the plant applied)")
+    i.add_argument("--tau-delay", type=int, default=0, metavar="N",
+                   help="samples by which the torque acts late (the walkon plant's command: 1; may be negative)")
+    i.add_argument("--encoder-quantum", type=_positive_float, metavar="RAD",
+                   help="the angle's quantum, when the log's own steps do not show it")
 
     w = _command(sub, "sweep", "robustness sweep of many co-simulations on Dask: results.csv", common,
                  description="Run the runs of a sweep SPEC (TOML) on a Dask cluster; one row per run in "
@@ -202,6 +215,10 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--overwrite", action="store_true", help="discard the sweep in DIR and start again")
     w.add_argument("--limit", type=_positive_int, metavar="N", help="run at most N new runs now (continue with --resume)")
     w.add_argument("--build-dir", default="build", help="where the project FMUs are (built when missing)")
+    w.add_argument("--dashboard", action="store_true",
+                   help="serve Dask's dashboard on a loopback port and print its address (LocalCluster)")
+    w.add_argument("--allow-failures", action="store_true",
+                   help="exit 0 even when some runs ended with an error (default: exit 1)")
 
     r = _command(sub, "sweep-report", "summary table and figures of a sweep, written into its folder", common)
     r.add_argument("dir", metavar="DIR", help="folder of a sweep (results.csv, sweep.json)")
@@ -209,10 +226,23 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--y", metavar="COLUMN", help="y axis of the stability map")
     r.add_argument("--by", metavar="COLUMN", help="group column (default controller.mode when present)")
 
-    from gacpp.drive.cli import add_drive_commands  # the drive needs the [drive] extra (canopen)
+    missing = [m for m in ("can", "canopen") if importlib.util.find_spec(m) is None]
+    if missing:  # the drive needs the [drive] extra (python-can, canopen)
+        e = _command(sub, "drive-emulator", "the emulated CiA 402 knee drive (needs the [drive] extra)", common)
+        e.set_defaults(missing=f"{', '.join(missing)} not installed")
+        _EXTRA["drive-emulator"] = _needs_extra("drive")
+    else:
+        from gacpp.drive.cli import add_drive_commands  # light: the drive loads when the command runs
 
-    _EXTRA.update(add_drive_commands(sub, parents=[common]))
+        _EXTRA.update(add_drive_commands(sub, parents=[common]))
     return p
+
+
+def _needs_extra(extra: str):
+    def handler(args) -> int:
+        raise CliError(f"gacpp {args.command} needs the [{extra}] extra ({args.missing}): pip install 'gacpp[{extra}]'")
+
+    return handler
 
 
 _EXTRA: dict = {}  # subcommands defined by other modules: name -> handler(args) -> int
@@ -249,6 +279,11 @@ def _ensure_fmus(build_dir: str | Path, args) -> dict[str, Path]:
     """The project FMUs in ``build_dir``, built first when missing or built from other sources;
     a build is announced like the progress bar: on a terminal (and with -v), not in a script's
     stderr."""
+    from gacpp.cosim.roles import default_fmus
+    from gacpp.fmu.catalog import is_current
+
+    if is_current(build_dir):  # the common case, without importing the builders
+        return default_fmus(build_dir)
     from gacpp.fmu.registry import ensure_built
 
     def announce(text: str) -> None:
@@ -263,10 +298,33 @@ def _sets(args) -> list[str]:
     return [f"controller.{name}={value}" for name, value in PRESETS[args.preset].items()] + list(args.sets)
 
 
+def _output_folder(out: str) -> Path:
+    """``--out``, refused before a run when it cannot be a folder for the results."""
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise CliError(f"--out {out}: exists and is not a folder")
+    return path
+
+
+#: what to try when a run ends unstable
+_TRY = ("try the recommended preset (GACPP with the DC-matched allowance filter: drop --preset paper), a "
+        "lower controller.q_cutoff_hz, or --controller hybrid")
+
+
 def _cmd_simulate(args) -> int:
     from gacpp.cosim.results import write_results
-    from gacpp.study.plotting import plot_run
+    from gacpp.study.plotting import PlotProcess
 
+    out = _output_folder(args.out)
+    plot = None if args.no_plot else PlotProcess()  # matplotlib loads in it while the loop runs
+    try:
+        return _simulate(args, out, plot, write_results)
+    finally:
+        if plot is not None:
+            plot.cancel()
+
+
+def _simulate(args, out: Path, plot, write_results) -> int:
     progress = _Progress("simulate", not getattr(args, "quiet", False))
     try:
         if args.engine == "inprocess":
@@ -288,11 +346,23 @@ def _cmd_simulate(args) -> int:
                                       step_size=args.step_size, progress=progress)
     finally:
         progress.close()
-    paths = write_results(result, args.out)
-    if not args.no_plot:
-        paths["plot"] = plot_run(result.data, result.summary, Path(args.out) / "plot.png")
-    _print_summary(result.summary, paths)
-    return 0 if "error" not in result.summary else 1
+    summary = result.summary
+    summary["preset"] = args.preset
+    if "error" in summary:  # the run failed: no file that could pass for its result
+        steps = len(result.data.get("time", ()))
+        print(f"gacpp simulate: error: the run failed after {steps} steps: {summary['error'].splitlines()[0]}",
+              file=sys.stderr)
+        return 1
+    if plot is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        plot.submit(result.data, summary, out / "plot.png")  # drawn while result.csv is written
+    paths = write_results(result, out)
+    if plot is not None:
+        paths["plot"] = plot.result()
+    _print_summary(summary, paths)
+    if not summary.get("stable", True):
+        print(f"unstable: {summary.get('unstable_reason', 'see summary.json')}; {_TRY}")
+    return 0
 
 
 def _cmd_build(args) -> int:
@@ -319,10 +389,11 @@ def _cmd_compare(args) -> int:
 
         _ensure_fmus(args.build_dir, args)
 
-        def runner(mode, scenario, duration, sets):
+        def fmu_runner(mode, scenario, duration, sets):
             return run_cosimulation(mode=mode, scenario=scenario, duration=duration, sets=sets,
                                     build_dir=args.build_dir).summary
 
+        runner = fmu_runner
     if args.scenario == "ideal":
         seeds = seeds[:1]  # nothing random in the ideal plant
     rows = run_comparison(args.scenario, seeds=seeds, duration=args.duration, extra_sets=_sets(args), runner=runner,
@@ -360,30 +431,20 @@ def _cmd_check(args) -> int:
 
 
 def _cmd_analyze(args) -> int:
-    from gacpp.core.analysis import analyze
+    from gacpp.core.analysis import plant_model, report
     from gacpp.cosim.inprocess import apply_assignments
 
-    assignments = {}
+    sets: dict[str, dict] = {"controller": {}, "plant": {}}
     for text in args.sets:
         role, name, value = parse_assignment(text)
-        if role != "controller":
-            raise CliError(f"--set {text!r}: analyze takes controller parameters only")
-        assignments[name] = value
-    cfg = apply_assignments(ControllerConfig(), "controller", assignments)
+        if role not in sets:
+            raise CliError(f"--set {text!r}: analyze takes controller.NAME or plant.NAME")
+        sets[role][name] = value
+    cfg = apply_assignments(ControllerConfig(), "controller", sets["controller"])
     cfg.validate()
-    result = analyze(cfg)
-    if args.json:
-        print(json.dumps(result, indent=2))
-        return 0
-    print(f"Ts = {result['Ts']:g} s, Q cut-off {result['q_cutoff_hz']:g} Hz, alpha0 = {result['alpha0']:g}")
-    for phase, d in result["phases"].items():
-        print(f"\n{phase}: J = {d['J']:g} kg m^2, B = {d['B']:g} N m s/rad, p = {d['p']:.6f}")
-        print(f"  sampling zero of G       {d['sampling_zero']:+.4f}")
-        for form, z in d["zero_Ga"].items():
-            print(f"  zero of Ga, {form + ' form':<11} {z:+.4f}")
-        print("  |Zd/G|                  0.1 Hz     10 Hz")
-        for name, v in d["zd_over_g"].items():
-            print(f"    {name:<18} {v['0.1Hz']:9.5f} {v['10Hz']:9.5f}")
+    plant = apply_assignments(plant_model(args.plant), "plant", sets["plant"])
+    plant.validate()
+    print(report(cfg, plant, as_json=args.json))
     return 0
 
 
@@ -393,14 +454,19 @@ def _cmd_identify(args) -> int:
     path = Path(args.log)
     if not path.is_file():
         raise CliError(f"log file not found: {path}")
-    result = identify_log(path, m_stance=args.m_stance, l_stance=args.l_stance,
-                          m_swing=args.m_swing, l_swing=args.l_swing)
+    result = identify_log(path, m_stance=args.m_stance, l_stance=args.l_stance, m_swing=args.m_swing,
+                          l_swing=args.l_swing, tau_column=args.tau_column, tau_delay=args.tau_delay,
+                          encoder_quantum=args.encoder_quantum)
     print(json.dumps(result_to_dict(result), indent=2) if args.json else format_table(result))
     return 0
 
 
 def _cmd_sweep(args) -> int:
-    from gacpp.study.sweep import RESULTS, load_spec, read_results, run_sweep  # needs the [sweep] extra (dask)
+    from gacpp.study.sweep import RESULTS, load_spec, read_results, run_sweep
+
+    if importlib.util.find_spec("distributed") is None:
+        raise CliError("gacpp sweep needs the [sweep] extra (dask.distributed is not installed): "
+                       "pip install 'gacpp[sweep]'")
 
     spec_path = Path(args.spec)
     if not spec_path.is_file():
@@ -410,7 +476,8 @@ def _cmd_sweep(args) -> int:
     out = Path(args.out) if args.out else Path("out") / "sweep" / spec_path.stem
     try:
         res = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
-                        overwrite=args.overwrite, limit=args.limit)
+                        overwrite=args.overwrite, limit=args.limit, verbose=bool(getattr(args, "verbose", False)),
+                        dashboard=args.dashboard)
     except KeyboardInterrupt:
         done = len(read_results(out)[1]) if (out / RESULTS).is_file() else 0
         print(f"sweep interrupted: {done} runs in {out / RESULTS}; continue with --resume", file=sys.stderr)
@@ -420,6 +487,10 @@ def _cmd_sweep(args) -> int:
           f"{res.failed} with an error")
     if not res.complete:
         print(f"not complete: continue with gacpp sweep {args.spec} --out {out} --resume")
+    if res.failed and not args.allow_failures:
+        print(f"{res.failed} runs ended with an error (column 'error' of {out / RESULTS}); "
+              "--allow-failures to exit 0", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -18,11 +18,12 @@ study       gacpp.study.*                           study, cosim, core
 cli         gacpp.cli, gacpp.__main__               everything; nothing imports it
 ==========  ======================================  ==========================================
 
-Every room may also import the leaf modules. The package faces ``gacpp/__init__.py`` and
-``gacpp/core/__init__.py`` import their names lazily (``__getattr__``), so they import nothing
-at import time. A project import inside a function is allowed only in those faces and in the
-command line, which imports each command's room when the command runs (so ``gacpp --help``
-stays fast and works without the optional extras); everywhere else imports are at the top.
+Every room may also import the leaf modules. The package faces ``gacpp/__init__.py``,
+``gacpp/core/__init__.py`` and ``drive/__init__.py`` import their names lazily (``__getattr__``),
+so they import nothing at import time. A project import inside a function is allowed only in
+those faces and in the command lines (``gacpp.cli``, ``gacpp.drive.cli``), which import each
+command's room when the command runs (so ``gacpp --help`` stays fast and works without the
+optional extras); everywhere else imports are at the top.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = {"gacpp": "gacpp", "plants": "gacpp.plants", "drive": "gacpp.drive", "fmu_src": "gacpp.fmu_src"}
 LEAVES = {"gacpp.errors", "gacpp.files", "gacpp.toolchain"}
-FACES = {"gacpp", "gacpp.core"}
+FACES = {"gacpp", "gacpp.core", "gacpp.drive"}
 ALLOWED = {
     "leaf": set(),
     "core": {"core"},
@@ -48,7 +49,7 @@ ALLOWED = {
     "cli": {"leaf", "face", "core", "plants", "drive", "fmu_src", "cosim", "fmu", "study"},
     "face": {"leaf", "face", "core", "plants", "drive", "fmu_src", "cosim", "fmu", "study"},
 }
-LAZY_ALLOWED = FACES | {"gacpp.cli"}
+LAZY_ALLOWED = FACES | {"gacpp.cli", "gacpp.drive.cli"}
 MAX_LINES = 600
 
 

@@ -391,3 +391,24 @@ def test_build_all_without_packages_builds_no_container(tmp_path):
     assert "GacppWalkOn.fmu" not in built and "GacppWalkOn.ssp" not in built
     assert not (tmp_path / "GacppWalkOn.fmu").exists() and not (tmp_path / "GacppWalkOn.ssp").exists()
     assert (tmp_path / "GacppController.fmu").is_file() and not list(tmp_path.glob("*_ref.csv"))
+
+
+def test_the_packaged_loop_as_built_is_the_projects_loop_in_the_container_and_libcosim(project_fmus, fmus,
+                                                                                       master, tmp_path):
+    """`gacpp build`'s container and SSP (the plant's one-sample delay off: the Jacobi exchange
+    is that delay) give `gacpp simulate`'s trajectory: the container bit for bit, libcosim to
+    1e-9 rad; fmpy.ssp differs by its zero start only (README, "The packaged systems in other
+    tools")."""
+    from gacpp.fmu.registry import PACKAGED_PARAMETERS
+
+    gs = master("gauss-seidel")
+    n = SSP_STEPS
+    container = packaging.build_container(project_fmus, tmp_path / "c", parameters=PACKAGED_PARAMETERS)
+    res = simulate_fmu(str(container), stop_time=n * H, output_interval=H)
+    np.testing.assert_array_equal(res["theta"], gs["theta"][:n + 1])
+    path = packaging.build_ssp(project_fmus, tmp_path / "s", parameters=PACKAGED_PARAMETERS, stop_time=n * H)
+    fm = ssp_tools.run_ssp_fmpy(path)
+    assert 1e-4 < np.max(np.abs(fm["plant.theta"][:n] - gs["theta"][1:n + 1])) < 0.05
+    pytest.importorskip("libcosimpy", reason=f"needs {ssp_tools.LIBCOSIMPY_REQUIREMENT}")
+    lc = ssp_tools.run_ssp_libcosim(path, variables=["plant.theta"])
+    np.testing.assert_allclose(lc["plant.theta"], gs["theta"][1:n + 1], rtol=0, atol=1e-9)

@@ -639,3 +639,68 @@ def test_model_name_override_renames_the_shim(tmp_path):
             s.close()
     finally:
         shutil.rmtree(unzip, ignore_errors=True)
+
+
+# --------------------------------------------------------------------------------------------
+# the shim's fast doStep (fmu_src/base/mirror.py, _Mirror.arm; the shim's fast_do_step)
+# --------------------------------------------------------------------------------------------
+
+def _toy_slaves():
+    import gc
+    return [o for o in gc.get_objects() if type(o).__name__ == "GacppToySlave"]
+
+
+def _python_do_steps(monkeypatch):
+    """Count the doSteps that reach the slave base's do_step (the others the shim ran itself)."""
+    calls = []
+    for cls in {type(o) for o in _toy_slaves()}:
+        plain = cls.do_step
+
+        def counted(self, t, h, _plain=plain):
+            calls.append(t)
+            return _plain(self, t, h)
+
+        monkeypatch.setattr(cls, "do_step", counted)
+    return calls
+
+
+def test_the_shim_runs_the_common_step_and_the_results_are_the_python_paths(slave, monkeypatch):
+    fast = slave("fast")
+    fast.init(sigma=0.2, seed=4, T=0.05)
+    calls = _python_do_steps(monkeypatch)
+    a = fast.run(40)
+    assert len(calls) == 1  # the first step goes through Python and arms the shim's path
+    obj = next(o for o in _toy_slaves() if o.instance_name == "fast")
+    assert obj.step_count == 40 and obj.current_time == pytest.approx(40 * H)
+    from fmpy.fmi2 import fmi2LastSuccessfulTime
+    assert fast.fmu.getRealStatus(fmi2LastSuccessfulTime) == pytest.approx(40 * H)
+    monkeypatch.setattr(type(obj), "shim_do_step", False)
+    slow = slave("slow")
+    slow.init(sigma=0.2, seed=4, T=0.05)
+    calls.clear()
+    b = slow.run(40)
+    assert len(calls) == 40 and a == b  # bit for bit
+
+
+def test_a_state_saved_between_fast_steps_holds_their_count_and_time(slave):
+    s = slave()
+    s.init(sigma=0.2, seed=4)
+    s.run(12)
+    state = s.fmu.getFMUstate()
+    first = s.run(10, t0=12 * H)
+    s.fmu.setFMUstate(state)
+    assert s.run(10, t0=12 * H) == first  # t continues from the restored point: no refusal
+    assert s.messages(3) == []
+    s.fmu.freeFMUstate(state)
+
+
+def test_a_message_logged_in_a_fast_step_comes_with_that_step(slave):
+    s = slave()
+    s.init(fault=5, fault_time=0.03)
+    s.run(3)
+    assert s.messages(1) == []
+    c = s.fmu.component
+    assert s.fmu.fmi2DoStep(c, 3 * H, H, 1) == 1  # fmi2Warning, with its message
+    assert s.messages(1) == ["toy note at t=0.03"]
+    assert s.fmu.fmi2DoStep(c, 4 * H, H, 1) == 1
+    assert s.messages(1)[-1] == "toy note at t=0.04" and len(s.messages(1)) == 2

@@ -128,3 +128,104 @@ def test_cli_analyze_json():
     data = json.loads(r.stdout)
     assert data["phases"]["stance"]["sampling_zero"] == pytest.approx(-0.508, abs=5e-4)
     assert data["phases"]["swing"]["zd_over_g"]["gacpp-paper"]["0.1Hz"] == pytest.approx(0.7215, abs=1e-3)
+
+
+@pytest.mark.parametrize("fc, fs, n", [(100.0, 1000.0, 20000), (400.0, 1000.0, 500), (100.0, 2000.0, 64),
+                                       (10.0, 100.0, 3000)])
+def test_the_chatter_filter_is_scipys_butterworth_filtfilt(fc, fs, n):
+    """metrics' own high-pass (written to keep scipy.signal's 0.7-1 s import off the run's path)
+    against scipy.signal.butter(..., output="sos") and sosfiltfilt."""
+    from scipy import signal
+
+    from gacpp.cosim.metrics import butter_highpass_sos, highpass_filtfilt
+
+    ref_sos = signal.butter(4, fc, btype="highpass", fs=fs, output="sos")
+    np.testing.assert_allclose(np.array(butter_highpass_sos(fc, fs)), ref_sos, rtol=0, atol=1e-14)
+    rng = np.random.default_rng(n)
+    x = np.cumsum(rng.normal(size=n)) + 50 * np.sin(np.arange(n) * 2 * np.pi * 0.7 / fs) + 3 * np.sign(
+        np.sin(np.arange(n) * 2 * np.pi * 0.35 * fs / fs))
+    ref = signal.sosfiltfilt(ref_sos, x)
+    np.testing.assert_allclose(highpass_filtfilt(x, fc, fs), ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+
+
+def test_the_run_path_does_not_import_scipy_signal():
+    code = ("import sys; import gacpp.cosim.fmu_engine, gacpp.cosim.inprocess, gacpp.cosim.metrics, "
+            "gacpp.cosim.results, gacpp.study.plotting; print('scipy.signal' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "False", r.stdout + r.stderr
+
+
+def test_the_default_configuration_is_stable_on_every_seed():
+    """The main command's default (GACPP, DC-matched allowance filter, walkon plant) on twenty
+    draws of the plant's variations and disturbances: stable, the error well under a degree."""
+    for seed in range(20):
+        s = simulate_inprocess(make_setup("gacpp", "walkon", 5.0, [f"plant.seed={seed}"])).summary
+        assert s["stable"], (seed, s.get("unstable_reason"))
+        assert s["rms_error_deg"] < 0.2 and s["saturation_fraction"] == 0.0, (seed, s)
+
+
+def test_the_paper_preset_is_one_flag_away_and_an_unstable_run_says_what_to_try(tmp_path):
+    """`--preset paper` (eq. 5 with alpha0 = -1, no preview) on the walkon plant ends unstable:
+    the command says which phase failed and what to try, on one line, and keeps its files."""
+    r = _cli("simulate", "--engine", "inprocess", "--preset", "paper", "--duration", "7", "--out", str(tmp_path / "p"))
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("unstable:")]
+    assert len(lines) == 1, r.stdout
+    assert "swing phase from 5.000 s" in lines[0] and "try the recommended preset" in lines[0]
+    summary = json.loads((tmp_path / "p" / "summary.json").read_text())
+    assert summary["stable"] is False and summary["preset"] == "paper"
+    assert summary["setup"]["controller"]["allowance"] == "paper" and summary["setup"]["controller"]["ff_preview"] is False
+    ok = _cli("simulate", "--engine", "inprocess", "--duration", "5", "--out", str(tmp_path / "r"))
+    assert ok.returncode == 0 and "unstable:" not in ok.stdout
+    assert json.loads((tmp_path / "r" / "summary.json").read_text())["stable"] is True
+
+
+def test_the_plot_process_draws_reports_its_error_and_can_be_cancelled(tmp_path):
+    from gacpp.errors import GacppError
+    from gacpp.study.plotting import PlotProcess
+
+    t = np.arange(0, 2.0, 1e-3)
+    data = {"time": t, "theta_ref": np.sin(t), "theta": np.sin(t), "tau": np.cos(t), "d_hat": 0 * t,
+            "stance": (t < 1).astype(float), "omega": t}
+    summary = {"mode": "gacpp", "scenario": "ideal", "rms_error_deg": float("nan"), "stable": False}
+    ok = PlotProcess()
+    ok.submit(data, summary, tmp_path / "p.png")
+    assert ok.result() == tmp_path / "p.png" and (tmp_path / "p.png").stat().st_size > 10000
+    (tmp_path / "a_file").write_text("")
+    bad = PlotProcess()
+    bad.submit(data, summary, tmp_path / "a_file" / "p.png")
+    with pytest.raises(GacppError, match="plot: .*a_file"):
+        bad.result()
+    idle = PlotProcess()
+    proc = idle._proc
+    idle.cancel()
+    assert proc.poll() == 0  # ended, without a plot
+
+
+def test_cli_analyze_takes_plant_fields_and_prints_the_loop():
+    r = _cli("analyze", "--json", "--set", "plant.resonance_hz=300", "--set", "controller.q_rel_degree=1")
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["q_rel_degree"] == 1 and data["loop"]["q_rel_degree"] == 1
+    assert data["loop"]["plant"]["resonance_hz"]["stance"] == pytest.approx(306.35, abs=0.1)
+    assert {"pd", "hybrid", "gacpp-dc", "gacpp-paper"} <= set(data["loop"]["variants"])
+    nominal = json.loads(_cli("analyze", "--json", "--plant", "nominal").stdout)
+    assert nominal["loop"]["plant"]["compliance"] is False
+    for bad, word in ((["--set", "plant.nope=1"], "nope"), (["--set", "pattern.x=1"], "pattern.x"),
+                      (["--set", "plant.transmission_stiffness=-5"], "transmission_stiffness")):
+        r = _cli("analyze", *bad)
+        assert r.returncode != 0 and len(r.stderr.strip().splitlines()) == 1 and word in r.stderr, r.stderr
+
+
+def test_cli_identify_reads_a_result_csv_with_the_command_delay(tmp_path):
+    out = tmp_path / "run"
+    r = _cli("simulate", "--engine", "inprocess", "--duration", "6", "--out", str(out), "--no-plot")
+    assert r.returncode == 0, r.stderr
+    plain = _cli("identify", str(out / "result.csv"), "--json")
+    delayed = _cli("identify", str(out / "result.csv"), "--json", "--tau-delay", "1")
+    assert plain.returncode == 0 and delayed.returncode == 0, plain.stderr + delayed.stderr
+    a, b = json.loads(plain.stdout), json.loads(delayed.stdout)
+    assert a != b  # the delay changes what is regressed
+    assert "torque delay 1" in _cli("identify", str(out / "result.csv"), "--tau-delay", "1").stdout
+    r = _cli("identify", str(out / "result.csv"), "--tau-column", "nope")
+    assert r.returncode != 0 and "nope" in r.stderr and len(r.stderr.strip().splitlines()) == 1

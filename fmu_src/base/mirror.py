@@ -8,6 +8,7 @@ import functools
 import logging
 import operator
 import os
+import sys
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
@@ -45,7 +46,16 @@ class _MirrorHeader(ctypes.Structure):
     # must match ShimMirror in fmu_src/shim/gacpp_fmi2_shim.c
     _fields_ = [("active", ctypes.c_int), ("dirty", ctypes.c_int), ("n", ctypes.c_size_t),
                 ("real", ctypes.c_void_p), ("ints", ctypes.c_void_p), ("flags", ctypes.c_void_p),
-                ("reason", ctypes.c_char * 512)]
+                ("reason", ctypes.c_char * 512),
+                # the shim's fast doStep (_Mirror.arm)
+                ("fast", ctypes.c_int), ("logged", ctypes.c_int), ("h_accepted", ctypes.c_double),
+                ("t_expected", ctypes.c_double), ("t_tol", ctypes.c_double), ("t_last_free", ctypes.c_double),
+                ("steps", ctypes.c_longlong), ("slave", ctypes.c_void_p), ("step", ctypes.c_void_p),
+                ("problem", ctypes.c_void_p), ("none", ctypes.c_void_p), ("real_values", ctypes.c_void_p),
+                ("int_values", ctypes.c_void_p),
+                ("real_first", ctypes.c_size_t), ("real_stop", ctypes.c_size_t), ("int_first", ctypes.c_size_t),
+                ("int_stop", ctypes.c_size_t), ("n_pull", ctypes.c_size_t), ("pull_vr", ctypes.c_void_p),
+                ("pull_kind", ctypes.c_void_p), ("pull_name", ctypes.c_void_p)]
 
 
 # bits of _MirrorHeader.dirty (DIRTY_INPUTS, DIRTY_REFUSED in the shim)
@@ -70,7 +80,8 @@ class _Mirror:
     doStep the outputs and inputs only; parameters cannot change there) and ``active``.
     """
 
-    __slots__ = ("header", "real", "ints", "flags", "pull_slots", "step_slots", "all_slots", "active")
+    __slots__ = ("header", "real", "ints", "flags", "pull_slots", "step_slots", "all_slots", "active",
+                 "out_real", "out_ints", "covers_real_outputs", "armed", "broken", "keep")
 
     def __init__(self, address: int, slots: Sequence[_Slot], serve: bool = True):
         n = len(slots)
@@ -96,6 +107,138 @@ class _Mirror:
             flags[s.vr] = flag
         self.pull_slots = tuple((s.vr, s.name, s.pytype) for s in pull)
         self.step_slots, self.all_slots = self._runs(step), self._runs(every)
+        # after a successful doStep only the served outputs change (inputs are the host's,
+        # parameters are fixed in step mode): one span per array (push_outputs)
+        outputs = [s for s in step if s.causality == "output"]
+        self.out_real = self._span(slots, [s for s in outputs if s.pytype is float])
+        self.out_ints = self._span(slots, [s for s in outputs if s.pytype is not float])
+        real_outputs = {s.vr for s in slots if s.pytype is float and s.causality == "output"}
+        self.covers_real_outputs = real_outputs <= {s.vr for s in outputs if s.pytype is float}
+        self.armed = False  # the shim's fast doStep may run this slave's steps (arm)
+        self.broken = False  # a value ctypes could not store: everything through Python from now
+        self.keep: tuple = ()  # what the shim's pointers point to, kept alive here
+
+    @staticmethod
+    def _span(slots: Sequence[_Slot], chosen: Sequence[_Slot]) -> Optional[tuple]:
+        """``(first vr, last vr + 1, getter)`` writing the values of ``chosen`` with one slice
+        assignment: the span from the first to the last, the numeric variables between them
+        included (their own values: the shim reads an array's entry only for a variable of that
+        array's type that it serves, so an entry of another variable is never read); None when
+        nothing is chosen or a String variable lies between (then :meth:`push` does it)."""
+        if not chosen:
+            return None
+        first, last = min(s.vr for s in chosen), max(s.vr for s in chosen)
+        between = slots[first:last + 1]
+        if any(s.pytype is str for s in between):
+            return None
+        return first, last + 1, _values_getter([s.name for s in between])
+
+    def push_outputs(self, slave: Any) -> Optional[bool]:
+        """Write the served outputs after a successful step; whether the real values written
+        (the real outputs, when :attr:`covers_real_outputs`) are all finite, as one sum (None:
+        not known, check them one by one)."""
+        real = self.out_real
+        try:
+            finite = None
+            if real is not None:
+                first, stop, values_of = real
+                values = values_of(slave)
+                self.real[first:stop] = values
+                total = sum(values)
+                # NaN or infinity anywhere makes the sum NaN or infinite (x - x is then NaN);
+                # finite values whose sum overflows only cost the slave's check of each value
+                finite = total - total == 0.0
+            ints = self.out_ints
+            if ints is not None:
+                first, stop, values_of = ints
+                self.ints[first:stop] = values_of(slave)
+        except Exception as exc:  # a value ctypes cannot store: keep every call in Python
+            self.off(slave, exc)
+            return None
+        if not self.active:
+            self.header.active = 1
+            self.active = True
+        return finite if self.covers_real_outputs else None
+
+    def fast_outputs(self) -> Optional[tuple]:
+        """What the slave's fast doStep writes: ``(real array, first, stop, getter, ints)``,
+        ``ints`` None or ``(int array, first, stop, getter)``; None when the mirror does not
+        serve every real output (then each doStep takes the full path)."""
+        if self.out_real is None or not self.covers_real_outputs:
+            return None
+        ints = None if self.out_ints is None else (self.ints, *self.out_ints)
+        return (self.real, *self.out_real, ints)
+
+    def arm(self, slave: Any) -> None:
+        """Let the shim run the common doStep itself (``fast_do_step`` in the shim): it sets the
+        stored inputs on the slave, calls ``type(slave).step``, writes the outputs
+        (:meth:`fast_outputs`) into the block and checks them finite, all in C; the slave's
+        ``_fast_problem`` decides anything unusual. The shim may do so while ``fast`` is 1, which
+        :meth:`sync` keeps equal to "in step mode, a step size accepted"; it counts its steps in
+        ``steps`` and moves ``t_expected``, which :meth:`take_steps` hands back to the slave at the
+        start of every call that reaches Python. The pointers are the objects' addresses
+        (CPython); the objects are kept alive in :attr:`keep`, the slave itself by pythonfmu until
+        fmi2Reset or fmi2FreeInstance, before which the shim disarms."""
+        fast = self.fast_outputs()
+        if fast is None:
+            return
+        _real, first, stop, real_values, ints = fast
+        cls = type(slave)
+        h = self.header
+        names = tuple(sys.intern(name) for _vr, name, _t in self.pull_slots)
+        vrs = (ctypes.c_size_t * max(len(names), 1))(*[vr for vr, _n, _t in self.pull_slots])
+        kinds = (ctypes.c_int * max(len(names), 1))(*[0 if t is float else 2 if t is bool else 1
+                                                      for _vr, _n, t in self.pull_slots])
+        name_ptrs = (ctypes.c_void_p * max(len(names), 1))(*[id(n) for n in names])
+        step, problem = cls.step, cls._fast_problem
+        int_values = None if ints is None else ints[3]
+        self.keep = (step, problem, real_values, int_values, names, vrs, kinds, name_ptrs)
+        h.fast = 0
+        h.slave, h.step, h.problem, h.real_values = id(slave), id(step), id(problem), id(real_values)
+        h.none = id(None)
+        h.int_values = id(int_values) if int_values is not None else None
+        h.real_first, h.real_stop = first, stop
+        h.int_first, h.int_stop = (ints[1], ints[2]) if ints is not None else (0, 0)
+        h.pull_vr, h.pull_kind, h.pull_name = (ctypes.addressof(vrs), ctypes.addressof(kinds),
+                                                ctypes.addressof(name_ptrs))
+        h.n_pull = len(names)
+        h.steps = 0
+        self.armed = True
+
+    def take_steps(self, slave: Any) -> None:
+        """The steps the shim ran since the slave last looked: their count and the next point."""
+        header = self.header
+        n = header.steps
+        if n:
+            header.steps = 0
+            slave._n_steps += n
+            slave._t_expected = header.t_expected
+
+    def sync(self, slave: Any) -> None:
+        """Tell the shim what its fast doStep checks (the slave's step state) and whether it may
+        run (step mode, a step size accepted, the mirror serving)."""
+        header = self.header
+        h = slave._h_accepted
+        fast = self.armed and self.active and not self.broken and slave._mode is _STEP_MODE and h == h
+        if fast:
+            header.h_accepted = h
+            header.t_expected = slave._t_expected
+            header.t_tol = slave._t_tol
+            header.t_last_free = slave._t_last_free
+        header.fast = 1 if fast else 0
+
+    def activate(self) -> None:
+        """Let the shim serve calls (the instance is in step mode)."""
+        self.header.active = 1
+        self.active = True
+
+    def off(self, slave: Any, exc: BaseException) -> None:
+        """Stop serving from the mirror (every call then goes through Python)."""
+        _pylog.debug("%s: value mirror off: %s", slave.instance_name, exc)
+        self.header.fast = 0
+        self.broken = True
+        self.header.active = 0
+        self.active = False
 
     def _runs(self, slots: Sequence[_Slot]) -> tuple:
         """(array, first vr, last vr + 1, getter of the values as a tuple) per run of
@@ -164,14 +307,14 @@ class _Mirror:
             for array, first, stop, values_of in runs:
                 array[first:stop] = values_of(slave)
         except Exception as exc:  # a value ctypes cannot store: keep every call in Python
-            _pylog.debug("%s: value mirror off: %s", slave.instance_name, exc)
-            self.header.active = 0
-            self.active = False
+            self.off(slave, exc)
             return
         active = slave._mode is _STEP_MODE
         if active is not self.active:
             self.header.active = 1 if active else 0
             self.active = active
+        if self.armed:
+            self.sync(slave)
 
 
 def _entry(method):
@@ -183,6 +326,8 @@ def _entry(method):
         if mirror is None:
             return method(self, *args, **kwargs)
         try:
+            if mirror.header.steps:
+                mirror.take_steps(self)
             if mirror.header.dirty:
                 mirror.pull(self)
             return method(self, *args, **kwargs)

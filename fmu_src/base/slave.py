@@ -32,12 +32,11 @@ the state encoding (``state.py``) and the value mirror shared with the FMI shim 
 
 from __future__ import annotations
 
-import io
 import logging
 import math
-import pickle
 import sys
 import traceback
+import types
 from abc import abstractmethod
 from pathlib import Path
 from typing import Any, ClassVar, Mapping, Optional, Sequence
@@ -46,9 +45,9 @@ from xml.etree.ElementTree import Element, SubElement
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.fmi2slave import Fmi2Slave
 
-from gacpp.fmu_src.base.declarations import _TYPES, Mode, Var, _coerce, _Slot
+from gacpp.fmu_src.base.declarations import _STEP_MODE, _TYPES, Mode, Var, _coerce, _Slot
 from gacpp.fmu_src.base.mirror import _entry, _Mirror, _values_getter
-from gacpp.fmu_src.base.state import STATE_FORMAT, _PlainUnpickler, _plain
+from gacpp.fmu_src.base.state import conform, decode_envelope, encode, plain
 
 __all__ = ["FmuSlaveBase", "COMM_POINT_RTOL", "STEP_SIZE_RTOL"]
 
@@ -63,6 +62,48 @@ STEP_SIZE_RTOL = 1e-6
 
 def _exc_text(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+
+
+def _checked_time(time: Any) -> tuple:
+    """The state's time fields (start, stop, tolerance, experiment set, expected t, steps)."""
+    if not isinstance(time, list) or len(time) != 6:
+        raise ValueError("the state's time fields are not a list of 6")
+    start, stop, tol, experiment_set, t_expected, steps = time
+
+    def number(x, what, optional=False):
+        if x is None and optional:
+            return None
+        if type(x) not in (int, float) or not math.isfinite(x):
+            raise ValueError(f"the state's {what} = {x!r} is not a finite number")
+        return float(x)
+
+    if type(experiment_set) is not bool or type(steps) is not int or steps < 0:
+        raise ValueError("the state's experiment flag or step count is invalid")
+    return (number(start, "start time"), number(stop, "stop time", True), number(tol, "tolerance", True),
+            experiment_set, number(t_expected, "communication point"), steps)
+
+
+def _checked_value(slot: _Slot, value: Any) -> Any:
+    """A variable's value from a state, of the variable's type and, for a parameter or an input,
+    within its range (ValueError naming the variable)."""
+    where = f"the state's {slot.kind} {slot.name!r} = {value!r}"
+    if slot.pytype is float:
+        if type(value) not in (int, float) or not math.isfinite(value):
+            raise ValueError(f"{where} is not a finite number")
+        value = float(value)
+    elif slot.pytype is int:
+        if type(value) is not int or not -(2 ** 31) <= value < 2 ** 31:
+            raise ValueError(f"{where} is not an FMI Integer")
+    elif slot.pytype is bool:
+        if type(value) is not bool:
+            raise ValueError(f"{where} is not true or false")
+    elif type(value) is not str:
+        raise ValueError(f"{where} is not text")
+    if slot.causality in ("parameter", "input"):
+        reason = slot.refusal(value)
+        if reason:
+            raise ValueError(f"{where} refused: {reason}")
+    return value
 
 
 class FmuSlaveBase(Fmi2Slave):
@@ -103,6 +144,21 @@ class FmuSlaveBase(Fmi2Slave):
     model_name: ClassVar[Optional[str]] = None
     mirror_to_python_logging: ClassVar[bool] = True
     value_mirror: ClassVar[bool] = True
+    #: the FMI shim runs the common doStep itself, calling step() from C (_Mirror.arm); False
+    #: keeps every doStep in Python (the same results: tests compare the two)
+    shim_do_step: ClassVar[bool] = True
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        # CPython (3.11+) specialises attribute access inside a code object for the types it
+        # sees. One do_step shared by the three slaves of a loop, called in turn, sees three
+        # types and runs unspecialised: its per-step cost in the loop doubled. Each slave class
+        # gets its own copy of the code (the same function, its own inline caches).
+        if "do_step" not in cls.__dict__:
+            f = FmuSlaveBase.do_step
+            own = types.FunctionType(f.__code__.replace(), f.__globals__, f.__name__, f.__defaults__, f.__closure__)
+            own.__qualname__, own.__doc__ = f"{cls.__qualname__}.do_step", f.__doc__
+            cls.do_step = own
 
     def __init__(self, **kwargs: Any):
         # Messages logged before the first FMI call are held back (see log()).
@@ -123,6 +179,7 @@ class FmuSlaveBase(Fmi2Slave):
         self._experiment_set = False
         self._t_expected = 0.0
         self._h_accepted = math.nan  # step size of the last accepted step (fast path of doStep)
+        self._t_tol = 0.0  # the fast path's tolerance on t: COMM_POINT_RTOL * that step size
         self._t_last_free = -math.inf  # steps ending by this time need no stopTime check
         self._n_steps = 0
         self._setup_done = False
@@ -142,6 +199,9 @@ class FmuSlaveBase(Fmi2Slave):
         except Exception as exc:  # never fatal: without the mirror every call goes through Python
             _pylog.debug("value mirror not used: %s", exc)
             self._mirror = None
+        self._fast_out = self._mirror.fast_outputs() if self._mirror is not None else None
+        if self._fast_out is not None and self.shim_do_step:
+            self._mirror.arm(self)
 
     # ---------------------------------------------------------------- declaration
     def _declare(self, var: Var) -> None:
@@ -247,10 +307,14 @@ class FmuSlaveBase(Fmi2Slave):
     @property
     def current_time(self) -> float:
         """End of the last accepted communication step (start time before the first step)."""
+        if self._mirror is not None:
+            self._mirror.take_steps(self)
         return self._t_expected
 
     @property
     def step_count(self) -> int:
+        if self._mirror is not None:
+            self._mirror.take_steps(self)
         return self._n_steps
 
     def value_reference(self, name: str) -> int:
@@ -277,6 +341,9 @@ class FmuSlaveBase(Fmi2Slave):
             self._deferred.append((text, status, category))
         else:
             super().log(text, status, category)
+            mirror = self.__dict__.get("_mirror")
+            if mirror is not None and mirror.armed:  # queued during the shim's fast doStep: sent after it
+                mirror.header.logged = 1
         if self.mirror_to_python_logging and status >= Fmi2Status.warning:
             level = logging.ERROR if status >= Fmi2Status.discard else logging.WARNING
             _pylog.log(level, "%s: %s", self.instance_name, msg)
@@ -452,47 +519,137 @@ class FmuSlaveBase(Fmi2Slave):
             self._fail(f"fmi2Terminate failed: {_exc_text(exc)}", exc)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        """FMI doStep; False is reported by pythonfmu as fmi2Discard."""
-        mirror = self._mirror
+        """FMI doStep; False is reported by pythonfmu as fmi2Discard.
+
+        The common step is one straight path, since what the base adds to the slave's
+        ``step()`` is the FMU's overhead at thousands of steps a second: in step mode, no input
+        waiting in the mirror, the step size accepted last time, t on the expected point
+        (within the absolute tolerance only, which is tighter than the full check) and the end
+        before stopTime, it runs ``step()``, writes the outputs to the mirror and checks them
+        finite with one sum of the same values. Anything else takes :meth:`_checked_step`.
+        """
+        t, h = current_time, step_size
+        out = self._fast_out
+        if out is None:
+            return self._checked_step(t, h)
         try:
-            if self._deferring:
-                self._flush_deferred()
-            if mirror is not None and mirror.header.dirty:
-                mirror.pull(self)
-            return self._do_step(current_time, step_size)
+            header = self._mirror.header
+            if header.steps:  # steps the shim ran itself (_Mirror.arm)
+                self._mirror.take_steps(self)
+            if header.dirty:  # the inputs the shim stored (or a call it refused)
+                self._mirror.pull(self)
+        except Exception as exc:
+            return self._failed_step(t, h, f"fmi2DoStep(t={t!r}, h={h!r}) failed: {_exc_text(exc)}", exc)
+        if (self._mode is _STEP_MODE and h == self._h_accepted
+                and -self._t_tol <= t - self._t_expected <= self._t_tol and t + h <= self._t_last_free):
+            try:
+                self.step(t, h)
+            except Exception as exc:
+                return self._failed_step(t, h, f"fmi2DoStep(t={t!r}, h={h!r}) failed: {_exc_text(exc)}", exc)
+            real, first, stop, values_of, ints = out
+            try:
+                values = values_of(self)
+                real[first:stop] = values
+                if ints is not None:
+                    ints[0][ints[1]:ints[2]] = ints[3](self)
+                total = sum(values)
+            except Exception as exc:  # a value ctypes cannot store: the mirror off, the full check
+                self._mirror.off(self, exc)
+                total = math.nan
+            # NaN or infinity anywhere makes the sum NaN or infinite (x - x is then NaN); finite
+            # values whose sum overflows only cost the check of each value
+            if total - total == 0.0:
+                self._t_expected = t + h
+                self._n_steps += 1
+                mirror = self._mirror
+                if not mirror.active:
+                    mirror.activate()
+                if mirror.armed:
+                    mirror.sync(self)
+                return True
+            bad = self._check_outputs()
+            if not bad:
+                self._t_expected = t + h
+                self._n_steps += 1
+                self._mirror.push(self, self._mirror.step_slots)
+                return True
+            return self._failed_step(t, h, f"fmi2DoStep(t={t!r}, h={h!r}): the step produced non-finite outputs: {bad}")
+        return self._checked_step(current_time, step_size)
+
+    def _fast_problem(self, t: float, h: float, exc: Optional[BaseException]) -> bool:
+        """Called by the shim's fast doStep (:meth:`_Mirror.arm`) when ``step()`` raised
+        ``exc`` (or setting an input failed), or an output is not finite, or one could not be
+        read as a number: the outcome do_step would have given (True: the step is done)."""
+        try:
+            mirror = self._mirror
+            mirror.take_steps(self)
+            if exc is not None:
+                return self._failed_step(t, h, f"fmi2DoStep(t={t!r}, h={h!r}) failed: {_exc_text(exc)}", exc)
+            bad = self._check_outputs()
+            if bad:
+                return self._failed_step(t, h, f"fmi2DoStep(t={t!r}, h={h!r}): the step produced non-finite "
+                                               f"outputs: {bad}")
+            self._t_expected = t + h  # finite after all: a value the shim could not read as a number
+            self._n_steps += 1
+            mirror.push(self, mirror.step_slots)
+            return True
+        except Exception as exc2:  # never into the shim
+            return self._failed_step(t, h, f"fmi2DoStep(t={t!r}, h={h!r}) failed: {_exc_text(exc2)}", exc2)
+
+    def _failed_step(self, t, h, message: str, exc: Optional[BaseException] = None) -> bool:
+        """A step that failed (an exception in ``step()``, non-finite outputs): the error state
+        and the safe outputs, also in the mirror; False."""
+        try:
+            self._fail_step(message, exc)
+        finally:
+            if self._mirror is not None:
+                self._mirror.push(self, self._mirror.step_slots)
+        return False
+
+    def _checked_step(self, current_time: float, step_size: float) -> bool:
+        """doStep off the fast path: inputs from the mirror, every check with its reason."""
+        mirror = self._mirror
+        t, h = current_time, step_size
+        try:
+            if mirror is not None:
+                mirror.take_steps(self)
+                if mirror.header.dirty:
+                    mirror.pull(self)
+            if self._mode is not _STEP_MODE:  # (in step mode no message is deferred any more)
+                if self._deferring:
+                    self._flush_deferred()
+                self._illegal_mode("fmi2DoStep", "stepComplete, i.e. after fmi2ExitInitializationMode "
+                                   "and before fmi2Terminate")
+            elif not (h == self._h_accepted and abs(t - self._t_expected) <= self._t_tol
+                      and t + h <= self._t_last_free) and not self._accept_step((t := float(t)), (h := float(h))):
+                pass  # refused, with the reason
+            else:
+                self.step(t, h)
+                finite = mirror.push_outputs(self) if mirror is not None else None
+                bad = None if finite else self._check_outputs()
+                if not bad:
+                    self._t_expected = t + h
+                    self._n_steps += 1
+                    if mirror is not None and mirror.armed:
+                        mirror.sync(self)
+                    return True
+                self._fail_step(f"fmi2DoStep(t={t!r}, h={h!r}): the step produced non-finite outputs: {bad}")
         except Exception as exc:
             self._fail_step(f"fmi2DoStep(t={current_time!r}, h={step_size!r}) failed: {_exc_text(exc)}", exc)
-            return False
-        finally:
-            if mirror is not None:
-                mirror.push(self, mirror.step_slots)
+        if mirror is not None:  # a refused or failed step: its values (safe outputs) and state
+            mirror.push(self, mirror.step_slots)
+        return False
 
-    def _do_step(self, t: float, h: float) -> bool:
-        if self._mode is not Mode.STEP:
-            self._illegal_mode("fmi2DoStep", "stepComplete, i.e. after fmi2ExitInitializationMode "
-                               "and before fmi2Terminate")
+    def _accept_step(self, t: float, h: float) -> bool:
+        """The full check of a doStep(t, h) off the fast path; False after refusing it."""
+        reason = self._step_refusal(t, h)
+        if reason is not None:
+            self._fail(f"fmi2DoStep(t={t!r}, h={h!r}): {reason}")
             return False
-        t = float(t)
-        h = float(h)
-        # Fast path of _step_refusal: the step size accepted last time, t on the expected point
-        # (within the absolute tolerance only, which is tighter than the full check) and the
-        # end before stopTime. Anything else gets the full check and its reasons.
-        if not (h == self._h_accepted and abs(t - self._t_expected) <= COMM_POINT_RTOL * h
-                and t + h <= self._t_last_free):
-            reason = self._step_refusal(t, h)
-            if reason is not None:
-                self._fail(f"fmi2DoStep(t={t!r}, h={h!r}): {reason}")
-                return False
-            self._h_accepted = h
-            stop = self._stop_time
-            self._t_last_free = math.inf if stop is None else stop
-        self.step(t, h)
-        bad = self._check_outputs()
-        if bad:
-            self._fail_step(f"fmi2DoStep(t={t!r}, h={h!r}): the step produced non-finite outputs: {bad}")
-            return False
-        self._t_expected = t + h
-        self._n_steps += 1
+        self._h_accepted = h
+        self._t_tol = COMM_POINT_RTOL * h
+        stop = self._stop_time
+        self._t_last_free = math.inf if stop is None else stop
         return True
 
     def _step_refusal(self, t: float, h: float) -> Optional[str]:
@@ -552,11 +709,14 @@ class FmuSlaveBase(Fmi2Slave):
                     out.append(self._safe.get(s.name, default))
                     continue
                 v = pytype(getattr(self, s.name))
-                if pytype is float and not math.isfinite(v) and s.name in self._safe:
-                    self._fail(f"{call}: {s.kind} {s.name!r} = {v!r} is not finite; "
-                               f"returning the safe value {self._safe[s.name]!r}")
-                    v = self._safe[s.name]
-                    setattr(self, s.name, v)
+                if pytype is float and not math.isfinite(v):
+                    if s.name in self._safe:
+                        self._fail(f"{call}: {s.kind} {s.name!r} = {v!r} is not finite; "
+                                   f"returning the safe value {self._safe[s.name]!r}")
+                        v = self._safe[s.name]
+                        setattr(self, s.name, v)
+                    else:  # never a non-finite value with fmi2OK
+                        self._fail(f"{call}: {s.kind} {s.name!r} = {v!r} is not finite")
                 out.append(v)
             return out
         except Exception as exc:
@@ -634,24 +794,23 @@ class FmuSlaveBase(Fmi2Slave):
 
     @_entry
     def _get_fmu_state(self) -> bytes:
-        """The complete state as immutable bytes (which are also its serialized form)."""
+        """The complete state as immutable bytes (which are also its serialized form:
+        :mod:`gacpp.fmu_src.base.state`)."""
         try:
             if self._deferring:
                 self._flush_deferred()
-            memory = _plain(self._memory(), "_memory()") if self._setup_done else None
             state = {
-                "format": STATE_FORMAT,
                 "model": self._state_id(),
                 "mode": self._mode.value,
                 "error": self._error,
                 "step_failed": self._step_failed,
-                "time": (self._start_time, self._stop_time, self._tolerance, self._experiment_set,
-                         self._t_expected, self._n_steps),
+                "time": [self._start_time, self._stop_time, self._tolerance, self._experiment_set,
+                         self._t_expected, self._n_steps],
                 "setup_done": self._setup_done,
                 "variables": {s.name: s.pytype(getattr(self, s.name)) for s in self._slots},
-                "memory": memory,
+                "memory": plain(self._memory(), "_memory()") if self._setup_done else None,
             }
-            return pickle.dumps(state, protocol=4)
+            return encode(plain(state, "state"))
         except Exception as exc:
             self._fail(f"fmi2GetFMUstate failed: {_exc_text(exc)}", exc)
             return b""
@@ -663,7 +822,7 @@ class FmuSlaveBase(Fmi2Slave):
                 self._flush_deferred()
             data = self._decode_state(state)
         except Exception as exc:  # nothing was changed: keep the current state, report the error
-            self._fail(f"fmi2SetFMUstate: {_exc_text(exc)}")
+            self._fail(f"fmi2SetFMUstate refused: {_exc_text(exc)}")
             return
         try:
             (self._start_time, self._stop_time, self._tolerance, self._experiment_set,
@@ -672,15 +831,16 @@ class FmuSlaveBase(Fmi2Slave):
             for s in self._slots:
                 setattr(self, s.name, values[s.name])
             if data["setup_done"]:
-                # rebuild the algorithm from the restored parameters, then put its memory back
+                # rebuild the algorithm from the restored parameters, then put its memory back,
+                # checked against the shape of the memory this configuration has
                 self.setup()
                 for s in self._slots:
                     setattr(self, s.name, values[s.name])
-                self._restore(data["memory"])
-            self._setup_done = bool(data["setup_done"])
+                self._restore(conform(self._memory(), data["memory"], "memory"))
+            self._setup_done = data["setup_done"]
             self._mode = Mode(data["mode"])
             self._error = data["error"]
-            self._step_failed = bool(data.get("step_failed", False))
+            self._step_failed = data["step_failed"]
             self._init_dirty = True
             self._h_accepted = math.nan  # the restored parameters and stopTime get the full check
         except Exception as exc:
@@ -688,26 +848,33 @@ class FmuSlaveBase(Fmi2Slave):
                        exc, force=True)
 
     def _decode_state(self, state: Any) -> dict:
-        if not isinstance(state, (bytes, bytearray)) or not state:
-            raise ValueError("the state is empty or invalid (was fmi2GetFMUstate refused?)")
+        """The state's data, checked but for the subclass memory (ValueError with the reason)."""
+        data = decode_envelope(state)
+        keys = {"model", "mode", "error", "step_failed", "time", "setup_done", "variables", "memory"}
+        if set(data) != keys:
+            raise ValueError(f"the state's fields are {sorted(data)}, expected {sorted(keys)}")
+        if data["model"] != self._state_id():
+            raise ValueError(f"the state belongs to {data['model']!r}, not to {self._state_id()!r}")
         try:
-            data = _PlainUnpickler(io.BytesIO(bytes(state))).load()
-        except Exception as exc:
-            raise ValueError(f"the state cannot be decoded ({_exc_text(exc)})") from None
-        if not isinstance(data, dict) or data.get("format") != STATE_FORMAT:
-            raise ValueError(f"not an FMU state of format {STATE_FORMAT}")
-        if data.get("model") != self._state_id():
-            raise ValueError(f"the state belongs to {data.get('model')!r}, not to {self._state_id()!r}")
-        values = data.get("variables")
+            Mode(data["mode"])
+        except ValueError:
+            raise ValueError(f"unknown state machine state {data['mode']!r}") from None
+        if not (data["error"] is None or isinstance(data["error"], str)):
+            raise ValueError("the state's error is neither text nor null")
+        for key in ("step_failed", "setup_done"):
+            if type(data[key]) is not bool:
+                raise ValueError(f"the state's {key} is not true or false")
+        data["time"] = _checked_time(data["time"])
+        values = data["variables"]
         names = {s.name for s in self._slots}
         if not isinstance(values, dict) or set(values) != names:
             got = set(values) if isinstance(values, dict) else set()
             raise ValueError(f"the state's variables do not match this model (missing {sorted(names - got)}, "
                              f"unknown {sorted(got - names)})")
-        try:
-            Mode(data.get("mode"))
-        except ValueError:
-            raise ValueError(f"unknown state machine state {data.get('mode')!r}") from None
+        for s in self._slots:
+            values[s.name] = _checked_value(s, values[s.name])
+        if data["setup_done"] != (data["memory"] is not None):
+            raise ValueError("the state's memory does not match its setup_done")
         return data
 
     @staticmethod

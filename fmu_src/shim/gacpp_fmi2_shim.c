@@ -79,6 +79,23 @@
  * the start of every call that reaches it and writes its values back at the end, so both sides
  * always agree. An FMU built without the shim, or a slave that does not claim, never uses it.
  *
+ * The fast doStep
+ * ---------------
+ * The common doStep (step mode, the step size the slave accepted last, t where it expects it,
+ * the end before stopTime, no refusal waiting) is run here once the slave armed it
+ * (_Mirror.arm): the inputs the host stored in the mirror are set on the slave object, the
+ * slave class's step(t, h) is called through the Python C API (looked up with dlsym; this
+ * file is compiled without Python's headers), the outputs are read back in one call, written to
+ * the mirror and checked finite. pythonfmu's C++ layer and the slave base's do_step, about 2 us
+ * per step, are not run. The slave's step count and next communication point are kept in the
+ * mirror meanwhile and handed back at the start of every call that reaches Python. Anything
+ * unusual (step() raises, an output is not finite or not a number) is decided by the slave's
+ * _fast_problem, with the same outcome, message and traceback as its do_step; a message the
+ * slave queues during the step is sent to the host by an empty fmi2GetReal through pythonfmu
+ * before the step returns. fmi2LastSuccessfulTime and fmi2Terminated are kept here, for both
+ * paths, as pythonfmu keeps them. fmi2Reset and fmi2FreeInstance disarm it before the slave
+ * object goes away.
+ *
  * Threads: every instance has its own state. One instance per thread is safe. Several threads on
  * one instance need the host's serialisation, as FMI 2.0 says. The only globals are the library
  * handles and the inner function table, loaded once under a mutex.
@@ -116,6 +133,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/types.h>
 
 #include "fmi2Functions.h"
 
@@ -165,6 +183,25 @@ typedef struct {
     int *ints;                /* Integer and Boolean values by value reference */
     unsigned char *flags;     /* MIRROR_* bits by value reference, written by the slave */
     char reason[512];         /* with DIRTY_REFUSED: why the shim refused a call */
+    /* the fast doStep (see "The fast doStep"), armed by the slave; PyObject pointers borrowed */
+    int fast;                 /* written by the slave: 1 when this shim may run a doStep itself */
+    int logged;               /* written by the slave: it queued a message for the host */
+    double h_accepted;        /* the step size the slave accepted last */
+    double t_expected;        /* the next communication point (written here after a fast step) */
+    double t_tol;             /* |t - t_expected| allowed on the fast path */
+    double t_last_free;       /* steps ending by this time need no stopTime check */
+    long long steps;          /* fast steps done here that the slave has not counted yet */
+    void *slave;              /* the slave object, valid until fmi2Reset / fmi2FreeInstance */
+    void *step;               /* type(slave).step */
+    void *problem;            /* type(slave)._fast_problem(slave, t, h, exception or None) */
+    void *none;               /* Python's None */
+    void *real_values;        /* f(slave) -> tuple of the values of real[real_first:real_stop] */
+    void *int_values;         /* f(slave) -> tuple of the values of ints[int_first:int_stop], or NULL */
+    size_t real_first, real_stop, int_first, int_stop;
+    size_t n_pull;            /* inputs handed over: value reference, kind (0 Real, 1 Integer, */
+    const size_t *pull_vr;    /* 2 Boolean) and attribute name (a str) each */
+    const int *pull_kind;
+    void *const *pull_name;
 } ShimMirror;
 
 enum {
@@ -187,6 +224,10 @@ typedef struct Shim_ {
     char **categories;
     int worst;                   /* worst status logged during the current call */
     int dead;                    /* the inner instance returned fmi2Fatal */
+    /* fmi2LastSuccessfulTime and fmi2Terminated, kept here for both doStep paths (pythonfmu keeps
+       them in its C++ component, which the fast doStep does not pass through) */
+    double last_successful_time; /* NaN before the first doStep */
+    int wants_to_terminate;      /* a doStep was discarded */
 } Shim;
 
 static int severity(fmi2Status status)
@@ -613,6 +654,11 @@ __attribute__((visibility("default"))) void *gacpp_shim_claim_mirror(size_t n)
     m->active = 0;
     m->dirty = 0;
     m->reason[0] = '\0';
+    m->fast = 0;
+    m->logged = 0;
+    m->steps = 0;
+    m->slave = m->step = m->problem = m->none = m->real_values = m->int_values = NULL;
+    m->n_pull = 0;
     memset(m->flags, 0, n);
     return m;
 }
@@ -630,7 +676,195 @@ static int mirrored(const ShimMirror *m, const fmi2ValueReference vr[], size_t n
 /* Stop serving calls from the mirror until the slave says otherwise. */
 static void mirror_off(Shim *s)
 {
-    if (s->mirror != NULL) s->mirror->active = 0;
+    if (s->mirror != NULL) {
+        s->mirror->active = 0;
+        s->mirror->fast = 0; /* before the slave object it points to goes away */
+    }
+}
+
+/* ------------------------------------------------------------------------------------------ */
+/* the fast doStep                                                                             */
+/* ------------------------------------------------------------------------------------------ */
+
+/* The Python C API functions the fast doStep calls, looked up in the process (libpython is
+   loaded globally by then: the slave exists). This file is compiled without Python's headers,
+   so the types are spelled out: PyObject * is void *, Py_ssize_t is ssize_t, PyGILState_STATE
+   an int. */
+typedef struct {
+    int (*GILState_Ensure)(void);
+    void (*GILState_Release)(int);
+    void *(*Float_FromDouble)(double);
+    double (*Float_AsDouble)(void *);
+    void *(*Long_FromLong)(long);
+    long (*Long_AsLong)(void *);
+    void *(*Bool_FromLong)(long);
+    void *(*Object_CallFunctionObjArgs)(void *, ...);
+    int (*Object_SetAttr)(void *, void *, void *);
+    int (*Object_IsTrue)(void *);
+    void (*DecRef)(void *);
+    void *(*Err_Occurred)(void);
+    void (*Err_Fetch)(void **, void **, void **);
+    void (*Err_NormalizeException)(void **, void **, void **);
+    int (*Exception_SetTraceback)(void *, void *);
+    void (*Err_Clear)(void);
+    ssize_t (*Tuple_Size)(void *);
+    void *(*Tuple_GetItem)(void *, ssize_t);
+} PyApi;
+
+static PyApi g_py;
+static int g_py_state; /* 0 not looked up, 1 usable, -1 not available: no fast doStep */
+
+static int py_api(void)
+{
+    int state;
+    pthread_mutex_lock(&g_lock);
+    if (g_py_state == 0) {
+        int ok = 1;
+#define PY_FIND(field, symbol)                                                                 \
+        *(void **)(&g_py.field) = dlsym(RTLD_DEFAULT, symbol);                                 \
+        if (g_py.field == NULL) ok = 0;
+        PY_FIND(GILState_Ensure, "PyGILState_Ensure")
+        PY_FIND(GILState_Release, "PyGILState_Release")
+        PY_FIND(Float_FromDouble, "PyFloat_FromDouble")
+        PY_FIND(Float_AsDouble, "PyFloat_AsDouble")
+        PY_FIND(Long_FromLong, "PyLong_FromLong")
+        PY_FIND(Long_AsLong, "PyLong_AsLong")
+        PY_FIND(Bool_FromLong, "PyBool_FromLong")
+        PY_FIND(Object_CallFunctionObjArgs, "PyObject_CallFunctionObjArgs")
+        PY_FIND(Object_SetAttr, "PyObject_SetAttr")
+        PY_FIND(Object_IsTrue, "PyObject_IsTrue")
+        PY_FIND(DecRef, "Py_DecRef")
+        PY_FIND(Err_Occurred, "PyErr_Occurred")
+        PY_FIND(Err_Fetch, "PyErr_Fetch")
+        PY_FIND(Err_NormalizeException, "PyErr_NormalizeException")
+        PY_FIND(Exception_SetTraceback, "PyException_SetTraceback")
+        PY_FIND(Err_Clear, "PyErr_Clear")
+        PY_FIND(Tuple_Size, "PyTuple_Size")
+        PY_FIND(Tuple_GetItem, "PyTuple_GetItem")
+#undef PY_FIND
+        g_py_state = ok ? 1 : -1;
+    }
+    state = g_py_state;
+    pthread_mutex_unlock(&g_lock);
+    return state == 1;
+}
+
+/* The values of f(slave) (a tuple of numbers) into out[0 .. n-1]; 1 when all are finite, 0 when
+   one is not, -1 on a Python error (set). */
+static int take_values(void *f, void *slave, size_t n, double *real, int *ints)
+{
+    void *tuple = g_py.Object_CallFunctionObjArgs(f, slave, NULL);
+    int finite = 1;
+    size_t i;
+    if (tuple == NULL) return -1;
+    if (g_py.Tuple_Size(tuple) != (ssize_t)n) {
+        g_py.DecRef(tuple);
+        if (g_py.Err_Occurred() == NULL) return 0; /* not the shape armed: let the slave check */
+        return -1;
+    }
+    for (i = 0; i < n; i++) {
+        void *item = g_py.Tuple_GetItem(tuple, (ssize_t)i);
+        if (real != NULL) {
+            double x = g_py.Float_AsDouble(item);
+            if (x == -1.0 && g_py.Err_Occurred() != NULL) { g_py.DecRef(tuple); return -1; }
+            real[i] = x;
+            if (!isfinite(x)) finite = 0;
+        } else {
+            long v = g_py.Long_AsLong(item);
+            if (v == -1 && g_py.Err_Occurred() != NULL) { g_py.DecRef(tuple); return -1; }
+            ints[i] = (int)v;
+        }
+    }
+    g_py.DecRef(tuple);
+    return finite;
+}
+
+/* The inputs the host stored, set on the slave; 0 on a Python error (set). */
+static int hand_over_inputs(ShimMirror *m)
+{
+    size_t i;
+    for (i = 0; i < m->n_pull; i++) {
+        size_t vr = m->pull_vr[i];
+        int kind = m->pull_kind[i];
+        void *v = kind == 0 ? g_py.Float_FromDouble(m->real[vr])
+                            : kind == 1 ? g_py.Long_FromLong(m->ints[vr]) : g_py.Bool_FromLong(m->ints[vr] != 0);
+        int rc;
+        if (v == NULL) return 0;
+        rc = g_py.Object_SetAttr(m->slave, m->pull_name[i], v);
+        g_py.DecRef(v);
+        if (rc != 0) return 0;
+    }
+    return 1;
+}
+
+/* A doStep run here, without pythonfmu and the slave base's do_step: when the slave armed the
+   fast path and the step is the one expected, the stored inputs are set on the slave, its step()
+   is called, the outputs are written to the mirror and checked finite. Anything unusual (an
+   exception, a non-finite output, a value that is not a number) goes to the slave's
+   _fast_problem, which gives the outcome do_step would have given. Returns 0 when the step is
+   not one for this path (the caller forwards it), else 1 with *status set as pythonfmu's
+   fmi2DoStep would return it (the caller settles it with what was logged). */
+static int fast_do_step(Shim *s, double t, double h, fmi2Status *status)
+{
+    ShimMirror *m = s->mirror;
+    int gil, finite = 1, ok = 1;
+    void *tf, *hf, *result;
+    if (m == NULL || !m->fast || !m->active || (m->dirty & DIRTY_REFUSED)) return 0;
+    if (!(h == m->h_accepted && fabs(t - m->t_expected) <= m->t_tol && t + h <= m->t_last_free)) return 0;
+    if (g_py_state != 1 && !py_api()) return 0;
+    m->logged = 0; /* the slave sets it when it queues a message (also in calls pythonfmu ends) */
+    gil = g_py.GILState_Ensure();
+    tf = g_py.Float_FromDouble(t);
+    hf = g_py.Float_FromDouble(h);
+    if (tf == NULL || hf == NULL) {
+        finite = -1;
+    } else if ((m->dirty & DIRTY_INPUTS) && (m->dirty = 0, !hand_over_inputs(m))) {
+        finite = -1;
+    } else if ((result = g_py.Object_CallFunctionObjArgs(m->step, m->slave, tf, hf, NULL)) == NULL) {
+        finite = -1;
+    } else {
+        g_py.DecRef(result);
+        if (m->real_values != NULL)
+            finite = take_values(m->real_values, m->slave, m->real_stop - m->real_first, m->real + m->real_first, NULL);
+        if (finite >= 0 && m->int_values != NULL && take_values(m->int_values, m->slave,
+                                                                m->int_stop - m->int_first, NULL,
+                                                                m->ints + m->int_first) < 0)
+            finite = -1;
+    }
+    if (finite == 1) {
+        m->t_expected = t + h;
+        m->steps++;
+    } else {
+        /* the slave decides: an exception (the failed step, with its traceback) or an output
+           to check one by one */
+        void *type = NULL, *value = NULL, *tb = NULL, *answer;
+        if (finite < 0) {
+            g_py.Err_Fetch(&type, &value, &tb);
+            g_py.Err_NormalizeException(&type, &value, &tb);
+            if (value != NULL && tb != NULL) g_py.Exception_SetTraceback(value, tb);
+        }
+        answer = g_py.Object_CallFunctionObjArgs(m->problem, m->slave, tf ? tf : m->none, hf ? hf : m->none,
+                                                 value != NULL ? value : m->none, NULL);
+        if (answer == NULL) {
+            g_py.Err_Clear(); /* the slave base never lets this happen; if it does, an error */
+            ok = -1;
+        } else {
+            ok = g_py.Object_IsTrue(answer) == 1;
+            g_py.DecRef(answer);
+        }
+        if (type) g_py.DecRef(type);
+        if (value) g_py.DecRef(value);
+        if (tb) g_py.DecRef(tb);
+    }
+    if (tf) g_py.DecRef(tf);
+    if (hf) g_py.DecRef(hf);
+    g_py.GILState_Release(gil);
+    if (m->logged) { /* messages queued in pythonfmu's list: a call that reaches pythonfmu sends them */
+        m->logged = 0;
+        (void)g_api.GetReal(s->inner, NULL, 0, NULL);
+    }
+    *status = ok > 0 ? fmi2OK : ok == 0 ? fmi2Discard : fmi2Error;
+    return 1;
 }
 
 /* ------------------------------------------------------------------------------------------ */
@@ -692,6 +926,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         shim_log(functions, on, name, fmi2Error, "fmi2Instantiate: out of memory");
         return NULL;
     }
+    s->last_successful_time = NAN;
     s->host = *functions;
     s->own = *functions;
     s->own.logger = inner_logger;
@@ -726,6 +961,7 @@ FMI2_Export void fmi2FreeInstance(fmi2Component c)
     Shim *s = (Shim *)c;
     if (s == NULL) return;
     s->worst = fmi2OK;
+    mirror_off(s);
     if (!s->dead) g_api.FreeInstance(s->inner);
     free_shim(s);
 }
@@ -789,6 +1025,8 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component c)
     fmi2Status st, flushed;
     SHIM_ENTER(c, "fmi2Reset");
     mirror_off(s);
+    s->last_successful_time = NAN; /* a reset instance is like a new one */
+    s->wants_to_terminate = 0;
     g_creating = s;
     st = settle(s, g_api.Reset(s->inner));
     g_creating = NULL;
@@ -1009,14 +1247,49 @@ FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUst
     return settle(s, g_api.SerializeFMUstate(s->inner, FMUstate, serializedState, need));
 }
 
+/* CRC-32 (IEEE 802.3, reflected, as zlib.crc32) */
+static unsigned long crc32_of(const unsigned char *p, size_t n)
+{
+    unsigned long crc = 0xFFFFFFFFul;
+    size_t i;
+    int k;
+    for (i = 0; i < n; i++) {
+        crc ^= p[i];
+        for (k = 0; k < 8; k++) crc = (crc >> 1) ^ (0xEDB88320ul & (0ul - (crc & 1ul)));
+    }
+    return crc ^ 0xFFFFFFFFul;
+}
+
+static unsigned long le32(const unsigned char *p)
+{
+    return (unsigned long)p[0] | (unsigned long)p[1] << 8 | (unsigned long)p[2] << 16 | (unsigned long)p[3] << 24;
+}
+
+/* Why these bytes are not a state of the slave base (fmu_src/base/state.py: magic, version,
+   length, CRC-32 of the payload), or NULL. Checked before pythonfmu sees them, so that garbage
+   or a flipped bit is refused with a reason instead of becoming a state object. */
+static const char *state_envelope_problem(const unsigned char *b, size_t n)
+{
+    static const unsigned char magic[8] = {'G', 'A', 'C', 'P', 'P', 'S', 'T', 0};
+    if (n < 20) return "it is shorter than the 20-byte header of a state";
+    if (memcmp(b, magic, 8) != 0) return "it is not an FMU state of this project (wrong magic bytes)";
+    if (le32(b + 8) != 2ul) return "its format version is not 2, the one this FMU reads";
+    if (le32(b + 12) != (unsigned long)(n - 20)) return "its length does not match its header";
+    if (crc32_of(b + 20, n - 20) != le32(b + 16)) return "its checksum does not match its data (corrupted)";
+    return NULL;
+}
+
 FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                                fmi2FMUstate *FMUstate)
 {
     fmi2FMUstate old;
     fmi2Status st;
+    const char *problem;
     SHIM_ENTER(c, "fmi2DeSerializeFMUstate");
     if (FMUstate == NULL || (size > 0 && serializedState == NULL))
         return refuse(s, "fmi2DeSerializeFMUstate: FMUstate and serializedState must not be NULL");
+    if (s->mirror != NULL && (problem = state_envelope_problem((const unsigned char *)serializedState, size)) != NULL)
+        return refuse(s, "fmi2DeSerializeFMUstate refused: %s", problem);
     old = *FMUstate;
     st = settle(s, g_api.DeSerializeFMUstate(s->inner, serializedState, size, FMUstate));
     replace_state(s, old, FMUstate, st);
@@ -1056,9 +1329,23 @@ FMI2_Export fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2V
 FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                                   fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
+    fmi2Status status, inner;
     SHIM_ENTER(c, "fmi2DoStep");
-    return settle(s, g_api.DoStep(s->inner, currentCommunicationPoint, communicationStepSize,
-                                  noSetFMUStatePriorToCurrentPoint));
+    if (fast_do_step(s, currentCommunicationPoint, communicationStepSize, &inner)) {
+        status = settle(s, inner);
+    } else {
+        inner = g_api.DoStep(s->inner, currentCommunicationPoint, communicationStepSize,
+                             noSetFMUStatePriorToCurrentPoint);
+        status = settle(s, inner);
+    }
+    /* as pythonfmu does: the step's end when done; its start, and "terminate", when discarded */
+    if (inner == fmi2OK) {
+        s->last_successful_time = currentCommunicationPoint + communicationStepSize;
+    } else if (inner == fmi2Discard) {
+        s->last_successful_time = currentCommunicationPoint;
+        s->wants_to_terminate = 1;
+    }
+    return status;
 }
 
 /* fmi2CancelStep is legal only while an asynchronous doStep is pending; this FMU never returns
@@ -1089,6 +1376,10 @@ FMI2_Export fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k
 {
     SHIM_ENTER(c, "fmi2GetRealStatus");
     if (value == NULL) return refuse(s, "fmi2GetRealStatus: value is NULL");
+    if (kind == fmi2LastSuccessfulTime) {
+        *value = s->last_successful_time;
+        return fmi2OK;
+    }
     return settle(s, g_api.GetRealStatus(s->inner, kind, value));
 }
 
@@ -1103,6 +1394,10 @@ FMI2_Export fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKin
 {
     SHIM_ENTER(c, "fmi2GetBooleanStatus");
     if (value == NULL) return refuse(s, "fmi2GetBooleanStatus: value is NULL");
+    if (kind == fmi2Terminated) {
+        *value = s->wants_to_terminate ? fmi2True : fmi2False;
+        return fmi2OK;
+    }
     return settle(s, g_api.GetBooleanStatus(s->inner, kind, value));
 }
 

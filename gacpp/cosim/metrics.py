@@ -18,11 +18,11 @@
 
 from __future__ import annotations
 
+import cmath
 import math
 from typing import Mapping
 
 import numpy as np
-from scipy import signal
 
 __all__ = ["summarize", "chatter_index", "first_cycle_end", "bang_bang", "STABLE_MAX_ERROR_DEG", "STABLE_MAX_CHATTER",
            "CHATTER_HZ"]
@@ -38,8 +38,77 @@ def chatter_index(tau: np.ndarray, Ts: float, cutoff_hz: float = CHATTER_HZ) -> 
     fc = min(cutoff_hz, 0.8 * 0.5 / Ts)
     if len(tau) < 64:
         return float("nan")
-    sos = signal.butter(4, fc, btype="highpass", fs=1.0 / Ts, output="sos")
-    return float(np.sqrt(np.mean(signal.sosfiltfilt(sos, tau) ** 2)))
+    return float(np.sqrt(np.mean(np.square(highpass_filtfilt(tau, fc, 1.0 / Ts)))))
+
+
+# The zero-phase high-pass is written here rather than taken from scipy.signal (butter(4, ...,
+# output="sos") and sosfiltfilt), whose import alone costs 0.7-1 s: more than the loop of a 20 s
+# walk through the FMUs. It is the same filter, designed and applied the same way
+# (tests/test_simulate.py compares it with scipy.signal to 1e-12).
+
+def butter_highpass_sos(fc: float, fs: float, order: int = 4) -> list[tuple[float, ...]]:
+    """Second-order sections ``(b0, b1, b2, 1, a1, a2)`` of the digital Butterworth high-pass
+    of even ``order`` with cut-off ``fc`` [Hz] at sampling rate ``fs`` [Hz]: the analogue
+    prototype's poles, the pre-warped cut-off, low-pass to high-pass, the bilinear transform,
+    conjugate pole pairs nearest the unit circle last, the gain in the first section."""
+    if order % 2 or order < 2 or not 0 < fc < fs / 2:
+        raise ValueError(f"need an even order >= 2 and 0 < fc < fs/2, got order {order}, fc {fc}, fs {fs}")
+    wn = 2.0 * fc / fs  # normalised to Nyquist, then designed at fs = 2
+    warped = 4.0 * math.tan(math.pi * wn / 2.0)
+    proto = [-cmath.exp(1j * math.pi * m / (2 * order)) for m in range(-order + 1, order, 2)]
+    analog = [warped / p for p in proto]
+    digital = [(4.0 + p) / (4.0 - p) for p in analog]
+    gain = 1.0
+    for p in analog:
+        gain *= 4.0 / (4.0 - p)
+    pairs = sorted((p for p in digital if p.imag > 0), key=lambda p: abs(p))  # farthest from the circle first
+    sos = []
+    for i, p in enumerate(pairs):
+        g = gain.real if i == 0 else 1.0
+        sos.append((g, -2.0 * g, g, 1.0, -2.0 * p.real, abs(p) ** 2))
+    return sos
+
+
+def _sos_steady_state(sos) -> list[tuple[float, float]]:
+    """Initial states of the sections for a unit step input (as ``scipy.signal.sosfilt_zi``)."""
+    out, scale = [], 1.0
+    for b0, b1, b2, _a0, a1, a2 in sos:
+        z0 = ((b1 - a1 * b0) + (b2 - a2 * b0)) / (1.0 + a1 + a2)
+        out.append((scale * z0, scale * ((b2 - a2 * b0) - a2 * z0)))
+        scale *= (b0 + b1 + b2) / (1.0 + a1 + a2)
+    return out
+
+
+def _sos_filter(sos, x: list, x0: float) -> list:
+    """``x`` through the sections (transposed direct form II), started in the steady state of
+    the constant input ``x0`` (``scipy.signal.sosfilt`` with ``zi = sosfilt_zi(sos) * x0``)."""
+    for (b0, b1, b2, _a0, a1, a2), (z0, z1) in zip(sos, _sos_steady_state(sos)):
+        z0 *= x0
+        z1 *= x0
+        y = []
+        append = y.append
+        for v in x:
+            out = b0 * v + z0
+            z0 = b1 * v - a1 * out + z1
+            z1 = b2 * v - a2 * out
+            append(out)
+        x = y
+    return x
+
+
+def highpass_filtfilt(x: np.ndarray, fc: float, fs: float, order: int = 4) -> np.ndarray:
+    """``x`` through the Butterworth high-pass forwards and backwards (zero phase), with the odd
+    extension of 3 (2 n_sections + 1) samples at each end and steady-state initial conditions,
+    as ``scipy.signal.sosfiltfilt`` does."""
+    sos = butter_highpass_sos(fc, fs, order)
+    x = np.asarray(x, dtype=float)
+    pad = 3 * (2 * len(sos) + 1)
+    if len(x) <= pad:
+        raise ValueError(f"need more than {pad} samples, got {len(x)}")
+    ext = np.concatenate((2 * x[0] - x[pad:0:-1], x, 2 * x[-1] - x[-2:-(pad + 2):-1])).tolist()
+    y = _sos_filter(sos, ext, ext[0])
+    y = _sos_filter(sos, y[::-1], y[-1])
+    return np.asarray(y[::-1][pad:-pad])
 
 
 def first_cycle_end(time: np.ndarray, stance: np.ndarray) -> float:
@@ -111,19 +180,46 @@ def summarize(
     max_err = float(np.max(np.abs(err))) if finite else math.inf
     phase_chatter = math.inf
     bang = True
+    why = "the angle or the torque became non-finite"
     if finite:
         segments = _phases(data, t, window, tau)
-        phase_chatter = max((chatter_index(seg, Ts) for seg in segments if len(seg) >= 64), default=0.0)
+        chatter = [chatter_index(seg, Ts) if len(seg) >= 64 else 0.0 for seg in segments]
+        phase_chatter = max(chatter, default=0.0)
         bang = _reaches_both_limits(segments, tau_max)
-    return {
+        why = _why_unstable(data, t, window, segments, chatter, tau_max, max_err)
+    stable = bool(finite and max_err < STABLE_MAX_ERROR_DEG and not bang and phase_chatter < STABLE_MAX_CHATTER * tau_max)
+    out = {
         "rms_error_deg": rms,
         "max_abs_error_deg": max_err,
         "max_abs_tau_nm": float(np.max(np.abs(tau))) if finite else math.inf,
         "saturation_fraction": sat,
         "chatter_index": chatter_index(tau, Ts) if finite else math.inf,
         "max_phase_chatter": phase_chatter,
-        "stable": bool(
-            finite and max_err < STABLE_MAX_ERROR_DEG and not bang and phase_chatter < STABLE_MAX_CHATTER * tau_max
-        ),
+        "stable": stable,
         "window_s": [float(t[window][0]), float(t[window][-1])],
     }
+    if not stable:
+        out["unstable_reason"] = why
+    return out
+
+
+def _why_unstable(data, t, window, segments, chatter, tau_max: float, max_err: float) -> str:
+    """Which test of ``stable`` failed first, and in which gait phase (for the one line a user reads)."""
+    starts = np.concatenate([[0], np.cumsum([len(seg) for seg in segments])[:-1]]).astype(int)
+    times = t[window]
+    stance = np.asarray(data.get("stance", np.zeros_like(t)), float)[window] > 0.5
+    limit = tau_max * (1 - 1e-12)
+
+    def phase(i: int) -> str:
+        k = starts[i]
+        return f"the {'stance' if stance[k] else 'swing'} phase from {times[k]:.3f} s"
+
+    for i, seg in enumerate(segments):
+        if len(seg) and seg.max() >= limit and seg.min() <= -limit:
+            return f"in {phase(i)} the torque went from +{tau_max:g} to -{tau_max:g} N m (bang-bang at the limits)"
+    for i, c in enumerate(chatter):
+        if c >= STABLE_MAX_CHATTER * tau_max:
+            return f"in {phase(i)} the torque chattered: {c:.3g} N m RMS above {CHATTER_HZ:g} Hz"
+    if max_err >= STABLE_MAX_ERROR_DEG:
+        return f"the tracking error reached {max_err:.3g} deg (the limit is {STABLE_MAX_ERROR_DEG:g})"
+    return "unknown"

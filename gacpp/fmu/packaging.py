@@ -31,9 +31,13 @@ Measured differences between the tools (``tests/test_packaging.py`` reproduces e
 * libcosim: Jacobi with the outputs after initialisation (like ``gacpp.cosim.master``), on an integer
   nanosecond clock: it passes ``h_k = t_{k+1} - t_k`` with ``t_k = k 10^6 / 10^9``, which differs
   from 1 ms by up to 1.1e-16 s in 99 % of the steps; the plant and the pattern integrate these
-  ulps, so the trajectory departs from the master's at the rounding level (theta_ref 2e-15 rad),
-  and the saturating, quantised loop amplifies that (tau first differs at 74 ms, theta by up to
-  0.13 rad over 4 s).
+  ulps, so the trajectory departs from the master's at the rounding level (theta_ref 2e-15 rad).
+
+As ``gacpp build`` builds them (``PACKAGED_PARAMETERS`` of :mod:`gacpp.fmu.registry`: the plant's
+delay off), the container and libcosim give ``gacpp simulate``'s walkon trajectory (0 and below
+1e-9 rad), fmpy.ssp differs by its zero start (0.013 rad at most, the transient it starts); on the
+``ideal`` plant, which has no delay to take out, every Jacobi tool is one sample behind the
+Gauss-Seidel loop (0.006 rad). ``python benchmarks/packaged_systems.py`` prints these figures.
 """
 
 from __future__ import annotations

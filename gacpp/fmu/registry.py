@@ -7,8 +7,10 @@
 
 * each pythonfmu FMU, with its documentation, and beside the three role FMUs their FMI
   cross-check files (:mod:`gacpp.fmu.references`);
-* ``ExoKneeIdealC.fmu``, the ``ideal`` plant in C (:mod:`gacpp.fmu.native`), when a C compiler
-  is found (skipped with a message otherwise);
+* the C FMUs of :data:`gacpp.fmu.native.NATIVE_FMUS` (``ExoKneeIdealC.fmu``, the ``ideal``
+  plant; ``GacppControllerC.fmu`` and ``GaitPatternC.fmu``, the contracts of GacppController and
+  GaitPattern with no Python at run time), when a C compiler is found (each skipped with a
+  logged reason otherwise);
 * ``GacppWalkOn.fmu`` (the three role FMUs in fmpy's container) and ``GacppWalkOn.ssp`` (SSP
   1.0), see :mod:`gacpp.fmu.packaging`. Both couple the FMUs with a Jacobi scheme, so they are
   built with the plant's one-sample ``delay`` effect off: the coupling itself supplies that
@@ -22,7 +24,6 @@ from __future__ import annotations
 
 import logging
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
 from fmpy import read_model_description
@@ -30,53 +31,17 @@ from fmpy import read_model_description
 from gacpp.cosim.roles import DEFAULT_MODELS, default_fmus
 from gacpp.files import atomic_write
 from gacpp.fmu.builder import build_fmu
+from gacpp.fmu.catalog import PACKAGED_PARAMETERS, PYTHON_FMUS, STAMP, PythonFmu, is_current
 from gacpp.fmu.description import fmu_readme
-from gacpp.fmu.native import build_c_plant
+from gacpp.fmu.native import NATIVE_FMUS, NativeFmu, build_native, native_spec
 from gacpp.fmu.packaging import build_container, build_ssp
 from gacpp.fmu.references import REF_DURATION, reference_signals, write_reference_files
-from gacpp.fmu.sources import fmu_src_file, sources_digest
+from gacpp.fmu.sources import fmu_src_file, sources_digest, sources_fingerprint
 
-__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "build_all", "build_python_fmu", "is_current",
-           "ensure_built"]
+__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "build_all", "build_python_fmu",
+           "build_native_fmu", "is_current", "ensure_built"]
 
 logger = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class PythonFmu:
-    """One pythonfmu FMU of the project."""
-
-    model: str                      # model name and file stem
-    role: str                       # the role it fills
-    script: str                     # its slave script in fmu_src/
-    packages: tuple[str, ...]       # gacpp subpackages it carries (gacpp.fmu.sources)
-    requirements: tuple[str, ...]   # what else its slave imports (resources/requirements.txt)
-    notes: tuple[str, ...] = ()     # more lines of its documentation
-
-
-PYTHON_FMUS = (
-    PythonFmu("GacppController", "controller", "gacpp_controller_fmu.py", ("core",), ("numpy", "scipy")),
-    PythonFmu("ExoKneePlant", "plant", "gacpp_plant_fmu.py", ("core", "plants"), ("numpy",)),
-    PythonFmu("GaitPattern", "pattern", "gacpp_pattern_fmu.py", ("core", "plants"), ("numpy",)),
-    PythonFmu("CanopenDrive", "plant", "gacpp_drive_fmu.py", ("core", "plants", "drive"),
-              ("numpy", "canopen", "python-can"),
-              ("Connecting a real drive, scaling, watchdog settings and real-time limits: `drive/README.md` "
-               "of the gacpp project.",)),
-)
-
-#: Parameters of the packaged loops (container, SSP): see the module docstring.
-PACKAGED_PARAMETERS = {"plant": {"delay": 0}}
-
-#: File in the build folder with the digest of the sources the FMUs were built from.
-STAMP = ".gacpp-sources.sha256"
-
-
-def is_current(out_dir: str | Path) -> bool:
-    """True when every pythonfmu FMU is in ``out_dir`` and was built from the current sources."""
-    out = Path(out_dir)
-    stamp = out / STAMP
-    return (all((out / f"{f.model}.fmu").is_file() for f in PYTHON_FMUS) and stamp.is_file()
-            and stamp.read_text().strip() == sources_digest())
 
 
 def build_python_fmu(spec: PythonFmu, out_dir: str | Path, *, shim: bool | None = None) -> Path:
@@ -93,6 +58,20 @@ def build_python_fmu(spec: PythonFmu, out_dir: str | Path, *, shim: bool | None 
     return build_fmu(script, out_dir, readme=fmu_readme(script, md, spec.notes), **common)
 
 
+def build_native_fmu(model: str | NativeFmu, out_dir: str | Path, *, shim: bool | None = None) -> Path | None:
+    """Build one C FMU of :data:`gacpp.fmu.native.NATIVE_FMUS` (None without a C compiler); the
+    pythonfmu FMU whose contract it takes is built first, in a temporary folder."""
+    spec = native_spec(model) if isinstance(model, str) else model
+    if spec.mirrors is None:
+        return build_native(spec, out_dir)
+    python = next(p for p in PYTHON_FMUS if p.model == spec.mirrors)
+    with tempfile.TemporaryDirectory(prefix="gacpp-build-") as tmp:
+        kw = {} if shim is None else {"shim": shim}
+        mirrored = build_fmu(fmu_src_file(python.script), tmp, model_name=python.model, packages=python.packages,
+                             requirements=python.requirements, **kw)
+        return build_native(spec, out_dir, mirrored=mirrored)
+
+
 def build_all(out_dir: str | Path = "build", *, references: bool = True, packages: bool = True,
               shim: bool | None = None) -> dict[str, Path]:
     """Build every FMU of the project into ``out_dir`` (see the module docstring); returns
@@ -102,11 +81,17 @@ def build_all(out_dir: str | Path = "build", *, references: bool = True, package
     out.mkdir(parents=True, exist_ok=True)
     built: dict[str, Path] = {}
     for spec in PYTHON_FMUS:
+        missing = spec.missing()
+        if missing:  # an optional FMU whose extra is not installed
+            logger.warning("%s.fmu not built: %s not installed (pip install 'gacpp[%s]')", spec.model,
+                           ", ".join(missing), spec.extra)
+            continue
         built[spec.model] = build_python_fmu(spec, out, shim=shim)
         logger.info("built %s", built[spec.model])
-    c_plant = build_c_plant(out)  # the ideal plant in C, when a C compiler is present
-    if c_plant is not None:
-        built[c_plant.stem] = c_plant
+    for native in NATIVE_FMUS:  # the C FMUs, when a C compiler is present
+        path = build_native(native, out, mirrored=built.get(native.mirrors))
+        if path is not None:
+            built[native.model] = path
     if packages:
         roles = {role: built[model] for role, model in DEFAULT_MODELS.items()}
         built["GacppWalkOn.fmu"] = build_container(roles, out, parameters=PACKAGED_PARAMETERS)
@@ -117,7 +102,7 @@ def build_all(out_dir: str | Path = "build", *, references: bool = True, package
         for model in DEFAULT_MODELS.values():
             write_reference_files(out, model, refs[model]["out"], step_size=Ts, rel_tol=1e-6,
                                   start_time=0.0, stop_time=REF_DURATION - Ts, inputs=refs[model]["in"])
-    atomic_write(out / STAMP, sources_digest() + "\n")
+    atomic_write(out / STAMP, f"{sources_digest()}\n{sources_fingerprint()}\n")
     return built
 
 

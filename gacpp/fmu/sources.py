@@ -23,7 +23,7 @@ from typing import Sequence
 
 from gacpp.errors import MissingFileError
 
-__all__ = ["SUBPACKAGES", "package_dir", "fmu_src_file", "stage_gacpp", "sources_digest", "SLAVE_BASE"]
+__all__ = ["SUBPACKAGES", "package_dir", "fmu_src_file", "stage_gacpp", "sources_digest", "sources_fingerprint", "SLAVE_BASE"]
 
 #: subpackages of gacpp an FMU can carry
 SUBPACKAGES = ("core", "plants", "drive")
@@ -81,6 +81,26 @@ def stage_gacpp(stage: Path, subpackages: Sequence[str]) -> Path:
     return top
 
 
+def _source_files():
+    for name in ("", "plants", "drive", "fmu_src"):
+        root = package_dir(name)
+        for path in sorted(root.rglob("*")):
+            if path.suffix in (".py", ".c", ".h", ".xml") and "__pycache__" not in path.parts and path.is_file():
+                yield name, root, path
+
+
+def sources_fingerprint() -> str:
+    """A cheap stand-in for :func:`sources_digest`: SHA-256 over each source's name, size and
+    modification time (no file is read). Equal fingerprints mean unchanged sources unless a file
+    was rewritten with its old size and time; ``is_current`` then still trusts the digest it
+    stored with the fingerprint, so a mismatch only costs the full digest."""
+    h = hashlib.sha256()
+    for name, root, path in _source_files():
+        st = path.stat()
+        h.update(f"{name}/{path.relative_to(root).as_posix()}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()
+
+
 def sources_digest() -> str:
     """SHA-256 over every source the FMUs are made of: gacpp (its builders included), plants,
     drive and fmu_src (Python, C, headers, model description templates).
@@ -89,10 +109,7 @@ def sources_digest() -> str:
     (one interpreter, one ``sys.modules``), so FMUs must be rebuilt whenever these change.
     """
     h = hashlib.sha256()
-    for name in ("", "plants", "drive", "fmu_src"):
-        root = package_dir(name)
-        for path in sorted(root.rglob("*")):
-            if path.is_file() and path.suffix in (".py", ".c", ".h", ".xml") and "__pycache__" not in path.parts:
-                h.update(f"{name}/{path.relative_to(root).as_posix()}".encode())
-                h.update(path.read_bytes())
+    for name, root, path in _source_files():
+        h.update(f"{name}/{path.relative_to(root).as_posix()}".encode())
+        h.update(path.read_bytes())
     return h.hexdigest()

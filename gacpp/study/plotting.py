@@ -2,15 +2,24 @@
 
 from __future__ import annotations
 
+import io
+import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
 
+from gacpp.core.paper import TAU_MAX
+from gacpp.errors import GacppError
 from gacpp.files import replacing
 
-__all__ = ["plot_run", "save_figure"]
+__all__ = ["plot_run", "save_figure", "PlotProcess", "PLOT_COLUMNS"]
+
+#: the columns plot_run draws
+PLOT_COLUMNS = ("time", "theta_ref", "theta", "tau", "d_hat", "stance")
 
 
 def _pyplot():
@@ -23,36 +32,181 @@ def _pyplot():
 
 
 def save_figure(fig, path: str | os.PathLike, *, dpi: int = 110) -> Path:
-    """Save a figure atomically (:func:`gacpp.files.replacing`, the umask's mode) and close it."""
+    """Save a figure atomically (:func:`gacpp.files.replacing`, the umask's mode) and close it.
+    A PNG is compressed at zlib level 1: a fifth of the drawing's time at level 6, for a file
+    a third larger."""
+    if not isinstance(path, (str, os.PathLike)):  # a binary stream: a PNG into it
+        fig.savefig(path, dpi=dpi, format="png", pil_kwargs={"compress_level": 1})
+        return path
     path = Path(path)
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    extra = {"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}
     try:
         with replacing(path) as tmp:
-            fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+            fig.savefig(tmp, dpi=dpi, format=fmt, **extra)
     finally:
-        _pyplot().close(fig)
+        if "matplotlib.pyplot" in sys.modules:  # a figure of pyplot's; a plain Figure needs no closing
+            sys.modules["matplotlib.pyplot"].close(fig)
     return path
 
 
-def plot_run(data: Mapping[str, np.ndarray], summary: Mapping, path: str | os.PathLike) -> Path:
-    """Two panels like the paper's Figs. 9, 11 and 12: (a) reference and joint angle [deg],
-    (b) joint torque and estimated disturbance [N m]; stance phases shaded."""
-    plt = _pyplot()
-    t = np.asarray(data["time"])
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+def _envelope(t: np.ndarray, y: np.ndarray, columns: int = 1500) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` thinned to the minimum and maximum of each of ``columns`` slices: the drawn
+    line looks the same at the figure's width (every spike kept), at a fraction of the points."""
+    n = len(y)
+    per = n // columns
+    if per < 3:
+        return t, y
+    m = per * columns
+    blocks = y[:m].reshape(columns, per)
+    lo, hi = blocks.argmin(axis=1), blocks.argmax(axis=1)
+    first = np.minimum(lo, hi) + np.arange(columns) * per
+    second = np.maximum(lo, hi) + np.arange(columns) * per
+    idx = np.concatenate([np.column_stack([first, second]).ravel(), np.arange(m, n)])
+    return t[idx], y[idx]
+
+
+def _phase_spans(t: np.ndarray, stance: np.ndarray) -> list[tuple[float, float]]:
+    """The stance intervals ``(start, end)`` of a run."""
+    edges = np.flatnonzero(np.diff(stance.astype(np.int8))) + 1
+    bounds = np.concatenate([[0], edges, [len(t)]])
+    return [(float(t[a]), float(t[min(b, len(t) - 1)])) for a, b in zip(bounds[:-1], bounds[1:]) if stance[a]]
+
+
+def plot_run(data: Mapping[str, np.ndarray], summary: Mapping, path: str | os.PathLike,
+             tau_max: float | None = None) -> Path:
+    """Three panels like the paper's Figs. 9, 11 and 12: (a) reference and joint angle [deg],
+    (b) joint torque [N m] with the torque limits drawn, (c) the estimated disturbance [N m] on an
+    axis of its own (a spike of it no longer squashes the torque); stance phases shaded.
+    ``tau_max``: the limit lines (default: the summary's ``tau_max``, else the paper's 115 N m).
+
+    Lean, since it is part of every ``gacpp simulate``: a plain matplotlib Figure (no pyplot),
+    each line thinned to its envelope at the figure's width, the stance phases as a few spans,
+    a fixed layout."""
+    from matplotlib.figure import Figure
+
+    t = np.asarray(data["time"], dtype=float)
+    has_dhat = "d_hat" in data
+    rows = 3 if has_dhat else 2
+    fig = Figure(figsize=(9, 2.3 + 2.2 * rows))
+    axes = fig.subplots(rows, 1, sharex=True, gridspec_kw={"height_ratios": [1.2, 1, 0.8][:rows]})
+    fig.subplots_adjust(left=0.09, right=0.98, top=0.95, bottom=0.08 if rows == 3 else 0.11, hspace=0.12)
+    ax1, ax2 = axes[0], axes[1]
     stance = np.asarray(data.get("stance", np.zeros_like(t))) > 0.5
-    for ax in (ax1, ax2):
-        ax.fill_between(t, 0, 1, where=stance, transform=ax.get_xaxis_transform(), color="0.92", lw=0)
-    ax1.plot(t, np.degrees(data["theta_ref"]), "k--", lw=1.2, label="reference")
-    ax1.plot(t, np.degrees(data["theta"]), "C0", lw=1.0, label="joint angle")
+    spans = _phase_spans(t, stance) if len(t) else []
+    for ax in axes:  # one collection per axis
+        ax.broken_barh([(a, b - a) for a, b in spans], (0, 1), transform=ax.get_xaxis_transform(),
+                       color="0.92", lw=0)
+
+    def line(ax, y, *fmt, **kw):
+        ax.plot(*_envelope(t, np.asarray(y, dtype=float)), *fmt, **kw)
+
+    line(ax1, np.degrees(data["theta_ref"]), "k--", lw=1.2, label="reference")
+    line(ax1, np.degrees(data["theta"]), "C0", lw=1.0, label="joint angle")
     ax1.set_ylabel("knee angle [deg]")
     ax1.legend(loc="upper right")
     title = f"{summary.get('mode', '')} / {summary.get('scenario', '')}: RMS error {summary.get('rms_error_deg', float('nan')):.4f} deg"
     ax1.set_title(title + ("" if summary.get("stable", True) else "  (unstable)"))
-    ax2.plot(t, data["tau"], "C3", lw=0.8, label="joint torque")
-    if "d_hat" in data:
-        ax2.plot(t, data["d_hat"], "C2", lw=0.8, alpha=0.8, label="estimated disturbance")
+    limit = float(tau_max if tau_max is not None else summary.get("tau_max", TAU_MAX))
+    line(ax2, data["tau"], "C3", lw=0.8, label="joint torque")
+    for sign in (1, -1):
+        ax2.axhline(sign * limit, color="0.4", lw=0.8, ls=":", label="torque limit" if sign > 0 else None)
+    ax2.set_ylim(-1.15 * limit, 1.15 * limit)
     ax2.set_ylabel("torque [N m]")
-    ax2.set_xlabel("time [s] (stance shaded)")
     ax2.legend(loc="upper right")
-    fig.tight_layout()
+    if has_dhat:
+        line(axes[2], data["d_hat"], "C2", lw=0.8, label="estimated disturbance")
+        axes[2].set_ylabel("d_hat [N m]")
+        axes[2].legend(loc="upper right")
+    axes[-1].set_xlabel("time [s] (stance shaded)")
+    if len(t):
+        axes[-1].set_xlim(t[0], t[-1])
     return save_figure(fig, path)
+
+
+class PlotProcess:
+    """:func:`plot_run` in a child process (``gacpp.study.plot_worker``), started before a run
+    so that matplotlib's import (about 0.4 s) and the drawing overlap, on another core, with the
+    simulation and the writing of its result files: ``gacpp simulate`` is that much shorter.
+
+        plot = PlotProcess()             # before the run
+        plot.submit(data, summary, path) # after it
+        path = plot.result()             # the plot written (GacppError with the child's reason)
+
+    ``cancel()`` ends the child when there is nothing to plot. Without a child (it could not be
+    started) ``result()`` plots in this process.
+    """
+
+    def __init__(self) -> None:
+        self._args = None
+        self._done = False
+        try:
+            self._proc = subprocess.Popen([sys.executable, "-m", "gacpp.study.plot_worker"], stdin=subprocess.PIPE,
+                                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        except OSError:
+            self._proc = None
+
+    def submit(self, data: Mapping[str, np.ndarray], summary: Mapping, path: str | os.PathLike,
+               tau_max: float | None = None) -> None:
+        """Hand the run's columns to the child (it draws while the caller goes on)."""
+        columns = {k: np.ascontiguousarray(data[k], dtype=float) for k in PLOT_COLUMNS if k in data}
+        self._args = (columns, summary, path, tau_max)
+        if self._proc is None:
+            return
+        try:
+            meta = {"summary": _plain(summary), "path": str(path), "tau_max": tau_max, "columns": list(columns)}
+            buf = io.BytesIO()  # numpy writes .npy to a real file with tofile(), which a pipe refuses
+            buf.write(json.dumps(meta).encode() + b"\n")
+            for values in columns.values():
+                np.lib.format.write_array(buf, values, allow_pickle=False)
+            stream = self._proc.stdin
+            stream.write(buf.getbuffer())
+            stream.close()
+        except (OSError, ValueError):  # the child is gone: result() draws here
+            self._stop()
+
+    def result(self) -> Path:
+        """The plot's path once it is written."""
+        if self._args is None:
+            raise GacppError("PlotProcess.result() before submit()")
+        if self._proc is not None:
+            # the child's one line comes once the plot is written; its own exit (matplotlib's
+            # teardown) need not be waited for
+            line = self._proc.stdout.readline().decode("utf-8", "replace").strip()
+            if line and not line.startswith("error: "):
+                self._done = True
+                return Path(line)
+            self._stop()
+            if line.startswith("error: "):
+                raise GacppError(f"plot: {line[7:]}")
+        columns, summary, path, tau_max = self._args  # no child: draw here
+        return plot_run(columns, summary, path, tau_max)
+
+    def cancel(self) -> None:
+        """End the child (without a plot, when it has not drawn one)."""
+        if self._done:  # it drew the plot and exits by itself
+            proc, self._proc = self._proc, None
+            if proc is not None:
+                proc.stdout.close()
+            return
+        self._stop()
+
+    def _stop(self) -> None:
+        proc, self._proc = self._proc, None
+        if proc is not None:
+            for stream in (proc.stdin, proc.stdout):
+                try:
+                    stream.close()
+                except (OSError, ValueError):
+                    pass
+            try:
+                proc.wait(timeout=30)
+            except Exception:
+                proc.kill()
+                proc.wait()
+
+
+def _plain(summary: Mapping) -> dict:
+    """What plot_run reads of a summary, as JSON."""
+    keep = ("mode", "scenario", "rms_error_deg", "stable", "tau_max")
+    return {k: summary[k] for k in keep if isinstance(summary.get(k), (bool, int, float, str))}

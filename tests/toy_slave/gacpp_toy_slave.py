@@ -10,7 +10,7 @@ proves that the project packages are importable from the FMU's resources.
 
 The Integer parameter ``fault`` injects failures from ``fault_time`` on (tests only):
 1 = raise inside step, 2 = non-finite output, 3 = memory that is not plain data,
-4 = raise with a '%' in the message.
+4 = raise with a '%' in the message, 5 = log a warning in every step.
 """
 
 import math
@@ -19,6 +19,7 @@ import random
 import gacpp
 from gacpp.fmu_src.base import FmuSlaveBase, Var, in_range, nonnegative, positive
 from pythonfmu import DefaultExperiment
+from pythonfmu.enums import Fmi2Status
 
 
 class ToyLag:
@@ -52,7 +53,7 @@ class GacppToySlave(FmuSlaveBase):
         Var.parameter("y0", 0.0, unit="1", description="initial output"),
         Var.parameter("sigma", 0.0, unit="1", validator=nonnegative, description="noise standard deviation"),
         Var.parameter("seed", 1, type="Integer", min=0, description="random seed"),
-        Var.parameter("fault", 0, type="Integer", min=0, max=4, description="fault injection (tests)"),
+        Var.parameter("fault", 0, type="Integer", min=0, max=5, description="fault injection (tests)"),
         Var.parameter("fault_time", 0.0, unit="s", description="faults apply from this time on"),
         Var.input("u", 0.0, unit="1", description="input"),
         Var.input("hold", False, type="Boolean", description="freeze the lag"),
@@ -83,6 +84,8 @@ class GacppToySlave(FmuSlaveBase):
             raise RuntimeError(f"toy fault at t={t}")
         if faulty and self.fault == 4:
             raise RuntimeError("100% broken: %s %d %n")
+        if faulty and self.fault == 5:
+            self.log(f"toy note at t={t:.2f}", Fmi2Status.warning)
         self.lag.K = self.K  # tunable
         self.y, self.y_meas = self.lag.step(self.u, h, self.hold)
         if faulty and self.fault == 2:
