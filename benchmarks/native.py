@@ -7,7 +7,11 @@
    timed), GACPP defaults, the walking reference. Medians of ``--repeats`` blocks of
    ``--steps`` steps, alternating the two FMUs so machine noise hits both. Each timed call
    includes the timer's own overhead and the ctypes call, printed too (``timer_overhead_us``,
-   ``ctypes_call_floor_us``: fmi2DoStep on a NULL component, which returns at once).
+   ``ctypes_call_floor_us``: fmi2DoStep on a NULL component, which returns at once). The same
+   steps driven from C (a small timing loop compiled here calls the FMU's fmi2SetReal and
+   fmi2DoStep through their function pointers, no Python between calls) give the FMU's own
+   cost, ``GacppControllerC_doStep_from_C_us``: what remains of the fmpy figure is ctypes and
+   fmpy's wrapper.
 2. The walking loop (GACPP, ideal plant, default gait, ``--duration`` s) under the project's
    master with its C stepping loop: the all-native loop (GacppControllerC, ExoKneeIdealC,
    GaitPatternC) against the pythonfmu loop (GacppController, ExoKneePlant with the ideal
@@ -35,6 +39,7 @@ from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from gacpp.cosim.fmu_engine import run_cosimulation
+from gacpp.toolchain import compile_shared_library, find_c_compiler, fmi2_header_dir
 from gacpp.fmu.native import build_native, native_spec
 from gacpp.fmu.registry import ensure_built
 
@@ -104,6 +109,60 @@ def floor_figures(dll, n: int) -> dict[str, float]:
     return {"timer_overhead_us": timer / n * 1e6, "ctypes_call_floor_us": ctype / n * 1e6}
 
 
+# The controller's steps driven from C: the same inputs as Controller.block, set before each
+# doStep (not timed), each doStep timed with CLOCK_MONOTONIC; returns the mean in microseconds,
+# or -1 when a call does not return fmi2OK.
+_C_TIMER = rb"""
+#include <math.h>
+#include <time.h>
+#include "fmi2Functions.h"
+
+double time_steps(fmi2DoStepTYPE *do_step, fmi2SetRealTYPE *set_real, fmi2Component c,
+                  const fmi2ValueReference *vr, long k0, long n, double h)
+{
+    double total = 0.0;
+    for (long k = k0; k < k0 + n; k++) {
+        fmi2Real v[3];
+        struct timespec a, b;
+        v[0] = 0.1 + 0.5 * pow(sin(1e-3 * k), 2);
+        v[1] = 0.1 + 0.5 * pow(sin(1e-3 * (k + 2)), 2);
+        v[2] = v[0] - 1e-3;
+        if (set_real(c, vr, 3, v) != fmi2OK) return -1.0;
+        clock_gettime(CLOCK_MONOTONIC, &a);
+        if (do_step(c, k * h, h, fmi2True) != fmi2OK) return -1.0;
+        clock_gettime(CLOCK_MONOTONIC, &b);
+        total += (b.tv_sec - a.tv_sec) * 1e9 + (b.tv_nsec - a.tv_nsec);
+    }
+    return total / n * 1e-3;
+}
+"""
+
+
+def c_timer(tmp: Path):
+    """The C timing loop above as a ctypes function, or None without a C compiler."""
+    compiler, headers = find_c_compiler(), fmi2_header_dir()
+    if compiler is None or headers is None:
+        return None
+    lib = tmp / "time_steps.so"
+    lib.write_bytes(compile_shared_library(compiler, headers, "time_steps.c", _C_TIMER,
+                                           ["-O2", "-shared", "-fPIC"], ["-lm"], what="the C timing loop"))
+    fn = ctypes.CDLL(str(lib)).time_steps
+    fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_long, ctypes.c_long, ctypes.c_double]
+    fn.restype = ctypes.c_double
+    return fn
+
+
+def block_from_c(timer, ctl: "Controller", n: int) -> float:
+    """Mean wall time of n doSteps of ``ctl`` driven from C [us]."""
+    dll = ctl.f.dll
+    us = timer(ctypes.cast(dll.fmi2DoStep, ctypes.c_void_p), ctypes.cast(dll.fmi2SetReal, ctypes.c_void_p),
+               ctl.f.component, ctypes.cast(ctl.in_vr, ctypes.c_void_p), ctl.k, n, H)
+    if us < 0:
+        raise RuntimeError("the controller refused a step driven from C")
+    ctl.k += n
+    return us
+
+
 def do_step_figures(fmus: dict, steps: int, repeats: int) -> dict[str, float]:
     out = {}
     with tempfile.TemporaryDirectory(prefix="gacpp-bench-") as tmp:
@@ -119,6 +178,9 @@ def do_step_figures(fmus: dict, steps: int, repeats: int) -> dict[str, float]:
                         for name, c in ctls.items():
                             times[(name, raw)].append(c.block(steps, raw))
                 floors = [floor_figures(ctls["GacppControllerC"].f.dll, steps) for _ in range(repeats)]
+                timer = c_timer(Path(tmp))
+                from_c = [] if timer is None else [block_from_c(timer, ctls["GacppControllerC"], steps)
+                                                   for _ in range(repeats)]
             finally:
                 gc.enable()
         finally:
@@ -130,6 +192,8 @@ def do_step_figures(fmus: dict, steps: int, repeats: int) -> dict[str, float]:
         out[key.replace("_us", "_min_us")] = min(values)
     for key in floors[0]:
         out[key] = statistics.median(f[key] for f in floors)
+    if from_c:
+        out["GacppControllerC_doStep_from_C_us"] = statistics.median(from_c)
     return out
 
 

@@ -68,6 +68,28 @@ def test_inprocess_run_summary_and_files(tmp_path):
     assert not list((tmp_path / "run").glob(".*tmp*"))  # nothing half-written left behind
 
 
+def test_result_csv_has_the_bytes_of_numpy_savetxt_across_blocks(tmp_path):
+    """write_results formats rows a block at a time; the file must not depend on that."""
+    import io
+
+    from gacpp.cosim import results
+
+    rng = np.random.default_rng(3)
+    n = 2 * results._CSV_BLOCK + 17  # two full blocks and a partial one
+    data = {"time": np.arange(n) * TS, "x": rng.standard_normal(n) * 10.0 ** rng.integers(-300, 300, n),
+            "flag": (np.arange(n) % 3 == 0).astype(float)}
+    data["x"][[0, 5, n - 1]] = [np.nan, -np.inf, -0.0]
+    result = results.Result(data=data, units={"time": "s"}, summary={}, config={})
+    text = write_results(result, tmp_path / "run")["csv"].read_text()
+    expected = io.StringIO()
+    np.savetxt(expected, np.column_stack(list(data.values())), delimiter=",", fmt="%.17g")
+    header, body = text.split("\n", 1)
+    assert header == "time [s],x [1],flag [1]"
+    assert body == expected.getvalue()
+    empty = results.Result(data={"time": np.zeros(0)}, units={}, summary={}, config={})
+    assert write_results(empty, tmp_path / "empty")["csv"].read_text() == "time [1]\n"
+
+
 def test_runs_are_deterministic_and_seed_matters():
     a = simulate_inprocess(make_setup("hybrid", "walkon", 2.5)).data["theta"]
     b = simulate_inprocess(make_setup("hybrid", "walkon", 2.5)).data["theta"]

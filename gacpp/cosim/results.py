@@ -55,6 +55,9 @@ class Result:
     config: dict
 
 
+_CSV_BLOCK = 4096  # rows formatted at once (a few MB of text)
+
+
 def write_results(result: Result, out_dir: str | os.PathLike) -> dict[str, Path]:
     """Write ``result.csv`` and ``summary.json`` into ``out_dir``; returns ``{"csv", "summary"}``."""
     out = Path(out_dir)
@@ -63,7 +66,13 @@ def write_results(result: Result, out_dir: str | os.PathLike) -> dict[str, Path]
 
     def write_csv(fh):
         fh.write(",".join(f"{k} [{result.units.get(k, '1')}]" for k in names) + "\n")
-        np.savetxt(fh, cols, delimiter=",", fmt="%.17g")
+        # the bytes of np.savetxt(fmt="%.17g"), at about twice its speed: one %-format per block
+        # of rows instead of one per row (a fifth of `gacpp simulate`'s fixed cost was here)
+        if cols.size:
+            row = ",".join(["%.17g"] * cols.shape[1]) + "\n"
+            for start in range(0, len(cols), _CSV_BLOCK):
+                block = cols[start:start + _CSV_BLOCK]
+                fh.write((row * len(block)) % tuple(block.ravel().tolist()))
 
     paths = {"csv": out / "result.csv", "summary": out / "summary.json"}
     atomic_write(paths["csv"], write_csv)
