@@ -47,6 +47,7 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
+from gacpp.core.paper import TAU_MAX
 from gacpp.errors import DriveConfigError, DriveError, DriveFaultError, DriveNotFoundError
 
 from . import profile as P
@@ -113,7 +114,7 @@ class DriveConfig:
     position_resolution: float = DEFAULT_RESOLUTION
     velocity_resolution: float = DEFAULT_RESOLUTION
     rated_torque: float = 0.0
-    max_torque: float = 115.0
+    max_torque: float = TAU_MAX  # the WalkON Suit's knee limit (the paper's 115 N m)
     tpdo_timeout: float = 0.05
     allowed_misses: int = 3
     boot_timeout: float = 1.0

@@ -96,7 +96,7 @@ class CanopenDriveSlave(FmuSlaveBase):
                       description="knee velocity of one velocity unit of 0x606C"),
         Var.parameter("rated_torque", 0.0, unit="N.m", min=0.0, max=10000.0,
                       description="joint torque of 1000 per mille of 0x6071/0x6077; 0 = the drive's 0x6076 (mN m)"),
-        Var.parameter("max_torque", 115.0, unit="N.m", max=10000.0, validator=positive,
+        Var.parameter("max_torque", DriveConfig.max_torque, unit="N.m", max=10000.0, validator=positive,
                       description="torque limit: tau is clamped to it and 0x6072 is set to it"),
         # ---- timing and supervision
         Var.parameter("tpdo_timeout", 0.05, unit="s", max=1.0, validator=positive,

@@ -9,7 +9,7 @@ leaf        gacpp.errors, gacpp.files,              gacpp.errors only
             gacpp.toolchain
 core        gacpp.core.*                            core
 plants      gacpp.plants.* (folder plants/)         plants, gacpp.core.paper
-drive       gacpp.drive.* (folder drive/)           drive, plants
+drive       gacpp.drive.* (folder drive/)           drive, plants, gacpp.core.paper
 fmu_src     gacpp.fmu_src.* (folder fmu_src/)       fmu_src, core, plants, drive
 cosim       gacpp.cosim.*                           cosim, core, plants
 fmu         gacpp.fmu.*                             fmu, cosim, core (fmu_src, drive, plants
@@ -41,7 +41,7 @@ ALLOWED = {
     "leaf": set(),
     "core": {"core"},
     "plants": {"plants", "gacpp.core.paper"},
-    "drive": {"drive", "plants"},
+    "drive": {"drive", "plants", "gacpp.core.paper"},
     "fmu_src": {"fmu_src", "core", "plants", "drive"},
     "cosim": {"cosim", "core", "plants"},
     "fmu": {"fmu", "cosim", "core"},

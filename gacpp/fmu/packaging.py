@@ -137,6 +137,18 @@ def _check_connections(mds: dict) -> None:
             raise ValueError(f"{src}.{out} is {sv.type} but {dst}.{inp} is {dv.type}")
 
 
+def _prepare(fmus: dict, parameters, dest) -> tuple[dict[str, Path], dict, dict, Path]:
+    """What the container and the SSP both start from: the role FMUs' paths and model
+    descriptions (their connections checked), the parameter values, and ``dest`` created."""
+    paths = role_paths(fmus)
+    mds = _read(paths)
+    _check_connections(mds)
+    values = _parameter_values(parameters, mds)
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    return paths, mds, values, dest
+
+
 def _unit_definition(md, name: str):
     return next((u for u in md.unitDefinitions if u.name == name), None)
 
@@ -212,12 +224,7 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
     from fmpy.model_description import (BaseUnit, CoSimulation, DefaultExperiment, ModelDescription,
                                         ModelVariable, Unit, Unknown)
 
-    paths = role_paths(fmus)
-    mds = _read(paths)
-    _check_connections(mds)
-    values = _parameter_values(parameters, mds)
-    dest = Path(dest)
-    dest.mkdir(parents=True, exist_ok=True)
+    paths, mds, values, dest = _prepare(fmus, parameters, dest)
     components = {r: Component(name=r, filename=paths[r], modelDescription=mds[r]) for r in ROLES}
 
     # fmpy 0.3.32 bug: create_container_fmu numbers the container's variables by their index in
@@ -367,12 +374,7 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, s
     connectors, so nothing is lost. ``system_outputs=True`` adds a system output per component
     output, in the form fmpy accepts (the SSP then no longer loads in libcosim).
     """
-    paths = role_paths(fmus)
-    mds = _read(paths)
-    _check_connections(mds)
-    values = _parameter_values(parameters, mds)
-    dest = Path(dest)
-    dest.mkdir(parents=True, exist_ok=True)
+    paths, mds, values, dest = _prepare(fmus, parameters, dest)
     for prefix, uri in _NS.items():
         ET.register_namespace(prefix, uri)
 
