@@ -17,6 +17,7 @@ import json
 import math
 import os
 import shutil
+import struct
 import subprocess
 import sys
 import zipfile
@@ -616,6 +617,46 @@ def test_garbage_and_bit_flips_of_a_serialized_state_are_refused(make, unzipped)
     assert "wrong magic number" in reasons[0] and "bytes" in reasons[1] and "bytes" in reasons[2]
     assert "not finite" in reasons[5] and "belongs to the model 'ExoKneeIdealC'" in reasons[6]
     assert "version 99" in reasons[7]
+
+
+def _resealed(blob: bytes, payload: bytes) -> bytes:
+    """``blob``'s header with ``payload`` and its checksum: a crafted state that passes the checksum."""
+    header = blob[:64]
+    return header[:16] + _fnv(payload).to_bytes(4, sys.byteorder) + header[20:] + payload
+
+
+def test_a_crafted_state_that_could_not_be_restored_is_refused_at_deserialisation(make):
+    """A state past initialisation whose design was never set up, or whose parameters the design
+    refuses (in their declared range, but the Q cut-off above Nyquist), behind a valid checksum:
+    refused by fmi2DeSerializeFMUstate with the reason, not accepted and then run with an empty
+    or foreign design (or wiping the instance at fmi2SetFMUstate)."""
+    a, b = make(name="a"), make(name="b")
+    a.init(q_cutoff_hz=60.0)
+    b.init(q_cutoff_hz=61.0)
+    blob_a = bytes(a.fmu.serializeFMUstate(a.fmu.getFMUstate()))
+    blob_b = bytes(b.fmu.serializeFMUstate(b.fmu.getFMUstate()))
+    diff = [i for i in range(64, len(blob_a)) if blob_a[i] != blob_b[i]]
+    start = diff[0] - (diff[0] - 64) % 8  # the one double that differs: q_cutoff_hz
+    assert diff and diff[-1] < start + 8
+    assert struct.unpack("d", blob_b[start:start + 8])[0] == 61.0
+    never_set_up = bytearray(blob_a[64:])
+    assert struct.unpack_from("i", never_set_up, 48 + 5 * 4)[0] == 1  # cs_core.setup_done
+    struct.pack_into("i", never_set_up, 48 + 5 * 4, 0)
+    above_nyquist = bytearray(blob_a[64:])
+    struct.pack_into("d", above_nyquist, start - 64, 600.0)
+    c = make(name="c")
+    c.init()
+    _run(c, 0, 5)
+    before = _run(c, 5, 1)
+    for payload, reason in ((never_set_up, "its design was never set up"),
+                            (above_nyquist, "its parameters are refused: ")):
+        c.logs.clear()
+        st, out = _deserialize(c, _resealed(blob_a, bytes(payload)))
+        assert st == 3 and out.value is None and reason in c.errors()[-1], c.errors()
+        assert c.dll.fmi2Reset(c.c) == 0
+    assert "Nyquist" in c.errors()[-1]
+    assert c.init() == [0] * 3 and _run(c, 0, 5) and _run(c, 5, 1) == before  # the instance is intact
+    assert _deserialize(c, _resealed(blob_a, blob_a[64:]))[0] == 0  # resealing alone changes nothing
 
 
 # --------------------------------------------------------------------------------------------

@@ -478,10 +478,15 @@ def test_failed_step_is_a_discard(plant):
 
 
 def test_step_too_long_is_refused(plant):
+    """At most 1e6 sub-steps per doStep (a bounded call: 1e8 took 10 s): 62.5 s with the defaults."""
     p = plant()
     p.init()
-    assert p.do_step(0.0, 1e4) == 3
-    assert "too long for the integrator" in p.errors()[-1]
+    assert p.do_step(0.0, 100.0) == 3
+    assert "too long for the integrator (more than 1e6 sub-steps)" in p.errors()[-1]
+    assert "the longest step for these parameters is 62.5 s" in p.errors()[-1], p.errors()
+    q = plant("q")
+    q.init()
+    assert q.do_step(0.0, 60.0) == 0 and q.errors() == []
 
 
 def test_wrong_guid_and_model_exchange_are_refused(unzipped, plant):

@@ -296,6 +296,19 @@ def test_failed_step_is_a_discard(slave, fault, text):
     s.fmu.terminate()  # legal after a failed step
 
 
+def test_a_refused_step_changes_neither_the_last_successful_time_nor_terminated(slave):
+    """The slave base refuses a doStep by returning False, which pythonfmu reports as fmi2Discard;
+    the shim settles it as fmi2Error, and the time bookkeeping follows the settled status."""
+    from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
+    s = slave()
+    s.init()
+    s.run(3)
+    assert fmi_status(lambda: s.fmu.doStep(1e9, H)) == 3  # not the expected communication point
+    assert "1e+09" in s.messages(3)[0] or "1000000000" in s.messages(3)[0], s.logs
+    assert s.fmu.getRealStatus(fmi2LastSuccessfulTime) == 3 * H
+    assert not s.fmu.getBooleanStatus(fmi2Terminated)
+
+
 def test_simulate_fmu_ends_early_on_a_discard(shim_fmu):
     from fmpy import simulate_fmu
     res = simulate_fmu(str(shim_fmu), start_values={"fault": 1, "fault_time": 0.5})

@@ -547,13 +547,16 @@ static void write_header(cs_header *hd, const unsigned char *payload)
     hd->checksum = checksum_of(payload, payload_size());
 }
 
-/* NULL if a payload read from outside (a deserialized state) is consistent, else the problem.
- * The payload is put in a scratch instance so that the model's own check can read it. */
-static const char *payload_problem(const unsigned char *payload, cs_instance *scratch)
+/* NULL if a payload read from outside (a deserialized state) is consistent, else the problem
+ * (written into why when the model's setup refuses it). The payload is first copied into a
+ * scratch instance (the host's bytes need not be aligned), where the model's own checks and
+ * its setup read it: a state that passes is one that fmi2SetFMUstate can restore. */
+static const char *payload_problem(const unsigned char *payload, cs_instance *scratch, char *why, size_t size)
 {
-    const cs_core *c = (const cs_core *)payload;
+    const cs_core *c = scratch->core;
+    const char *problem;
     size_t i;
-    char why[128];
+    memcpy(scratch->payload, payload, scratch->payload_size);
     if (c->mode < 0 || c->mode >= N_MODES) return "the state machine's state is not one of this FMU's";
     if (!isfinite(c->start_time) || !isfinite(c->stop_time) || !isfinite(c->tolerance) || !isfinite(c->t_next) ||
         !isfinite(c->last_h) || !isfinite(c->steps))
@@ -562,18 +565,28 @@ static const char *payload_problem(const unsigned char *payload, cs_instance *sc
         (c->setup_done & ~1) || (c->init_dirty & ~1))
         return "a flag is neither 0 nor 1";
     if (memchr(c->reason, '\0', CS_REASON_SIZE) == NULL) return "the error text is not terminated";
-    memcpy(scratch->payload, payload, scratch->payload_size);
+    if ((c->mode == M_STEP || c->mode == M_TERMINATED) && !c->setup_done)
+        return "the state is past initialisation but its design was never set up";
     for (i = 0; i < M->n_variables; i++) {
         const cs_variable *v = &M->variables[i];
         double value = v->type == CS_REAL ? *real_at(scratch, i) : (double)*int_at(scratch, i);
         if (scratch->written[i] & ~1) return "a flag is neither 0 nor 1";
         if (v->causality == CS_PARAMETER || v->causality == CS_INPUT || v->type != CS_REAL) {
-            if (value_problem(v, value, why, sizeof why) != NULL) return "a variable has a value it would refuse";
+            if (value_problem(v, value, why, size) != NULL) return "a variable has a value it would refuse";
         } else if (!isfinite(value)) {
             return "a value is not finite";
         }
     }
-    return M->memory_problem != NULL ? M->memory_problem(scratch) : NULL;
+    problem = M->memory_problem != NULL ? M->memory_problem(scratch) : NULL;
+    if (problem == NULL && c->setup_done) {
+        char reason[CS_MESSAGE_SIZE];
+        reason[0] = '\0';
+        if (M->setup(scratch, reason, sizeof reason) != CS_OK) {
+            snprintf(why, size, "its parameters are refused: %s", reason);
+            return why;
+        }
+    }
+    return problem;
 }
 
 /* Put a checked payload into the instance: like the Python base, setup runs again on the
@@ -904,6 +917,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     cs_header hd;
     cs_instance *scratch;
     const char *problem;
+    char why[CS_MESSAGE_SIZE];
     unsigned char *s;
     fmi2CallbackFunctions f;
     INSTANCE(c);
@@ -940,7 +954,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     f.freeMemory = inst->release;
     scratch = new_instance("scratch", &f);
     if (scratch == NULL) return fail(inst, "%s: out of memory", pre);
-    problem = payload_problem((const unsigned char *)serializedState + sizeof hd, scratch);
+    problem = payload_problem((const unsigned char *)serializedState + sizeof hd, scratch, why, sizeof why);
     free_instance(scratch);
     if (problem != NULL) return fail(inst, "%s: corrupt state: %s", pre, problem);
     if (s == NULL) {

@@ -808,8 +808,14 @@ static int fast_do_step(Shim *s, double t, double h, fmi2Status *status)
 {
     ShimMirror *m = s->mirror;
     int gil, finite = 1, ok = 1;
+    size_t i;
     void *tf, *hf, *result;
     if (m == NULL || !m->fast || !m->active || (m->dirty & DIRTY_REFUSED)) return 0;
+    /* the ranges the slave wrote index m->real and m->ints: never outside them */
+    if (m->real_first > m->real_stop || m->real_stop > m->n || m->int_first > m->int_stop || m->int_stop > m->n)
+        return 0;
+    for (i = 0; i < m->n_pull; i++)
+        if (m->pull_vr[i] >= m->n) return 0;
     if (!(h == m->h_accepted && fabs(t - m->t_expected) <= m->t_tol && t + h <= m->t_last_free)) return 0;
     if (g_py_state != 1 && !py_api()) return 0;
     m->logged = 0; /* the slave sets it when it queues a message (also in calls pythonfmu ends) */
@@ -1338,10 +1344,13 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunication
                              noSetFMUStatePriorToCurrentPoint);
         status = settle(s, inner);
     }
-    /* as pythonfmu does: the step's end when done; its start, and "terminate", when discarded */
-    if (inner == fmi2OK) {
+    /* as pythonfmu does: the step's end when done; its start, and "terminate", when discarded.
+       Decided on the settled status: the slave base refuses a call by returning False, which
+       pythonfmu reports as fmi2Discard, but the shim settles a refusal as fmi2Error, and a
+       refused step changes neither the time nor the terminate flag. */
+    if (status == fmi2OK || status == fmi2Warning) {
         s->last_successful_time = currentCommunicationPoint + communicationStepSize;
-    } else if (inner == fmi2Discard) {
+    } else if (status == fmi2Discard) {
         s->last_successful_time = currentCommunicationPoint;
         s->wants_to_terminate = 1;
     }
@@ -1368,7 +1377,7 @@ static fmi2Status no_status(Shim *s, const char *call, int kind)
 FMI2_Export fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Status *value)
 {
     SHIM_ENTER(c, "fmi2GetStatus");
-    if (value == NULL) return refuse(s, "fmi2GetStatus: value is NULL");
+    (void)value; /* never written: no fmi2Status kind is available (a NULL value is no error) */
     return no_status(s, "fmi2GetStatus", (int)kind);
 }
 

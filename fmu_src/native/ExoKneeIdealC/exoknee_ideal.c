@@ -36,7 +36,9 @@
 
 #define MIN_SUBSTEP_RATE 16000.0 /* sub-steps per second of h, at least (16 per 1-ms step) */
 #define GRAVITY_SUBSTEPS 170.0   /* sub-steps per unit of h sqrt(m g l / J), at least */
-#define MAX_SUBSTEPS 1.0e8       /* longest step: 6250 s with the defaults */
+/* longest step: 62.5 s with the defaults; a step at the bound takes about 0.1 s (1e8 took 10 s,
+ * beyond the 5 s that any FMI call of this project's FMUs may take) */
+#define MAX_SUBSTEPS 1.0e6
 
 typedef struct {
     double J_stance, B_stance, m_stance, l_stance, J_swing, B_swing, m_swing, l_swing, g, tau_max, theta0, omega0;
@@ -234,7 +236,7 @@ static cs_result step(cs_instance *inst, double t, double h, char *why, size_t s
     phase_of(v, &ph);
     n = substeps_needed(&ph, h);
     if (n > MAX_SUBSTEPS) {
-        snprintf(why, size, "the step is too long for the integrator (more than 1e8 sub-steps); the longest step "
+        snprintf(why, size, "the step is too long for the integrator (more than 1e6 sub-steps); the longest step "
                  "for these parameters is %s s", cs_num(MAX_SUBSTEPS / ph.rate, a));
         return CS_ERROR;
     }

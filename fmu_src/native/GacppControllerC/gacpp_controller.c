@@ -586,13 +586,14 @@ const cs_model CS_MODEL = {
 
 /* For tests/test_c_controller.py only: the designed filter `which` (F_Q ... F_PD) of one phase
  * of the design (F_MODEL: b1, b0, p of stance, swing, mean; F_PD: k0, k1), normalised as the
- * Python SwitchedFilter holds it.  Returns the number of phases, or -1. */
+ * Python SwitchedFilter holds it; num and den hold MAXC values each.  Returns the number of
+ * phases, or -1 (also for a NULL pointer). */
 FMI2_Export int gacpp_controller_design(fmi2Component c, int which, int phase, double *num, int *nn, double *den,
                                         int *nd)
 {
     const Design *d;
     const Tf *t = NULL;
-    if (c == NULL) return -1;
+    if (c == NULL || num == NULL || nn == NULL || den == NULL || nd == NULL) return -1;
     d = (const Design *)cs_derived((cs_instance *)c);
     if (which == F_MODEL && phase >= 0 && phase < 3) {
         num[0] = d->model[phase].b1; num[1] = d->model[phase].b0; num[2] = d->model[phase].p;
