@@ -16,7 +16,9 @@
    master with its C stepping loop: the all-native loop (GacppControllerC, ExoKneeIdealC,
    GaitPatternC) against the pythonfmu loop (GacppController, ExoKneePlant with the ideal
    scenario, GaitPattern); ``realtime_factor`` is the simulated time over the loop's wall time
-   (``gacpp.cosim.fmu_engine.run_cosimulation``), ``master_loop`` which stepping loop ran.
+   (``gacpp.cosim.fmu_engine.run_cosimulation``), ``master_loop`` which stepping loop ran. The
+   pythonfmu loop once more with the master's Python stepping loop (``GACPP_MASTER_LOOP=python``,
+   what runs without a C compiler): ``realtime_factor_ratio_c_master_over_python_master``.
 
 Targets (issue 17): C controller doStep <= 1 us through fmpy, all-native real-time factor >= 500.
 
@@ -29,6 +31,7 @@ import argparse
 import ctypes
 import gc
 import math
+import os
 import statistics
 import tempfile
 import time
@@ -200,15 +203,24 @@ def do_step_figures(fmus: dict, steps: int, repeats: int) -> dict[str, float]:
 def loop_figures(fmus: dict, duration: float, repeats: int) -> dict[str, float | str]:
     native = {"controller": fmus["GacppControllerC"], "plant": fmus["ExoKneeIdealC"], "pattern": fmus["GaitPatternC"]}
     python = {"controller": fmus["GacppController"], "plant": fmus["ExoKneePlant"], "pattern": fmus["GaitPattern"]}
-    rtf: dict[str, list] = {"native": [], "pythonfmu": []}
+    kinds = (("native", native, "auto"), ("pythonfmu", python, "auto"), ("pythonfmu_python_master", python, "python"))
+    rtf: dict[str, list] = {name: [] for name, _, _ in kinds}
     loops = {}
-    for _ in range(repeats):
-        for name, roles in (("native", native), ("pythonfmu", python)):
-            res = run_cosimulation(mode="gacpp", scenario="ideal", duration=duration, fmus=roles)
-            if res.summary.get("error"):
-                raise RuntimeError(f"the {name} loop failed: {res.summary['error']}")
-            rtf[name].append(res.summary["realtime_factor"])
-            loops[name] = res.summary["master_loop"]
+    before = os.environ.get("GACPP_MASTER_LOOP")
+    try:
+        for _ in range(repeats):
+            for name, roles, loop in kinds:
+                os.environ["GACPP_MASTER_LOOP"] = loop  # read at each run (gacpp.cosim.cloop)
+                res = run_cosimulation(mode="gacpp", scenario="ideal", duration=duration, fmus=roles)
+                if res.summary.get("error"):
+                    raise RuntimeError(f"the {name} loop failed: {res.summary['error']}")
+                rtf[name].append(res.summary["realtime_factor"])
+                loops[name] = res.summary["master_loop"]
+    finally:
+        if before is None:
+            os.environ.pop("GACPP_MASTER_LOOP", None)
+        else:
+            os.environ["GACPP_MASTER_LOOP"] = before
     out: dict[str, float | str] = {}
     for name, values in rtf.items():
         out[f"{name}_loop_realtime_factor"] = statistics.median(values)
@@ -217,6 +229,8 @@ def loop_figures(fmus: dict, duration: float, repeats: int) -> dict[str, float |
         out[f"{name}_master_loop"] = loops[name]
     out["realtime_factor_ratio_native_over_pythonfmu"] = (out["native_loop_realtime_factor"]
                                                           / out["pythonfmu_loop_realtime_factor"])
+    out["realtime_factor_ratio_c_master_over_python_master"] = (out["pythonfmu_loop_realtime_factor"]
+                                                                / out["pythonfmu_python_master_loop_realtime_factor"])
     return out
 
 

@@ -89,7 +89,6 @@ class GacppControllerSlave(FmuSlaveBase):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.ctrl = None
-        self._preview = False
 
     def _config(self) -> ControllerConfig:
         values = {}
@@ -103,16 +102,14 @@ class GacppControllerSlave(FmuSlaveBase):
 
     def step(self, t, h):
         c = self.ctrl
-        if c.k == 0:  # the preview is used when the master connected it (set it before the first step)
-            self._preview = self.was_set("theta_ref_preview")
-        self.tau = c.step(self.theta_ref, self.theta, self.stance, self.theta_ref_preview if self._preview else None)
+        # the preview is used when the master connected it (set it before the first step); from
+        # then on the controller holds that decision (uses_preview, part of its state)
+        preview = c.uses_preview or (c.k == 0 and self.was_set("theta_ref_preview"))
+        self.tau = c.step(self.theta_ref, self.theta, self.stance, self.theta_ref_preview if preview else None)
         self.d_hat, self.r, self.theta_hat, self.u_c, self.dither = c.d_hat, c.r, c.theta_hat, c.u_c, c.dither
 
     def _memory(self):
-        # the preview decision (made at the first step) is part of the state: a state saved
-        # after it and restored into a fresh instance must continue with the same inputs
-        return {"ctrl": self.ctrl.get_state(), "preview": self._preview}
+        return {"ctrl": self.ctrl.get_state()}
 
     def _restore(self, memory):
         self.ctrl.set_state(memory["ctrl"])
-        self._preview = memory["preview"]

@@ -39,9 +39,7 @@ from gacpp.drive.od import DEFAULT_EDS
 from gacpp.errors import DriveError
 from gacpp.drive.emulator import parse_options
 from gacpp.errors import DriveUnavailable
-from gacpp.plants import DEFAULT_INITIAL_ANGLE, SCENARIOS
-
-_SWITCHES = ("actuator", "compliance", "quantization", "delay", "variation", "disturbance")
+from gacpp.plants import BOUNDS, DEFAULT_INITIAL_ANGLE, SCENARIOS, SWITCHES
 PACING_CODES = ("auto", "lockstep", "wallclock")
 
 
@@ -116,16 +114,18 @@ class CanopenDriveSlave(FmuSlaveBase):
         Var.parameter("emulate", True, type="Boolean",
                       description="start the emulated drive in this process (a private virtual bus with interface "
                                   "virtual)"),
-        Var.parameter("scenario", 1, type="Integer", min=0, max=1,
-                      description="emulated plant: 0 = ideal, 1 = walkon (plants.scenario)"),
+        Var.parameter("scenario", SCENARIOS.index("walkon"), type="Integer", min=0, max=len(SCENARIOS) - 1,
+                      description="emulated plant: " + ", ".join(f"{i} = {n}" for i, n in enumerate(SCENARIOS))
+                                  + " (plants.scenario)"),
         *(Var.parameter(s, -1, type="Integer", min=-1, max=1,
                         description=f"emulated plant's {s} effect: -1 = as the scenario says, 0 = off, 1 = on")
-          for s in _SWITCHES),
+          for s in SWITCHES),
         Var.parameter("seed", 0, type="Integer", min=0, max=2147483647,
                       description="seed of the emulated plant's random effects"),
-        Var.parameter("theta0", DEFAULT_INITIAL_ANGLE, unit="rad", min=-1.0, max=3.0,
+        Var.parameter("theta0", DEFAULT_INITIAL_ANGLE, unit="rad", min=BOUNDS["theta0"][0], max=BOUNDS["theta0"][1],
                       description="emulated plant's initial knee angle"),
-        Var.parameter("omega0", 0.0, unit="rad/s", min=-50.0, max=50.0, description="emulated plant's initial knee velocity"),
+        Var.parameter("omega0", 0.0, unit="rad/s", min=BOUNDS["omega0"][0], max=BOUNDS["omega0"][1],
+                      description="emulated plant's initial knee velocity"),
         Var.parameter("emulator_options", "", type="String",
                       description="more emulator settings, NAME=VALUE separated by ';': a plants.KneePlantConfig "
                                   "field without a parameter here, fault_at (s), fault_code, silent_at (s), "
@@ -182,11 +182,11 @@ class CanopenDriveSlave(FmuSlaveBase):
 
     def _config(self) -> AdapterConfig:
         emu, plant = parse_options(self.emulator_options)
-        own = sorted(set(plant) & {*_SWITCHES, "seed", "theta0", "omega0", "scenario"})
+        own = sorted(set(plant) & {*SWITCHES, "seed", "theta0", "omega0", "scenario"})
         if own:
             raise ValueError(f"parameter 'emulator_options' = {self.emulator_options!r}: {own} have parameters of "
                              "their own; set those instead")
-        for s in _SWITCHES:
+        for s in SWITCHES:
             if getattr(self, s) >= 0:
                 plant[s] = bool(getattr(self, s))
         plant.update(seed=self.seed, theta0=self.theta0, omega0=self.omega0)

@@ -327,8 +327,9 @@ class KneePlant:
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         if self._layout.friction:  # the friction velocity's row, for leaves_mode's rates
-            if len(self._rates) > self._cache_size:
+            if len(self._rates) > self._cache_size:  # both at once: no cached coef without its row
                 self._rates.clear()
+                self._cache = collections.OrderedDict({key: coef})
             i = self._layout.ifr
             self._rates[key[:4] + key[5:]] = (tuple(L[i].tolist()), float(G[i]), float(w[i]), float(e[i]), gc)
         return coef

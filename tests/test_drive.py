@@ -530,6 +530,7 @@ def test_drive_fmu_validates_fills_the_plant_role_and_is_documented(drive_fmu):
 @pytest.mark.parametrize("scenario, sets", [
     ("walkon", ["plant.seed=2"]),
     ("ideal", ["plant.quantization=1", "plant.emulator_options=encoder_counts=524288"]),
+    ("backlash", ["plant.friction=1"]),  # every scenario and switch of the plant FMU reaches the drive's plant
 ])
 def test_controller_with_drive_fmu_equals_controller_with_plant_fmu(project_fmus, drive_fmu, scenario, sets):
     from gacpp.cosim.fmu_engine import run_cosimulation

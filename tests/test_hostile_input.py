@@ -311,7 +311,7 @@ def test_drive_scaling_beyond_its_bounds_is_refused(project_fmus):
             s.fmu.reset()  # FMI 2.0's way back from fmi2Error
             s.fmu.setupExperiment(startTime=0.0)
         s.fmu.enterInitializationMode()
-        assert s.get("theta") == s.get("theta")  # finite: the bounds kept the scaling finite
+        assert math.isfinite(s.get("theta"))  # the bounds kept the scaling finite
     finally:
         s.close()
 

@@ -203,7 +203,7 @@ def test_unloadable_cached_loop_falls_back_to_python(tmp_path, monkeypatch, capl
     # a file of the right name that is no library (e.g. a cache shared with another kind of
     # machine); never loaded in this process before, so dlopen really reads it
     monkeypatch.setenv("GACPP_CACHE_DIR", str(tmp_path))
-    prefix = cloop.library_name(find_c_compiler(), fmi2_header_dir())[: -len(".so")]
+    prefix = cloop.library_name(find_c_compiler(), fmi2_header_dir())
     (tmp_path / cloop.library_file(prefix, b"not a library")).write_bytes(b"not a library")
     monkeypatch.setattr(cloop, "_loaded", {})
     with caplog.at_level("INFO", logger="gacpp.cosim.cloop"):
@@ -278,7 +278,7 @@ def test_a_library_planted_in_the_cache_is_never_loaded(tmp_path, monkeypatch):
     whose content does not match the hash in its name, or that another user owns, is not loaded."""
     from gacpp.toolchain import fmi2_header_dir
 
-    prefix = cloop.library_name(find_c_compiler(), fmi2_header_dir())[: -len(".so")]
+    prefix = cloop.library_name(find_c_compiler(), fmi2_header_dir())
     evil = b"\x7fELF planted"
     shared = tmp_path / "shared"
     shared.mkdir()

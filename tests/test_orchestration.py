@@ -46,6 +46,38 @@ def test_orchestrator_equals_inprocess(project_fmus, master):
     assert res.summary["engine"] == "fmu" and res.summary["master"] == master
 
 
+def test_a_longer_sampling_period_keeps_the_preview_two_samples_ahead_in_both_engines(project_fmus):
+    """controller.Ts = 2 ms sets the pattern's preview_s to 4 ms (unless set): the FMU engine then
+    equals the in-process engine, whose preview is 2 Ts ahead (it was one sample, RMS 0.22 deg
+    against 0.10)."""
+    sets = ["controller.Ts=0.002", "plant.delay_s=0.002"]
+    res = run_cosimulation(mode="gacpp", scenario="walkon", duration=2.0, fmus=_roles(project_fmus), sets=sets,
+                           step_size=0.002)
+    ref = simulate_inprocess(make_setup("gacpp", "walkon", 2.0, sets)).data
+    assert res.config["parameters"]["pattern"]["preview_s"] == 0.004
+    for name in ("theta_ref_preview", "theta", "tau"):
+        assert np.max(np.abs(res.data[name] - ref[name])) <= 1e-9, name
+    kept = run_cosimulation(mode="gacpp", scenario="ideal", duration=0.1, fmus=_roles(project_fmus),
+                            sets=["controller.Ts=0.002", "pattern.preview_s=0.003"], step_size=0.002)
+    assert kept.config["parameters"]["pattern"]["preview_s"] == 0.003  # a preview set by the user is kept
+
+
+def test_cosimulation_takes_text_or_numbers_and_names_a_bad_value(project_fmus):
+    """CoSimulation's parameters (constructor and per run) go through the one coercion: text or
+    numbers give the same run, and a bad value is refused naming role and parameter (it was a
+    ctypes TypeError)."""
+    roles = _roles(project_fmus)
+    text = CoSimulation(roles, {"controller": {"Kp": "600", "mode": "pd"}}).run(0.05)[0]
+    typed = CoSimulation(roles, {"controller": {"Kp": 600.0, "mode": 0}}).run(0.05)[0]
+    per_run = CoSimulation(roles).run(0.05, parameters={"controller": {"Kp": "600", "mode": "pd"}})[0]
+    np.testing.assert_array_equal(text["tau"], typed["tau"])
+    np.testing.assert_array_equal(per_run["tau"], typed["tau"])
+    with pytest.raises(ValueError, match=r"controller\.Kp='abc': expected a number"):
+        CoSimulation(roles, {"controller": {"Kp": "abc"}})
+    with pytest.raises(ValueError, match=r"controller\.Kp"):
+        CoSimulation(roles).run(0.05, parameters={"controller": {"Kp": "abc"}})
+
+
 def test_plant_made_elsewhere_runs_unchanged(project_fmus, alien_plant):
     roles = {**_roles(project_fmus), "plant": alien_plant}
     res = run_cosimulation(mode="gacpp", scenario="ideal", duration=3.0, fmus=roles,

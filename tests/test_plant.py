@@ -560,11 +560,16 @@ def test_config_is_copied():
     assert p.config.J_stance == TABLE2["stance"]["J"][0]
 
 
-def test_table2_agrees_with_controller_models():
-    models = pytest.importorskip("gacpp.core.models")
+def test_table2_has_one_home():
+    """The plant's Table 2 is the paper module's (one copy, so the plant and the controller's
+    nominal models cannot drift apart), and the plant's defaults are its mean values."""
+    from gacpp.core import models, paper
+
+    assert TABLE2 is paper.TABLE2 and models.TABLE2 is paper.TABLE2
+    cfg = KneePlantConfig()
     for phase in ("stance", "swing"):
-        for name in ("J", "B"):
-            assert tuple(TABLE2[phase][name]) == tuple(models.TABLE2[phase][name])
+        assert (getattr(cfg, f"J_{phase}"), getattr(cfg, f"B_{phase}")) == (
+            paper.TABLE2[phase]["J"][0], paper.TABLE2[phase]["B"][0])
 
 
 # ---------------------------------------------------------------------------- backlash, friction
@@ -664,6 +669,20 @@ def test_coulomb_friction_sticks_below_and_slides_above_its_level():
     assert stuck.omega == pytest.approx(1.0 / (2.0 / cfg.friction_velocity + cfg.B_stance), rel=1e-6)
     # above it the friction is constant: B omega = tau - F_c
     assert sliding.omega == pytest.approx((3.0 - 2.0) / cfg.B_stance, rel=1e-6)
+
+
+def test_every_cached_coefficient_set_keeps_its_friction_row():
+    """The coefficient cache and the friction rows (the rates leaves_mode reads) are emptied
+    together: when the rows outgrew the cache and were dropped alone, a later cache hit had no
+    row, and a long run with friction ended in a KeyError (at 69.6 s of walking)."""
+    p = KneePlant(scenario("backlash", friction=True, delay=False))
+    p.step(0.0, True, TS)
+    p._cache_size = 2
+    x = [p.theta_motor, p.omega_motor, p.theta_true, p.omega]
+    for mode in [(b, f) for b in (-1, 0, 1) for f in (-1, 0, 1)]:
+        p._coefficients(TS, mode)
+        for key in p._cache:  # a cache hit on any of them may ask for its mode's rate
+            assert math.isfinite(p._acceleration(key[-1], x, 0.0, TS)), key
 
 
 def test_a_modal_step_has_bounded_work(monkeypatch):

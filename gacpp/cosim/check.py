@@ -91,7 +91,7 @@ def _role(path: Path, md, role: str) -> Check:
     return Check(str(path), "role", True, f"meets the {role} role contract")
 
 
-def _host(path: Path, md) -> Check:
+def _host(path: Path) -> Check:
     with zipfile.ZipFile(path) as z:
         names = z.namelist()
     python_slave = any(n.startswith("resources/") and n.endswith(".py") for n in names) and any(
@@ -113,7 +113,7 @@ def _host(path: Path, md) -> Check:
 # ------------------------------------------------------------------------------------------------
 # runtime checks (in a child process)
 # ------------------------------------------------------------------------------------------------
-def _runtime(path: Path, md) -> list[Check]:
+def _runtime(path: Path) -> list[Check]:
     env = dict(os.environ)
     cmd = [sys.executable, "-m", "gacpp.cosim.check", "--child", str(path)]
     try:
@@ -321,10 +321,10 @@ def check_fmu(path: str | os.PathLike, role: str | None = None) -> list[Check]:
     if md is None:
         return checks
     if md.coSimulation is not None:
-        checks += _runtime(path, md)
+        checks += _runtime(path)
     if role is not None:
         checks.append(_role(path, md, role))
-    checks.append(_host(path, md))
+    checks.append(_host(path))
     return checks
 
 

@@ -130,7 +130,7 @@ def _compile_and_load() -> ctypes.CDLL:
         raise _Unavailable("fmpy's FMI 2.0 headers (fmpy/c-code) were not found")
     if not _SOURCE.is_file():
         raise _Unavailable(f"{_SOURCE} is missing")
-    prefix = library_name(compiler, headers)[: -len(".so")]
+    prefix = library_name(compiler, headers)
     target = data = None
     for directory in (cache_dir(), Path(tempfile.gettempdir()) / f"gacpp-cache-{os.getuid()}"):
         try:
@@ -140,7 +140,7 @@ def _compile_and_load() -> ctypes.CDLL:
                 if data is None:
                     data = _compile(compiler, headers)
                 target = directory / library_file(prefix, data)
-                _write_atomically(data, directory, target)
+                _write_atomically(data, target)
             break
         except OSError as exc:  # a read-only or shared cache: try the next place
             logger.debug("cannot use %s for the C loop: %s", directory, exc)
@@ -195,13 +195,13 @@ def _cached(directory: Path, prefix: str) -> Optional[Path]:
 
 
 def library_name(compiler: str, headers: Path) -> str:
-    """What the compiled loop is made from, as a name (the prefix of :func:`library_file`)."""
+    """What the compiled loop is made from, as a name: the prefix of :func:`library_file`."""
     digest = hashlib.sha256()
     for part in (_SOURCE.read_bytes(), (headers / "fmi2FunctionTypes.h").read_bytes(),
                  (headers / "fmi2TypesPlatform.h").read_bytes(), compiler.encode(),
                  f"{sys.platform} {platform.machine()}".encode()):
         digest.update(part)
-    return f"cosim_steps-{digest.hexdigest()[:16]}.so"
+    return f"cosim_steps-{digest.hexdigest()[:16]}"
 
 
 def _compile(compiler: str, headers: Path) -> bytes:
@@ -212,6 +212,6 @@ def _compile(compiler: str, headers: Path) -> bytes:
         raise _Unavailable(str(exc)[:800]) from None
 
 
-def _write_atomically(data: bytes, directory: Path, target: Path) -> None:
+def _write_atomically(data: bytes, target: Path) -> None:
     with replacing(target, mode=0o700) as tmp:  # owner only, like the directory
         tmp.write_bytes(data)

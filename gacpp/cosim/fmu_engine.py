@@ -54,7 +54,18 @@ def resolve_parameters(fmus: dict[str, Path], sets, *, mode: str | None = None, 
         if var.causality != "parameter":
             raise ValueError(f"{role}.{name} has causality {var.causality}; only parameters can be set")
         params[role][name] = coerce_variable(var, value, f"{role}.{name}")
+    _preview_follows_ts(params, mds)
     return params
+
+
+def _preview_follows_ts(params: dict, mds: dict) -> None:
+    """The pattern's ``theta_ref_preview`` looks two controller samples ahead (``preview_s`` =
+    2 Ts, as the in-process engine's): a ``controller.Ts`` set without ``pattern.preview_s``
+    sets it too, or with Ts = 2 ms the preview would be one sample ahead."""
+    ts = params["controller"].get("Ts")
+    has_preview = any(v.name == "preview_s" and v.causality == "parameter" for v in mds["pattern"].modelVariables)
+    if ts is not None and has_preview and "preview_s" not in params["pattern"]:
+        params["pattern"]["preview_s"] = 2.0 * float(ts)
 
 
 def run_cosimulation(

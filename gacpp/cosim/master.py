@@ -39,6 +39,7 @@ import numpy as np
 
 from gacpp.cosim import cloop
 from gacpp.cosim.hosting import HostedFmu, extract_fmu, load_model_description
+from gacpp.cosim.params import coerce_variable
 from gacpp.cosim.results import steps_of
 from gacpp.cosim.roles import ROLES, ContractError, check_role, connections_of, variable_unit
 from gacpp.errors import FmuError
@@ -170,13 +171,7 @@ class CoSimulation:
             if problems:
                 raise ContractError(f"{role} FMU {self.paths[role].name}", problems)
             self.mds[role] = md
-        for role, params in self.parameters.items():
-            names = {v.name: v for v in self.mds[role].modelVariables}
-            for name in params:
-                if name not in names:
-                    raise FmuError(f"{role} FMU {self.paths[role].name} has no parameter '{name}'")
-                if names[name].causality != "parameter":
-                    raise FmuError(f"{role}.{name} has causality {names[name].causality}; only parameters can be set")
+        self.parameters = {role: self._typed(role, params) for role, params in self.parameters.items()}
         if step_size is None:
             de = self.mds["controller"].defaultExperiment
             if de is None or de.stepSize is None:
@@ -186,13 +181,27 @@ class CoSimulation:
             raise ValueError(f"step_size must be a finite number > 0, got {step_size!r}")
         self.h = float(step_size)
 
+    def _typed(self, role: str, params: dict) -> dict:
+        """``params`` of one role checked against its model description and typed by the one
+        coercion (:func:`gacpp.cosim.params.coerce_variable`; typed values pass unchanged), so
+        that text or numbers given here fail with the parameter's name, not in ctypes."""
+        names = {v.name: v for v in self.mds[role].modelVariables}
+        out = {}
+        for name, value in params.items():
+            if name not in names:
+                raise FmuError(f"{role} FMU {self.paths[role].name} has no parameter '{name}'")
+            if names[name].causality != "parameter":
+                raise FmuError(f"{role}.{name} has causality {names[name].causality}; only parameters can be set")
+            out[name] = coerce_variable(names[name], value, f"{role}.{name}")
+        return out
+
     def units(self) -> dict[str, str]:
         out = {"time": "s"}
         for role in ROLES:
             md = self.mds[role]
             for v in md.modelVariables:
                 if v.causality == "output":
-                    out.setdefault(v.name, variable_unit(md, v) or "1")
+                    out.setdefault(v.name, variable_unit(v) or "1")
         return out
 
     # --- life cycle: one run frees everything; open()/close() keep instances for many runs ----------
@@ -255,7 +264,8 @@ class CoSimulation:
                     rf.check(rf._dll.fmi2Reset(rf._c), "reset")
                 rf.check(rf._dll.fmi2SetupExperiment(rf._c, 0, ctypes.c_double(0.0), ctypes.c_double(0.0), 1,
                                                      ctypes.c_double(n * h)), "setupExperiment")
-                for name, value in {**self.parameters[role], **(parameters or {}).get(role, {})}.items():
+                extra = self._typed(role, (parameters or {}).get(role, {}))
+                for name, value in {**self.parameters[role], **extra}.items():
                     rf.set_start(name, value)
             self._used = True
             result = self._loop(fmus, n, h, progress)

@@ -76,7 +76,7 @@ class Mismatch:
         return f"{self.role} role, variable '{self.variable}': expected {self.expected}; found {self.found}"
 
 
-def variable_unit(md, var) -> str | None:
+def variable_unit(var) -> str | None:
     """Unit of a model variable: its own ``unit`` or the unit of its declared type."""
     unit = getattr(var, "unit", None)
     if unit:
@@ -108,7 +108,7 @@ def check_role(md, role: str) -> list[Mismatch]:
             if cv in ROLE_CONTRACT[role]:
                 problems.append(Mismatch(role, cv.name, _describe(cv), "no such variable"))
             continue
-        unit = variable_unit(md, v)
+        unit = variable_unit(v)
         bad = v.causality != cv.causality or v.type != cv.type or (cv.unit is not None and unit != cv.unit)
         if bad:
             found = f"causality {v.causality}, type {v.type}"

@@ -273,5 +273,5 @@ def fmu_readme(script: Path, md, notes: Sequence[str] = ()) -> str:
         lines += ["", f"## {heading}", "", "| name | type | unit | start | description |", "|---|---|---|---|---|"]
         for v in vs:
             start = "" if v.start is None else v.start
-            lines.append(f"| `{v.name}` | {v.type} | {variable_unit(md, v) or ''} | {start} | {v.description or ''} |")
+            lines.append(f"| `{v.name}` | {v.type} | {variable_unit(v) or ''} | {start} | {v.description or ''} |")
     return "\n".join(lines) + "\n"

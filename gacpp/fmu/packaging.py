@@ -241,7 +241,7 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
         # canHandleMultipleSetPerTimeInstant defaults to True in fmpy and would be written to the
         # XML although FMI 2.0 defines it for model-exchange inputs only
         var.canHandleMultipleSetPerTimeInstant = False
-        var.unit = variable_unit(mds[role], cv)
+        var.unit = variable_unit(cv)
         if var.unit is not None and var.unit not in units:
             units[var.unit] = _unit_definition(mds[role], var.unit) or Unit(name=var.unit)
         variables.append(var)
@@ -349,7 +349,7 @@ def _typed(parent, v, prefix: str = "ssc", value=None):
     el = ET.SubElement(parent, _q(prefix, tag))
     if value is not None:
         el.set("value", _literal(value))
-    unit = variable_unit(None, v)
+    unit = variable_unit(v)
     if tag == "Real" and unit:
         el.set("unit", unit)
     return el
@@ -406,7 +406,7 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, s
             if v.description:
                 c.set("description", v.description)
             _typed(c, v)
-            u = variable_unit(md, v)
+            u = variable_unit(v)
             if u is not None and u not in units:
                 units[u] = _unit_definition(md, u)
         mine = {name: value for (r, name), value in values.items() if r == role}

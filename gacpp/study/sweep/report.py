@@ -129,7 +129,7 @@ def _csv_cell(v) -> str:
     return str(v)
 
 
-def _pick_axes(meta, rows, numeric, x, y):
+def _pick_axes(meta, numeric, x, y):
     report = meta.get("report") or {}
     x = x or report.get("x")
     y = y or report.get("y")
@@ -186,7 +186,7 @@ def _prepare(folder: Path, x, y, by) -> _Report:
             raise ValueError(f"{name} {col!r}: no such column in {folder / 'results.csv'}; columns: {', '.join(cols)}")
     numeric = [c for c in meta.get("inputs", []) if _numeric(rows, c)]
     by = _pick_group(meta, cols, numeric, by)
-    x, y = _pick_axes(meta, rows, numeric, x, y)
+    x, y = _pick_axes(meta, numeric, x, y)
     varied_numeric = [c for c in meta.get("varied", []) if c in numeric]
     summary = summarize_groups(rows, by, varied_numeric)
     keys = list(dict.fromkeys(k for s in summary for k in s))
