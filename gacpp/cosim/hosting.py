@@ -11,24 +11,30 @@ goes through here, so that each check is made once:
   ``binaries/linux64/<modelIdentifier>.so`` as it comes, ``../`` included);
 * :class:`HostedFmu` instantiates it with logging on (pythonfmu drops every message otherwise)
   and a logger that keeps the last messages, so that an error status can be reported with the
-  FMU's own reason.
+  FMU's own reason;
+* :func:`fmi2_callbacks` makes the callbacks every instance gets: FMI 2.0 log messages are printf
+  formats with variadic arguments, which a ctypes callback cannot read, so the logger is fmpy's
+  native proxy (``fmpy.logging.addLoggerProxy``), which formats the message and calls Python.
 """
 
 from __future__ import annotations
 
+import ctypes
+import itertools
 import logging
 import os
 import shutil
 import sys
 import tempfile
+import threading
 import zipfile
 from pathlib import Path, PurePosixPath
-from typing import Optional
+from typing import Callable, Optional
 
 from gacpp.errors import FmuError, UnsafeFmuError
 
 __all__ = ["STATUS_NAMES", "PLATFORM", "load_model_description", "extract_fmu", "binary_path", "HostedFmu",
-           "status_name"]
+           "status_name", "fmi2_callbacks", "release_callbacks"]
 
 logger = logging.getLogger(__name__)
 
@@ -142,6 +148,63 @@ def binary_path(md, unzip: str | os.PathLike, fmu: str | os.PathLike = "the FMU"
     return binary
 
 
+# ------------------------------------------------------------------------------------------------
+# log messages: one native formatting proxy, one Python dispatcher
+# ------------------------------------------------------------------------------------------------
+# fmpy's proxy keeps a single Python logger for the whole process (the one registered last), so
+# every instance registers the same module-level dispatcher, and each instance's callbacks carry
+# its own key as componentEnvironment, which FMI 2.0 FMUs pass back on every log call.
+_LOG_TARGETS: dict[int, Callable[[int, str, str], None]] = {}
+_LOG_KEYS = itertools.count(1)
+_LOG_LOCK = threading.Lock()
+
+
+def _dispatch(env, _instance, status, category, message) -> None:
+    target = _LOG_TARGETS.get(env or 0)
+    text = message.decode("utf-8", "replace") if message else ""
+    if target is None:  # an instance made elsewhere in this process (fmpy's default callbacks)
+        logger.debug("FMU [%s]: %s", status_name(status), text)
+        return
+    target(status, category.decode("utf-8", "replace") if category else "", text)
+
+
+_DISPATCHER = None
+
+
+def fmi2_callbacks(log: Callable[[int, str, str], None]):
+    """``(callbacks, key)``: fmi2CallbackFunctions whose logger formats each message (fmpy's native
+    proxy) and calls ``log(status, category, text)``; calloc/free for memory. Keep ``callbacks``
+    alive as long as the instance, and give ``key`` to :func:`release_callbacks` after freeing it."""
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                           fmi2CallbackLoggerTYPE)
+
+    global _DISPATCHER
+    with _LOG_LOCK:
+        if _DISPATCHER is None:
+            _DISPATCHER = fmi2CallbackLoggerTYPE(_dispatch)
+        key = next(_LOG_KEYS)
+        _LOG_TARGETS[key] = log
+        cb = fmi2CallbackFunctions()
+        cb.logger = _DISPATCHER
+        try:
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(ctypes.byref(cb))  # cb.logger becomes the native proxy of _DISPATCHER
+        except (ImportError, OSError, AttributeError) as exc:  # no proxy: formats arrive unformatted
+            logger.debug("fmpy's logger proxy is unavailable (%s); FMU messages are not formatted", exc)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    cb.componentEnvironment = ctypes.c_void_p(key)
+    return cb, key
+
+
+def release_callbacks(key: int) -> None:
+    """Forget the logger of :func:`fmi2_callbacks` ``key`` (after fmi2FreeInstance)."""
+    with _LOG_LOCK:
+        _LOG_TARGETS.pop(key, None)
+
+
 class HostedFmu:
     """One instance of an extracted FMU through fmpy's ``FMU2Slave``, logging on.
 
@@ -151,9 +214,7 @@ class HostedFmu:
 
     def __init__(self, md, unzip: str | os.PathLike, instance_name: str, *, what: str = "FMU",
                  logging_on: bool = True, log_name: Optional[str] = None):
-        from fmpy import calloc, free
-        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+        from fmpy.fmi2 import FMU2Slave
 
         self.md, self.what = md, what
         self.messages: list[tuple[int, str]] = []
@@ -162,21 +223,17 @@ class HostedFmu:
                              instanceName=instance_name)
         name = log_name or what
 
-        def log(_env, _instance, status, _category, message):
-            text = message.decode("utf-8", "replace") if message else ""
+        def log(status, _category, text):
             self.messages.append((status, text))
             del self.messages[:-50]
             # errors reach the user in the FmuError message; here they are detail for -v
             logger.log(logging.INFO if status >= 1 else logging.DEBUG, "%s [%s]: %s", name, status_name(status), text)
 
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(log)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self._callbacks = cb  # kept alive as long as the instance
+        self._callbacks, self._log_key = fmi2_callbacks(log)  # kept alive as long as the instance
         try:
-            self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
+            self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
         except Exception as exc:
+            release_callbacks(self._log_key)
             raise FmuError(f"{what}: instantiation failed: {self.last_message() or exc}") from None
         self.dll = self.fmu.dll
         self.c = self.fmu.component
@@ -199,3 +256,4 @@ class HostedFmu:
                 self.fmu.freeInstance()
             finally:
                 self.fmu.component = None
+                release_callbacks(self._log_key)
