@@ -45,6 +45,7 @@ examples:
   gacpp simulate --preset paper                the paper's exact form (eq. 5, alpha0 = -1)
   gacpp simulate --set controller.q_cutoff_hz=60 --set plant.seed=3
   gacpp simulate --plant my_modelica_knee.fmu  another FMU in the plant role
+  gacpp simulate --plant MyKnee.fmu --map plant.theta=inertia.phi --scenario ideal   its own names
   gacpp simulate --engine inprocess            the same loop without FMUs
 """,
     "build": """\
@@ -57,10 +58,17 @@ examples:
   gacpp compare --scenario ideal               every controller variant on the ideal plant
   gacpp compare --seeds 1,2,3,4 --set plant.delay=false --out out/nodelay
 """,
+    "package": """\
+examples:
+  gacpp package --out out/pkg                  the project's walking loop as container and SSP
+  gacpp package --plant MyKnee.fmu --map plant.theta=inertia.phi --out out/myknee
+  gacpp package --plant build/ExoKneeIdealC.fmu --format ssp --out out/ideal
+""",
     "check": """\
 examples:
   gacpp check build/*.fmu                      compliance checks beyond fmpy validate
   gacpp check --role plant my_plant.fmu        ... and the plant role contract
+  gacpp check --role plant MyKnee.fmu --map plant.theta=inertia.phi --map plant.tau=torque.tau
   gacpp check --json build/GacppController.fmu
 """,
     "analyze": """\
@@ -123,6 +131,17 @@ def _common() -> argparse.ArgumentParser:
     return common
 
 
+def _map_option(parser) -> None:
+    parser.add_argument("--map", dest="maps", action="append", default=[], metavar="ROLE.CONTRACT_NAME=FMU_VARIABLE",
+                        help="the FMU variable that stands for a contract variable (repeatable): plant.theta=inertia.phi")
+
+
+def _maps(args) -> dict:
+    from gacpp.cosim.binding import parse_map
+
+    return parse_map(getattr(args, "maps", ()) or ())
+
+
 def _command(sub, name: str, help: str, common, **kw) -> argparse.ArgumentParser:
     return sub.add_parser(name, help=help, parents=[common], epilog=EXAMPLES.get(name),
                           formatter_class=argparse.RawDescriptionHelpFormatter, **kw)
@@ -155,7 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plant", metavar="FMU", help="FMU for the plant role (default BUILD/ExoKneePlant.fmu)")
     s.add_argument("--pattern", metavar="FMU", help="FMU for the pattern role (default BUILD/GaitPattern.fmu)")
     s.add_argument("--build-dir", default="build", help="where the project FMUs are (built when missing)")
-    s.add_argument("--step-size", type=_positive_float, help="communication step in s (default: the controller's stepSize)")
+    s.add_argument("--step-size", type=_positive_float, help="communication step in s (default: the controller's Ts)")
+    _map_option(s)
     s.add_argument("--no-plot", action="store_true", help="do not write plot.png")
 
     b = _command(sub, "build", "build the FMUs and their reference results", common)
@@ -172,10 +192,36 @@ def build_parser() -> argparse.ArgumentParser:
                    help="controller preset of every run (the variants set their own allowance form)")
     c.add_argument("--set", dest="sets", action="append", default=[], metavar="ROLE.NAME=VALUE",
                    help="applied to every run (e.g. plant.delay=false)")
+    c.add_argument("--plant", metavar="FMU", help="FMU for the plant role (fmu engine; default BUILD/ExoKneePlant.fmu)")
+    c.add_argument("--pattern", metavar="FMU", help="FMU for the pattern role (fmu engine)")
+    _map_option(c)
+
+    g = _command(sub, "package", "write a system of FMUs as a container FMU and an SSP (the contract applied)",
+                 common)
+    g.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    g.add_argument("--plant", metavar="FMU", help="FMU for the plant role (default BUILD/ExoKneePlant.fmu)")
+    g.add_argument("--controller-fmu", metavar="FMU", help="FMU for the controller role (default BUILD/GacppController.fmu)")
+    g.add_argument("--pattern", metavar="FMU", help="FMU for the pattern role (default BUILD/GaitPattern.fmu)")
+    _map_option(g)
+    g.add_argument("--set", dest="sets", action="append", default=[], metavar="ROLE.NAME=VALUE",
+                   help="a parameter of the system (repeatable)")
+    g.add_argument("--name", default="GacppWalkOn", help="file stem of the container and the SSP (default GacppWalkOn)")
+    g.add_argument("--format", dest="formats", action="append", choices=("container", "ssp"),
+                   help="write only this format (repeatable; default both: a format that cannot hold the system is "
+                        "left out with the reason)")
+    g.add_argument("--stop-time", type=_positive_float, default=4.0, help="DefaultExperiment stopTime in s (default 4)")
+    g.add_argument("--build-dir", default="build", help="where the project FMUs are (built when missing)")
 
     k = _command(sub, "check", "FMU compliance checks beyond fmpy validate (one line per check)", common)
     k.add_argument("fmus", nargs="+", metavar="FMU")
-    k.add_argument("--role", choices=ROLES, help="also check this role's contract")
+    k.add_argument("--role", choices=ROLES, help="also check this role's contract (exit 1: it cannot fill the role)")
+    _map_option(k)
+    k.add_argument("--set", dest="sets", action="append", default=[], metavar="ROLE.NAME=VALUE",
+                   help="a host option of the role (plant.substeps=2, plant.interface=me, plant.solver=rk4)")
+    k.add_argument("--step-size", type=_positive_float,
+                   help="the loop's communication step in s (default: the controller's Ts)")
+    k.add_argument("--strict", action="store_true",
+                   help="fail, not warn, on fmpy validate problems and on illegal calls answered OK")
     k.add_argument("--json", action="store_true", help="machine-readable output")
 
     a = _command(sub, "analyze", "loop analysis per phase: poles, margins, noise gain, sampling zeros, |Zd/G|",
@@ -306,9 +352,16 @@ def _output_folder(out: str) -> Path:
     return path
 
 
-#: what to try when a run ends unstable
-_TRY = ("try the recommended preset (GACPP with the DC-matched allowance filter: drop --preset paper), a "
-        "lower controller.q_cutoff_hz, or --controller hybrid")
+def _what_to_try(args) -> str:
+    """What to try when a run ends unstable: only what applies to this run."""
+    tips = []
+    if getattr(args, "plant", None):
+        tips.append(f"check that {Path(args.plant).name} fills the plant role as intended (gacpp check --role plant: "
+                    "its notes list every map, unit conversion and assumption)")
+    if args.preset == "paper":
+        tips.append("the recommended preset (GACPP with the DC-matched allowance filter: drop --preset paper)")
+    tips.append("a lower controller.q_cutoff_hz")
+    return "try " + ", or ".join(tips)
 
 
 def _cmd_simulate(args) -> int:
@@ -342,8 +395,12 @@ def _simulate(args, out: Path, plot, write_results) -> int:
             if len(fmus) < len(ROLES):
                 _ensure_fmus(args.build_dir, args)
             result = run_cosimulation(mode=args.controller, scenario=args.scenario, duration=args.duration,
-                                      sets=_sets(args), fmus=fmus, build_dir=args.build_dir, master=args.master,
-                                      step_size=args.step_size, progress=progress)
+                                      sets=_sets(args), fmus=fmus, maps=_maps(args), build_dir=args.build_dir,
+                                      master=args.master, step_size=args.step_size, progress=progress)
+            if not getattr(args, "quiet", False):
+                for role, notes in result.config.get("notes", {}).items():
+                    for note in notes:
+                        print(f"note: {role} FMU: {note}", file=sys.stderr)
     finally:
         progress.close()
     summary = result.summary
@@ -361,7 +418,7 @@ def _simulate(args, out: Path, plot, write_results) -> int:
         paths["plot"] = plot.result()
     _print_summary(summary, paths)
     if not summary.get("stable", True):
-        print(f"unstable: {summary.get('unstable_reason', 'see summary.json')}; {_TRY}")
+        print(f"unstable: {summary.get('unstable_reason', 'see summary.json')}; {_what_to_try(args)}")
     return 0
 
 
@@ -372,6 +429,28 @@ def _cmd_build(args) -> int:
     for name, path in paths.items():
         print(f"{name:<16} {path}")
     return 0
+
+
+def _cmd_package(args) -> int:
+    from gacpp.cosim.fmu_engine import resolve_parameters
+    from gacpp.cosim.roles import default_fmus
+    from gacpp.fmu.packaging import package_system
+
+    given = {r: Path(p) for r, p in (("controller", args.controller_fmu), ("plant", args.plant),
+                                      ("pattern", args.pattern)) if p}
+    if len(given) < len(ROLES):
+        _ensure_fmus(args.build_dir, args)
+    fmus = {**default_fmus(args.build_dir), **given}
+    parameters = resolve_parameters(fmus, args.sets)
+    out = _output_folder(args.out)
+    written = package_system(fmus, out, maps=_maps(args), parameters=parameters, name=args.name,
+                             formats=tuple(args.formats or ("container", "ssp")), stop_time=args.stop_time)
+    for fmt, what in written.items():
+        if isinstance(what, Path):
+            print(f"wrote {fmt}: {what}")
+        else:
+            print(f"gacpp package: {fmt} not written: {what.splitlines()[0]}", file=sys.stderr)
+    return 0 if any(isinstance(w, Path) for w in written.values()) else 1
 
 
 def _cmd_compare(args) -> int:
@@ -388,12 +467,16 @@ def _cmd_compare(args) -> int:
         from gacpp.cosim.fmu_engine import run_cosimulation
 
         _ensure_fmus(args.build_dir, args)
+        fmus = {r: p for r, p in (("plant", args.plant), ("pattern", args.pattern)) if p}
+        maps = _maps(args)
 
         def fmu_runner(mode, scenario, duration, sets):
-            return run_cosimulation(mode=mode, scenario=scenario, duration=duration, sets=sets,
+            return run_cosimulation(mode=mode, scenario=scenario, duration=duration, sets=sets, fmus=fmus, maps=maps,
                                     build_dir=args.build_dir).summary
 
         runner = fmu_runner
+    elif args.plant or args.pattern or args.maps:
+        raise CliError("--plant, --pattern and --map need --engine fmu")
     if args.scenario == "ideal":
         seeds = seeds[:1]  # nothing random in the ideal plant
     rows = run_comparison(args.scenario, seeds=seeds, duration=args.duration, extra_sets=_sets(args), runner=runner,
@@ -418,15 +501,26 @@ def _print_summary(summary: dict, paths: dict) -> None:
 
 
 def _cmd_check(args) -> int:
-    from gacpp.cosim.check import check_fmu, format_report, to_json
+    from gacpp.cosim.check import check_fmu, format_report, to_json, verdict
 
+    maps = _maps(args)
+    options: dict = {}
+    for text in args.sets:
+        role, name, value = parse_assignment(text)
+        if role != args.role:
+            raise CliError(f"--set {text!r}: check takes the host options of --role {args.role or '(none given)'}")
+        options[name] = value
     checks = []
     for path in args.fmus:
-        checks += check_fmu(path, args.role)
+        checks += check_fmu(path, args.role, mapping=maps.get(args.role) if args.role else None,
+                            step_size=args.step_size, options=options, strict=args.strict)
     print(to_json(checks) if args.json else format_report(checks))
-    failed = [c for c in checks if not c.ok]
+    ok, warned, failed = verdict(checks)
     if not args.json:
-        print(f"{len(checks) - len(failed)} checks ok, {len(failed)} failed")
+        tail = f"; {args.fmus[0] if len(args.fmus) == 1 else 'an FMU'} cannot fill the {args.role} role" \
+            if failed and args.role else ""
+        warnings = f", {warned} with warnings" if warned else ""
+        print(f"{ok} checks ok{warnings}, {failed} failed{tail}")
     return 1 if failed else 0
 
 
@@ -503,6 +597,7 @@ def _cmd_sweep_report(args) -> int:
 
 
 COMMANDS = {"simulate": _cmd_simulate, "build": _cmd_build, "compare": _cmd_compare, "check": _cmd_check,
+            "package": _cmd_package,
             "analyze": _cmd_analyze, "identify": _cmd_identify, "sweep": _cmd_sweep,
             "sweep-report": _cmd_sweep_report}
 

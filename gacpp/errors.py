@@ -18,6 +18,7 @@ __all__ = [
     "GacppError",
     "ControllerError",
     "ContractError",
+    "PackagingError",
     "FmuError",
     "UnsafeFmuError",
     "FmuBuildError",
@@ -57,6 +58,10 @@ class ContractError(GacppError, ValueError):
         lines = "; ".join(str(m) for m in self.mismatches)
         role = getattr(self.mismatches[0], "role", "?") if self.mismatches else "?"
         super().__init__(f"{fmu} cannot fill the {role} role: {lines}")
+
+
+class PackagingError(GacppError, ValueError):
+    """A packaging format cannot hold a system (the reason names what, and what to use instead)."""
 
 
 class FmuError(GacppError, RuntimeError):

@@ -27,17 +27,9 @@ def _keep_sys_path():
 def _restore_fmpy_logger_proxy():
     """fmpy 0.3.32's native logger proxy forwards every proxied callback to the one registered
     last; a test that registers its own and lets it be freed would make the next message of any
-    instance (fmpy's default callbacks included) call freed memory. Point it back to fmpy's
-    default printer, which lives as long as the process, after each test."""
+    instance call freed memory. Point it back to the project's dispatcher
+    (gacpp.cosim.hosting.fmi2_callbacks), which lives as long as the process, after each test."""
     yield
-    from ctypes import byref
+    from gacpp.cosim.hosting import install_logger_proxy
 
-    from fmpy.fmi1 import printLogMessage
-    from fmpy.fmi2 import defaultCallbacks, fmi2CallbackLoggerTYPE
-
-    try:
-        from fmpy.logging import addLoggerProxy
-    except Exception:  # no native proxy on this platform
-        return
-    defaultCallbacks.logger = fmi2CallbackLoggerTYPE(printLogMessage)
-    addLoggerProxy(byref(defaultCallbacks))
+    install_logger_proxy()

@@ -58,8 +58,12 @@ def test_initial_unknowns_removed(project_fmus, tmp_path):
         return text[:i] + text[j:]
 
     bad = _copy(project_fmus["ExoKneePlant"], tmp_path / "noiu.fmu", xml=strip)
-    c = _by_name(check_fmu(bad))
+    c = _by_name(check_fmu(bad, strict=True))
     assert not c["model-description"].ok and "InitialUnknowns" in c["model-description"].detail
+    # an FMU that fmpy validate faults but that still runs can fill a role: a warning, not a failure
+    c = _by_name(check_fmu(bad))
+    assert c["model-description"].ok and c["model-description"].warning
+    assert "InitialUnknowns" in c["model-description"].detail
 
 
 def _in_variable(text, name, old, new):
@@ -88,7 +92,7 @@ def test_output_given_a_start_value(project_fmus, tmp_path):
     # theta is a calculated output: a start value is not allowed on it
     bad = _copy(project_fmus["ExoKneePlant"], tmp_path / "start.fmu",
                 xml=lambda t: _in_variable(t, "theta", 'unit="rad"', 'unit="rad" start="0.5"'))
-    c = _by_name(check_fmu(bad))
+    c = _by_name(check_fmu(bad, strict=True))
     assert not c["model-description"].ok and "start" in c["model-description"].detail
 
 
@@ -106,7 +110,7 @@ def test_cli_exit_codes_and_json(project_fmus, tmp_path):
     ok = subprocess.run([sys.executable, "-m", "gacpp.cli", "check", "--role", "pattern",
                          str(project_fmus["GaitPattern"])], capture_output=True, text=True)
     assert ok.returncode == 0, ok.stdout + ok.stderr
-    assert "checks ok, 0 failed" in ok.stdout
+    assert "checks ok, 1 with warnings, 0 failed" in ok.stdout  # the host's needs of a pythonfmu FMU
     bad = _copy(project_fmus["GaitPattern"], tmp_path / "nobin.fmu", drop=("binaries/linux64/",))
     r = subprocess.run([sys.executable, "-m", "gacpp.cli", "check", "--json", str(bad)], capture_output=True, text=True)
     assert r.returncode == 1

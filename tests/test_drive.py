@@ -501,7 +501,7 @@ def test_drive_fmu_validates_fills_the_plant_role_and_is_documented(drive_fmu):
     from fmpy import read_model_description
     from fmpy.validation import validate_fmu
 
-    from gacpp.cosim.roles import check_role
+    from gacpp.cosim.binding import check_role
 
     assert validate_fmu(str(drive_fmu)) == []
     md = read_model_description(str(drive_fmu))

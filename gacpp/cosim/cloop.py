@@ -34,17 +34,18 @@ from gacpp.errors import FmuBuildError
 from gacpp.files import replacing
 from gacpp.toolchain import compile_shared_library, find_c_compiler, fmi2_header_dir
 
-__all__ = ["GacppOp", "GacppRecord", "OP_GET", "OP_SET", "OP_STEP", "OP_RECORD", "KIND_REAL", "KIND_INT",
+__all__ = ["GacppOp", "GacppRecord", "OP_GET", "OP_SET", "OP_STEP", "OP_RECORD", "KIND_REAL", "KIND_INT", "KIND_BOOL",
            "STOP_NONE", "STOP_STATUS", "STOP_RECORD_FULL", "STOP_UNKNOWN_OP",
            "load", "loop_choice", "cache_dir", "library_name"]
 
 logger = logging.getLogger(__name__)
 
 OP_GET, OP_SET, OP_STEP, OP_RECORD = 0, 1, 2, 3
-KIND_REAL, KIND_INT = 0, 1
+KIND_REAL, KIND_INT, KIND_BOOL = 0, 1, 2
 STOP_NONE, STOP_STATUS, STOP_RECORD_FULL, STOP_UNKNOWN_OP = 0, 1, 2, 3  # why gacpp_cosim_steps returned
 
 _SOURCE = Path(__file__).resolve().parent / "csrc" / "cosim_steps.c"
+_HEADERS = ("fmi2FunctionTypes.h", "fmi2TypesPlatform.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")
 _CFLAGS = ("-O2", "-fPIC", "-shared")
 _ENV_LOOP = "GACPP_MASTER_LOOP"
 
@@ -61,6 +62,13 @@ class GacppOp(ctypes.Structure):
         ("src", ctypes.c_void_p),
         ("last", ctypes.c_void_p),
         ("have_last", ctypes.c_int),
+        ("fmi", ctypes.c_int),
+        ("substeps", ctypes.c_int),
+        ("tmp", ctypes.c_void_p),
+        ("nconv", ctypes.c_size_t),
+        ("conv_index", ctypes.c_void_p),
+        ("conv_factor", ctypes.c_void_p),
+        ("conv_offset", ctypes.c_void_p),
     ]
 
 
@@ -126,8 +134,8 @@ def _compile_and_load() -> ctypes.CDLL:
     headers = fmi2_header_dir()
     if compiler is None:
         raise _Unavailable("no C compiler: neither `cc` nor `gcc` is on PATH")
-    if headers is None:
-        raise _Unavailable("fmpy's FMI 2.0 headers (fmpy/c-code) were not found")
+    if headers is None or not all((headers / name).is_file() for name in _HEADERS):
+        raise _Unavailable("fmpy's FMI 2.0 and 3.0 headers (fmpy/c-code) were not found")
     if not _SOURCE.is_file():
         raise _Unavailable(f"{_SOURCE} is missing")
     prefix = library_name(compiler, headers)
@@ -197,8 +205,7 @@ def _cached(directory: Path, prefix: str) -> Optional[Path]:
 def library_name(compiler: str, headers: Path) -> str:
     """What the compiled loop is made from, as a name: the prefix of :func:`library_file`."""
     digest = hashlib.sha256()
-    for part in (_SOURCE.read_bytes(), (headers / "fmi2FunctionTypes.h").read_bytes(),
-                 (headers / "fmi2TypesPlatform.h").read_bytes(), compiler.encode(),
+    for part in (_SOURCE.read_bytes(), *[(headers / name).read_bytes() for name in _HEADERS], compiler.encode(),
                  f"{sys.platform} {platform.machine()}".encode()):
         digest.update(part)
     return f"cosim_steps-{digest.hexdigest()[:16]}"

@@ -16,6 +16,7 @@ import math
 from pathlib import Path
 
 from gacpp.core.paper import TAU_MAX
+from gacpp.cosim.binding import HOST_OPTIONS
 from gacpp.cosim.hosting import load_model_description
 from gacpp.cosim.master import CoSimulation
 from gacpp.cosim.metrics import summarize
@@ -48,9 +49,13 @@ def resolve_parameters(fmus: dict[str, Path], sets, *, mode: str | None = None, 
     for text in sets:
         role, name, value = parse_assignment(text)
         var = next((v for v in mds[role].modelVariables if v.name == name), None)
+        if var is None and name in HOST_OPTIONS:  # the host's (gacpp.cosim.binding), typed by the master
+            params[role][name] = value
+            continue
         if var is None:
             known = ", ".join(v.name for v in mds[role].modelVariables if v.causality == "parameter")
-            raise ValueError(f"the {role} FMU {fmus[role].name} has no parameter {name!r}; known: {known}")
+            raise ValueError(f"the {role} FMU {fmus[role].name} has no parameter {name!r}; known: {known} "
+                             f"(host options: {', '.join(HOST_OPTIONS)})")
         if var.causality != "parameter":
             raise ValueError(f"{role}.{name} has causality {var.causality}; only parameters can be set")
         params[role][name] = coerce_variable(var, value, f"{role}.{name}")
@@ -75,16 +80,20 @@ def run_cosimulation(
     duration: float = 10.0,
     sets=(),
     fmus: dict[str, str | Path] | None = None,
+    maps: dict[str, dict[str, str]] | None = None,
     build_dir: str | Path = DEFAULT_BUILD,
     master: str = "gauss-seidel",
     step_size: float | None = None,
     progress=None,
 ) -> Result:
-    """Run the walking loop of FMUs and summarise it like the in-process engine."""
+    """Run the walking loop of FMUs and summarise it like the in-process engine.
+
+    ``maps``: ``{role: {contract name: FMU variable}}`` for FMUs whose variables have other names
+    (``{"plant": {"theta": "inertia.phi"}}``); result columns keep the contract's names."""
     paths = default_fmus(build_dir)
     paths.update({r: Path(p) for r, p in (fmus or {}).items()})
     params = resolve_parameters(paths, sets, mode=mode, scenario=scenario)
-    cosim = CoSimulation(paths, params, step_size=step_size, master=master)
+    cosim = CoSimulation(paths, params, maps=maps, step_size=step_size, master=master)
     data, units, info = cosim.run(duration, progress=progress)
     tau_max = float(params["controller"].get("tau_max", _start(cosim, "controller", "tau_max", TAU_MAX)))
     summary = summarize(data, cosim.h, tau_max) if len(data["time"]) else {"stable": False}
@@ -105,7 +114,9 @@ def run_cosimulation(
         "master_loop": info["loop"],  # "c" (gacpp/cosim/csrc/cosim_steps.c) or "python" (no C compiler)
     })
     config = {"engine": "fmu", "master": master, "step_size": cosim.h, "duration": duration,
-              "fmus": {r: str(p) for r, p in paths.items()}, "parameters": params}
+              "fmus": {r: str(p) for r, p in paths.items()}, "parameters": params,
+              "maps": {r: m for r, m in cosim.maps.items() if m},
+              "notes": {r: b.notes for r, b in cosim.bindings.items() if b.notes}}
     return Result(data=data, units=units, summary=summary, config=config)
 
 

@@ -33,16 +33,18 @@ from typing import Callable, Optional
 
 from gacpp.errors import FmuError, UnsafeFmuError
 
-__all__ = ["STATUS_NAMES", "PLATFORM", "load_model_description", "extract_fmu", "binary_path", "HostedFmu",
-           "status_name", "fmi2_callbacks", "release_callbacks"]
+__all__ = ["STATUS_NAMES", "PLATFORM", "PLATFORM3", "load_model_description", "extract_fmu", "binary_path", "HostedFmu",
+           "HostedFmu3", "fmi_major", "status_name", "fmi2_callbacks", "release_callbacks", "install_logger_proxy"]
 
 logger = logging.getLogger(__name__)
 
 #: fmi2Status values by number
 STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
-#: the FMI platform folder of this machine
+#: the FMI 2.0 platform folder of this machine
 PLATFORM = "linux64" if sys.platform.startswith("linux") else ("darwin64" if sys.platform == "darwin" else "win64")
+#: the FMI 3.0 platform tuple of this machine (x86-64 machines: the ones the project builds for)
+PLATFORM3 = {"linux64": "x86_64-linux", "darwin64": "x86_64-darwin", "win64": "x86_64-windows"}[PLATFORM]
 _EXTENSION = {"linux64": ".so", "darwin64": ".dylib", "win64": ".dll"}[PLATFORM]
 
 
@@ -75,8 +77,9 @@ def load_model_description(path: str | os.PathLike, role: Optional[str] = None):
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises plain Exceptions for missing or invalid XML
         raise FmuError(f"{path} is not an FMU: {exc}") from None
-    if md.coSimulation is not None:
-        _plain_identifier(md.coSimulation.modelIdentifier, path)
+    for interface in (md.coSimulation, md.modelExchange):
+        if interface is not None:
+            _plain_identifier(interface.modelIdentifier, path)
     if len(_DESCRIPTIONS) > 64:
         _DESCRIPTIONS.clear()
     _DESCRIPTIONS[key] = md
@@ -127,24 +130,33 @@ def extract_fmu(path: str | os.PathLike, dest: Optional[str | os.PathLike] = Non
     return target
 
 
-def binary_path(md, unzip: str | os.PathLike, fmu: str | os.PathLike = "the FMU") -> Path:
-    """The co-simulation binary of this platform inside the extracted FMU ``unzip``.
+def fmi_major(md) -> int:
+    """2 or 3: the major FMI version of a model description."""
+    return 3 if str(getattr(md, "fmiVersion", "")).startswith("3.") else 2
+
+
+def binary_path(md, unzip: str | os.PathLike, fmu: str | os.PathLike = "the FMU", interface: str | None = None) -> Path:
+    """The binary of this platform inside the extracted FMU ``unzip`` for ``interface`` (``cs``
+    or ``me``; default: co-simulation when the FMU has it, else Model Exchange).
 
     UnsafeFmuError when the ``modelIdentifier`` is not a plain C identifier or the binary does
     not resolve inside ``unzip`` (a link pointing out of it); FmuError when there is none.
     """
-    cs = md.coSimulation
-    if cs is None:
-        raise FmuError(f"{fmu} has no co-simulation interface")
-    ident = _plain_identifier(cs.modelIdentifier, fmu)
+    if interface is None:
+        interface = "cs" if md.coSimulation is not None else "me"
+    found = md.coSimulation if interface == "cs" else md.modelExchange
+    if found is None:
+        raise FmuError(f"{fmu} has no {'co-simulation' if interface == 'cs' else 'Model Exchange'} interface")
+    ident = _plain_identifier(found.modelIdentifier, fmu)
+    folder = PLATFORM3 if fmi_major(md) == 3 else PLATFORM
     root = Path(unzip).resolve()
-    binary = root / "binaries" / PLATFORM / f"{ident}{_EXTENSION}"
+    binary = root / "binaries" / folder / f"{ident}{_EXTENSION}"
     resolved = binary.resolve()
     if not resolved.is_relative_to(root):
-        raise UnsafeFmuError(f"{fmu}: binaries/{PLATFORM}/{ident}{_EXTENSION} resolves to {resolved}, outside the "
+        raise UnsafeFmuError(f"{fmu}: binaries/{folder}/{ident}{_EXTENSION} resolves to {resolved}, outside the "
                              "FMU; refused")
     if not resolved.is_file():
-        raise FmuError(f"{fmu} has no binary for this platform: binaries/{PLATFORM}/{ident}{_EXTENSION} is missing")
+        raise FmuError(f"{fmu} has no binary for this platform: binaries/{folder}/{ident}{_EXTENSION} is missing")
     return binary
 
 
@@ -197,6 +209,13 @@ def fmi2_callbacks(log: Callable[[int, str, str], None]):
     cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
     cb.componentEnvironment = ctypes.c_void_p(key)
     return cb, key
+
+
+def install_logger_proxy() -> None:
+    """Make the project's dispatcher fmpy's proxy target again (after code that registered
+    another logger with ``addLoggerProxy``)."""
+    cb, key = fmi2_callbacks(lambda *_: None)
+    release_callbacks(key)
 
 
 def release_callbacks(key: int) -> None:
@@ -257,3 +276,35 @@ class HostedFmu:
             finally:
                 self.fmu.component = None
                 release_callbacks(self._log_key)
+
+
+class HostedFmu3(HostedFmu):
+    """One instance of an extracted FMI 3.0 co-simulation FMU through fmpy's ``FMU3Slave``,
+    logging on; the same messages, :meth:`check` and :meth:`free` as :class:`HostedFmu`.
+    FMI 3.0 log messages arrive formatted, so no proxy is needed."""
+
+    def __init__(self, md, unzip: str | os.PathLike, instance_name: str, *, what: str = "FMU",
+                 logging_on: bool = True, log_name: Optional[str] = None):
+        from fmpy.fmi3 import FMU3Slave
+
+        self.md, self.what = md, what
+        self.messages = []
+        binary_path(md, unzip, what, "cs")
+        self.fmu = FMU3Slave(guid=md.guid, unzipDirectory=str(unzip), modelIdentifier=md.coSimulation.modelIdentifier,
+                             instanceName=instance_name)
+        name = log_name or what
+
+        def log(_env, status, _category, message):
+            text = message.decode("utf-8", "replace") if message else ""
+            self.messages.append((status, text))
+            del self.messages[:-50]
+            logger.log(logging.INFO if status >= 1 else logging.DEBUG, "%s [%s]: %s", name, status_name(status), text)
+
+        self._log_key = 0
+        try:
+            self.fmu.instantiate(loggingOn=logging_on, logMessage=log)
+        except Exception as exc:
+            raise FmuError(f"{what}: instantiation failed: {self.last_message() or exc}") from None
+        self.dll = self.fmu.dll
+        self.c = self.fmu.component
+

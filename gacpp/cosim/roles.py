@@ -1,12 +1,13 @@
-"""The roles of the walking loop and their contract (shared/design/interface.md).
+"""The roles of the walking loop and their contract (docs/interface.md).
 
 :data:`ROLES` are the three roles in the master order of the contract; :data:`DEFAULT_MODELS`
 names the project FMU that fills each by default (the FMU file is ``<model>.fmu``);
-:data:`ROLE_CONTRACT` lists the variables an FMU must have to fill a role. An orchestrator
-connects roles by variable name, an input fed by the output of the same name:
-:data:`CONNECTIONS` are those links, derived from the contract. :func:`check_role` compares a
-model description with the contract and returns one :class:`Mismatch` per problem, each naming
-the variable, what is expected and what was found.
+:data:`ROLE_CONTRACT` lists the variables an FMU must have to fill a role and
+:data:`OPTIONAL_CONTRACT` those it may have. The loop connects roles by contract name, an input
+fed by the output of the same name: :data:`CONNECTIONS` are those links, derived from the
+contract. Which FMU variable stands for a contract name, and in which unit, is the binding's
+(:mod:`gacpp.cosim.binding`); a :class:`Mismatch` names a variable, what is expected and what
+was found.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 from gacpp.errors import ContractError
 
 __all__ = ["ROLES", "DEFAULT_MODELS", "ROLE_CONTRACT", "OPTIONAL_CONTRACT", "CONNECTIONS", "ContractVariable", "Mismatch",
-           "ContractError", "check_role", "connections_of", "default_fmus", "variable_unit"]
+           "ContractError", "connections_of", "default_fmus", "variable_unit"]
 
 #: the roles, in the master order of the contract (pattern, controller, plant)
 ROLES = ("pattern", "controller", "plant")
@@ -35,7 +36,7 @@ class ContractVariable:
     meaning: str
 
 
-#: Required variables of each role (interface.md, "Roles and their required variables").
+#: Required variables of each role (docs/interface.md, "Roles").
 ROLE_CONTRACT: dict[str, tuple[ContractVariable, ...]] = {
     "pattern": (
         ContractVariable("theta_ref", "output", "Real", "rad", "planned knee angle"),
@@ -49,19 +50,19 @@ ROLE_CONTRACT: dict[str, tuple[ContractVariable, ...]] = {
     ),
     "plant": (
         ContractVariable("tau", "input", "Real", "N.m", "torque command, held over the step"),
-        ContractVariable("stance", "input", "Boolean", None, "load side: body (stance) or free shank (swing)"),
         ContractVariable("theta", "output", "Real", "rad", "measured knee angle (after the sensor model)"),
         ContractVariable("omega", "output", "Real", "rad/s", "knee angular velocity"),
     ),
 }
 
 
-#: Variables a role may have (interface.md, "Optional"): used when present, checked when present.
+#: Variables a role may have (docs/interface.md, "Optional variables"): connected and checked when
+#: present. A plant without ``stance`` decides its phase itself.
 OPTIONAL_CONTRACT: dict[str, tuple[ContractVariable, ...]] = {
     "pattern": (ContractVariable("theta_ref_preview", "output", "Real", "rad", "planned knee angle two samples ahead"),),
     "controller": (ContractVariable("theta_ref_preview", "input", "Real", "rad",
                                     "reference preview of the feedforward (extrapolated when not connected)"),),
-    "plant": (),
+    "plant": (ContractVariable("stance", "input", "Boolean", None, "load side: body (stance) or free shank (swing)"),),
 }
 
 
@@ -87,45 +88,18 @@ def variable_unit(var) -> str | None:
     return None
 
 
-def _describe(cv: ContractVariable) -> str:
-    unit = f", unit {cv.unit}" if cv.unit else ""
-    return f"causality {cv.causality}, type {cv.type}{unit}"
-
-
-def check_role(md, role: str) -> list[Mismatch]:
-    """Compare the model description ``md`` (``fmpy.read_model_description``) with ``role``."""
-    if role not in ROLE_CONTRACT:
-        raise ValueError(f"role must be one of {tuple(ROLE_CONTRACT)}, got {role!r}")
-    problems: list[Mismatch] = []
-    if not str(getattr(md, "fmiVersion", "")).startswith("2."):
-        problems.append(Mismatch(role, "(model)", "FMI 2.0", f"FMI {md.fmiVersion}"))
-    if getattr(md, "coSimulation", None) is None:
-        problems.append(Mismatch(role, "(model)", "a co-simulation interface", "model exchange only"))
-    by_name = {v.name: v for v in md.modelVariables}
-    for cv in ROLE_CONTRACT[role] + OPTIONAL_CONTRACT[role]:
-        v = by_name.get(cv.name)
-        if v is None:
-            if cv in ROLE_CONTRACT[role]:
-                problems.append(Mismatch(role, cv.name, _describe(cv), "no such variable"))
-            continue
-        unit = variable_unit(v)
-        bad = v.causality != cv.causality or v.type != cv.type or (cv.unit is not None and unit != cv.unit)
-        if bad:
-            found = f"causality {v.causality}, type {v.type}"
-            if cv.unit is not None:
-                found += f", unit {unit}" if unit else ", no unit"
-            problems.append(Mismatch(role, cv.name, _describe(cv), found))
-    return problems
-
-
 def _connections() -> tuple[tuple[str, str, str, str], ...]:
-    outputs = {cv.name: role for role in ROLES for cv in ROLE_CONTRACT[role] if cv.causality == "output"}
+    def every(role):
+        return ROLE_CONTRACT[role] + OPTIONAL_CONTRACT[role]
+
+    outputs = {cv.name: role for role in ROLES for cv in every(role) if cv.causality == "output"}
     return tuple((outputs[cv.name], cv.name, role, cv.name)
-                 for role in ROLES for cv in ROLE_CONTRACT[role] if cv.causality == "input")
+                 for role in ROLES for cv in every(role) if cv.causality == "input")
 
 
-#: ``(source role, output, destination role, input)``: every input of the contract, fed by the
-#: output of the same name
+#: ``(source role, output, destination role, input)`` by contract name: every input of the
+#: contract (required or optional), fed by the output of the same name; a link whose either end
+#: is optional and absent is left out
 CONNECTIONS = _connections()
 
 

@@ -1,13 +1,19 @@
-"""Running an SSP of the walking loop in other tools: fmpy.ssp and OSP libcosim.
+"""Running an SSP of the walking loop in other tools: fmpy.ssp, OSP libcosim and Ecos.
 
 :func:`read_ssp_experiment` reads an SSP's DefaultExperiment, its OSP step size and its inline
-parameter bindings; :func:`run_ssp_fmpy` and :func:`run_ssp_libcosim` run it with them. How
-the tools differ from this project's master, and why, is in :mod:`gacpp.fmu.packaging`, which
-writes the SSP.
+parameter bindings; :func:`run_ssp_fmpy` and :func:`run_ssp_libcosim` run it with them;
+:func:`run_ssp_ecos` runs it with the Ecos engine's command line as a user would, with no option
+but the step and stop time (no parameter set). How the tools differ from this project's master,
+and why, is in :mod:`gacpp.fmu.packaging`, which writes the SSP.
 """
 
 from __future__ import annotations
 
+import csv
+import importlib.util
+import os
+import subprocess
+import tempfile
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -15,7 +21,7 @@ from xml.etree import ElementTree as ET
 import numpy as np
 
 __all__ = ["SSD_NAMESPACES", "LIBCOSIMPY_REQUIREMENT", "DEFAULT_STEP_SIZE", "read_ssp_experiment", "run_ssp_fmpy",
-           "run_ssp_libcosim"]
+           "run_ssp_libcosim", "run_ssp_ecos", "ecos_binary"]
 
 LIBCOSIMPY_REQUIREMENT = "libcosimpy>=0.0.6,<0.1"
 
@@ -140,3 +146,57 @@ def run_ssp_libcosim(ssp: str | Path, *, stop_time: float | None = None, step_si
         block = np.array([r[j] for r in rows]).reshape(n, len(names))
         data.update({name: block[:, i] for i, name in enumerate(names)})
     return data
+
+
+def ecos_binary() -> Path | None:
+    """The Ecos command-line engine of the installed ``ecospy`` (``ecospy/binaries/ecos``), or None."""
+    spec = importlib.util.find_spec("ecospy")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    for location in spec.submodule_search_locations:
+        binary = Path(location) / "binaries" / "ecos"
+        if binary.is_file():
+            return binary
+    return None
+
+
+def run_ssp_ecos(ssp: str | Path, *, stop_time: float | None = None, step_size: float | None = None,
+                 timeout: float = 600) -> dict:
+    """Run an SSP with the Ecos engine (``ecos simulate --path SSP --stopTime T --stepSize H``, the
+    options a user must give; no ``--parameterSet``); returns ``{"time": ..., "role.name": ...}``
+    from its CSV (values after each step, 6 decimals as Ecos writes them). RuntimeError with Ecos's
+    last message when it fails."""
+    binary = ecos_binary()
+    if binary is None:
+        raise ImportError("run_ssp_ecos needs the ecospy package (pip install ecospy; Debian's libtbb12)")
+    exp = read_ssp_experiment(ssp)
+    stop = float(stop_time if stop_time is not None else exp["stop_time"] or 1.0)
+    h = float(step_size if step_size is not None else exp["step_size"] or DEFAULT_STEP_SIZE)
+    if not os.access(binary, os.X_OK):
+        binary.chmod(binary.stat().st_mode | 0o111)
+    with tempfile.TemporaryDirectory(prefix="gacpp-ecos-") as tmp:
+        cmd = [str(binary), "simulate", "--path", str(Path(ssp).resolve()), "--stopTime", repr(stop),
+               "--stepSize", repr(h)]
+        proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=timeout)
+        found = sorted(Path(tmp).glob("*.csv"))
+        if proc.returncode != 0 or not found:
+            tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
+            raise RuntimeError(f"ecos failed on {ssp} (exit {proc.returncode}): {' | '.join(tail)}")
+        with open(found[0], newline="") as f:
+            reader = csv.reader(f)
+            header = [h.strip() for h in next(reader)]
+            rows = [[_ecos_value(x) for x in row] for row in reader if row]
+    table = np.array(rows, dtype=float)
+    data = {"time": table[:, header.index("time")]}
+    for j, name in enumerate(header):
+        if "::" in name:  # "role::variable[TYPE]"
+            role, var = name.split("::", 1)
+            data[f"{role}.{var.rsplit('[', 1)[0]}"] = table[:, j]
+    return data
+
+
+def _ecos_value(text: str) -> float:
+    text = text.strip()
+    if text in ("true", "false"):
+        return 1.0 if text == "true" else 0.0
+    return float(text) if text else float("nan")

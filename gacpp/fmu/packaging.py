@@ -51,9 +51,11 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from gacpp.cosim.binding import bind_role, links_of
 from gacpp.cosim.params import coerce_variable
-from gacpp.cosim.roles import CONNECTIONS, DEFAULT_MODELS, ROLES, connections_of, variable_unit
+from gacpp.cosim.roles import DEFAULT_MODELS, ROLES, ContractError, variable_unit
 from gacpp.cosim.ssp import SSD_NAMESPACES as _NS
+from gacpp.errors import PackagingError
 from gacpp.files import replacing
 
 __all__ = [
@@ -65,6 +67,8 @@ __all__ = [
     "STOP_TIME",
     "build_container",
     "build_ssp",
+    "package_system",
+    "FORMATS",
     "role_paths",
 ]
 
@@ -126,43 +130,62 @@ def _variables(md) -> dict:
     return {v.name: v for v in md.modelVariables}
 
 
-def _check_connections(mds: dict) -> None:
-    for src, out, dst, inp in CONNECTIONS:
-        sv, dv = _variables(mds[src]).get(out), _variables(mds[dst]).get(inp)
-        if sv is None or sv.causality != "output":
-            raise ValueError(f"the {src} FMU has no output {out!r}")
-        if dv is None or dv.causality != "input":
-            raise ValueError(f"the {dst} FMU has no input {inp!r}")
-        if sv.type != dv.type:
-            raise ValueError(f"{src}.{out} is {sv.type} but {dst}.{inp} is {dv.type}")
+def _bindings(mds: dict, maps: dict | None, step_size: float, *, container: bool) -> dict:
+    """The role bindings of the packaged system (:func:`gacpp.cosim.binding.bind_role`), or
+    ContractError with every reason a role cannot be filled, or a format cannot hold it."""
+    bindings, problems, refusals = {}, [], []
+    for role in ROLES:
+        b = bind_role(mds[role], role, (maps or {}).get(role), step_size=step_size)
+        problems += [p for p in b.problems if p.variable != "(step)"]
+        if b.interface == "me" and container:
+            refusals.append(f"the {role} FMU is Model Exchange only, and fmpy's container steps co-simulation "
+                            "FMUs; package it as SSP, or run it with gacpp simulate")
+        if b.substeps > 1 or any(p.variable == "(step)" for p in b.problems):
+            refusals.append(f"the {role} FMU cannot step at the system's {step_size:g} s ({b.notes[-1] if b.notes else ''})"
+                            "; the packaged systems step every component once per communication step: run it with "
+                            "gacpp simulate")
+        bindings[role] = b
+    if problems:
+        raise ContractError(f"{mds[problems[0].role].modelName}.fmu", problems)
+    if refusals:
+        raise PackagingError(f"{'the container' if container else 'the SSP'} cannot hold this system: "
+                             + "; ".join(refusals))
+    return bindings
 
 
-def _prepare(fmus: dict, parameters, dest) -> tuple[dict[str, Path], dict, dict, Path]:
-    """What the container and the SSP both start from: the role FMUs' paths and model
-    descriptions (their connections checked), the parameter values, and ``dest`` created."""
+def _contract_columns(bindings: dict) -> dict[tuple[str, str], str]:
+    """``{(role, FMU output): exposed name}``: a port under its contract name."""
+    return {(role, p.variable.name): p.name for role, b in bindings.items() for p in b.ports.values()
+            if p.contract.causality == "output"}
+
+
+def _prepare(fmus: dict, parameters, dest, maps, step_size: float, *, container: bool):
+    """What the container and the SSP both start from: the role FMUs' paths, model descriptions
+    and bindings (the contract applied: maps, units, interfaces), the parameter values, and
+    ``dest`` created."""
     paths = role_paths(fmus)
     mds = _read(paths)
-    _check_connections(mds)
+    bindings = _bindings(mds, maps, step_size, container=container)
     values = _parameter_values(parameters, mds)
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
-    return paths, mds, values, dest
+    return paths, mds, bindings, values, dest
 
 
 def _unit_definition(md, name: str):
     return next((u for u in md.unitDefinitions if u.name == name), None)
 
 
-def _outputs(mds: dict) -> list[tuple[str, object, str]]:
-    """``(role, variable, exposed name)`` for every output of every component; a name that two
-    components output is exposed as ``role.name``."""
+def _outputs(mds: dict, bindings: dict | None = None) -> list[tuple[str, object, str]]:
+    """``(role, variable, exposed name)`` for every output of every component, a port under its
+    contract name; a name that two components output is exposed as ``role.name``."""
+    label = _contract_columns(bindings or {})
+    names = [(role, v, label.get((role, v.name), v.name)) for role in ROLES for v in mds[role].modelVariables
+             if v.causality == "output"]
     count: dict[str, int] = {}
-    for role in ROLES:
-        for v in mds[role].modelVariables:
-            if v.causality == "output":
-                count[v.name] = count.get(v.name, 0) + 1
-    return [(role, v, v.name if count[v.name] == 1 else f"{role}.{v.name}")
-            for role in ROLES for v in mds[role].modelVariables if v.causality == "output"]
+    for _, _, name in names:
+        count[name] = count.get(name, 0) + 1
+    return [(role, v, name if count[name] == 1 else f"{role}.{name}") for role, v, name in names]
 
 
 def _parameter_values(parameters, mds: dict) -> dict[tuple[str, str], object]:
@@ -203,8 +226,8 @@ def _guid(mds: dict, kind: str) -> str:
 # container FMU
 # ------------------------------------------------------------------------------------------------
 
-def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = None,
-                    stop_time: float = STOP_TIME, step_size: float = STEP_SIZE) -> Path:
+def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = None, maps: dict | None = None,
+                    stop_time: float = STOP_TIME, step_size: float = STEP_SIZE, name: str = CONTAINER_NAME) -> Path:
     """Write ``dest/GacppWalkOn.fmu``: the three role FMUs in one FMI 2.0 co-simulation FMU.
 
     ``fmus`` maps roles (``pattern``, ``controller``, ``plant``) or model names to FMU files.
@@ -224,7 +247,14 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
     from fmpy.model_description import (BaseUnit, CoSimulation, DefaultExperiment, ModelDescription,
                                         ModelVariable, Unit, Unknown)
 
-    paths, mds, values, dest = _prepare(fmus, parameters, dest)
+    system_name = name
+    paths, mds, bindings, values, dest = _prepare(fmus, parameters, dest, maps, step_size, container=True)
+    converted = [f"{r}.{p.name} ({p.conversion})" for r, b in bindings.items() for p in b.ports.values()
+                 if p.conversion is not None]
+    if converted:
+        raise PackagingError(f"the container cannot hold this system: fmpy's container copies values between "
+                             f"components unconverted, and {', '.join(converted)} need a unit conversion; package it "
+                             "as SSP, which converts on its connections, or run it with gacpp simulate")
     components = {r: Component(name=r, filename=paths[r], modelDescription=mds[r]) for r in ROLES}
 
     # fmpy 0.3.32 bug: create_container_fmu numbers the container's variables by their index in
@@ -259,7 +289,7 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
         var.min, var.max = cv.min, cv.max
         expose(var, role, cv)
     outputs = []
-    for role, cv, name in _outputs(mds):
+    for role, cv, name in _outputs(mds, bindings):
         var = ModelVariable(name=name, type=cv.type, causality="output",
                             variability="continuous" if cv.type == "Real" else "discrete",
                             initial="calculated", description=f"{role}: {cv.description or cv.name}")
@@ -267,7 +297,7 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
         outputs.append(var)
 
     connections = []
-    for src, out, dst, inp in connections_of(mds):
+    for src, out, dst, inp in links_of(bindings):
         sv, dv = _variables(mds[src])[out], _variables(mds[dst])[inp]
         if sv.type == "Real":
             # fmpy 0.3.32 bug: write_configuration copies the connector's type ("Real") into
@@ -279,7 +309,7 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
 
     md = ModelDescription(
         fmiVersion="2.0",
-        modelName=CONTAINER_NAME,
+        modelName=system_name,
         instantiationToken=_guid(mds, "container"),
         description="GACPP knee-exoskeleton walking loop (gait pattern, controller, knee plant) "
                     "in one fmpy container: Jacobi coupling at a 1 ms internal step",
@@ -302,7 +332,7 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
     config = Configuration(parallelDoStep=False, modelDescription=md, components=[components[r] for r in ROLES],
                            connections=connections, variableMappings=mappings)
 
-    target = dest / f"{CONTAINER_NAME}.fmu"
+    target = dest / f"{system_name}.fmu"
     with tempfile.TemporaryDirectory(prefix="gacpp-container-", dir=dest) as tmp:
         # create_container_fmu deletes `unzipdir`, and zips it with shutil.make_archive into a
         # file inside that same folder, so the FMU holds a truncated copy of itself
@@ -338,6 +368,17 @@ def _copy_zip(src: Path, dst: Path, drop=()) -> None:
 # SSP
 # ------------------------------------------------------------------------------------------------
 
+def _link_transformation(src, dst) -> tuple[float, float]:
+    """``(factor, offset)`` taking the source FMU's value to the destination FMU's unit through
+    the contract's: ``dst = factor * src + offset`` (1, 0 when neither end converts)."""
+    factor, offset = 1.0, 0.0
+    if src is not None and src.conversion is not None:
+        factor, offset = src.conversion.factor, src.conversion.offset
+    if dst is not None and dst.conversion is not None:
+        factor, offset = factor / dst.conversion.factor, (offset - dst.conversion.offset) / dst.conversion.factor
+    return factor, offset
+
+
 def _q(prefix: str, tag: str) -> str:
     return f"{{{_NS[prefix]}}}{tag}"
 
@@ -355,8 +396,9 @@ def _typed(parent, v, prefix: str = "ssc", value=None):
     return el
 
 
-def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, stop_time: float = STOP_TIME,
-              step_size: float = STEP_SIZE, system_outputs: bool = False) -> Path:
+def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, maps: dict | None = None,
+              stop_time: float = STOP_TIME, step_size: float = STEP_SIZE, system_outputs: bool = False,
+              name: str = SSP_NAME) -> Path:
     """Write ``dest/GacppWalkOn.ssp``: an SSP 1.0 archive of the walking loop.
 
     ``SystemStructure.ssd`` holds one system with the three components (their FMUs under
@@ -374,17 +416,18 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, s
     connectors, so nothing is lost. ``system_outputs=True`` adds a system output per component
     output, in the form fmpy accepts (the SSP then no longer loads in libcosim).
     """
-    paths, mds, values, dest = _prepare(fmus, parameters, dest)
+    system_name = name
+    paths, mds, bindings, values, dest = _prepare(fmus, parameters, dest, maps, step_size, container=False)
     for prefix, uri in _NS.items():
         ET.register_namespace(prefix, uri)
 
     root = ET.Element(_q("ssd", "SystemStructureDescription"), {
-        "version": "1.0", "name": SSP_NAME, "author": "gacpp project", "generationTool": "gacpp.fmu.packaging",
+        "version": "1.0", "name": system_name, "author": "gacpp project", "generationTool": "gacpp.fmu.packaging",
         "description": "GACPP knee-exoskeleton walking loop: gait pattern, controller and knee plant"})
     system = ET.SubElement(root, _q("ssd", "System"), {
-        "name": SSP_NAME, "description": "pattern, controller and plant connected by the role contract"})
+        "name": system_name, "description": "pattern, controller and plant connected by the role contract"})
     units: dict[str, object] = {}
-    exposed = _outputs(mds) if system_outputs else []
+    exposed = _outputs(mds, bindings) if system_outputs else []
     if exposed:
         sc = ET.SubElement(system, _q("ssd", "Connectors"))
         for role, v, name in exposed:
@@ -396,7 +439,7 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, s
         md = mds[role]
         comp = ET.SubElement(elements, _q("ssd", "Component"), {
             "name": role, "type": "application/x-fmu-sharedlibrary", "source": f"resources/{paths[role].name}",
-            "implementation": "CoSimulation",
+            "implementation": "ModelExchange" if bindings[role].interface == "me" else "CoSimulation",
             "description": f"{role}: {md.modelName}" + (f" ({md.description})" if md.description else "")})
         conns = ET.SubElement(comp, _q("ssd", "Connectors"))
         for v in md.modelVariables:
@@ -419,9 +462,13 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, s
                 v = _variables(md)[name]
                 _typed(ET.SubElement(plist, _q("ssv", "Parameter"), {"name": name}), v, "ssv", value)
     connections = ET.SubElement(system, _q("ssd", "Connections"))
-    for src, out, dst, inp in connections_of(mds):
-        ET.SubElement(connections, _q("ssd", "Connection"), {
+    ports = {(role, p.variable.name): p for role, b in bindings.items() for p in b.ports.values()}
+    for src, out, dst, inp in links_of(bindings):
+        link = ET.SubElement(connections, _q("ssd", "Connection"), {
             "startElement": src, "startConnector": out, "endElement": dst, "endConnector": inp})
+        factor, offset = _link_transformation(ports.get((src, out)), ports.get((dst, inp)))
+        if (factor, offset) != (1.0, 0.0):
+            ET.SubElement(link, _q("ssc", "LinearTransformation"), {"factor": repr(factor), "offset": repr(offset)})
     for role, v, name in exposed:
         ET.SubElement(connections, _q("ssd", "Connection"), {
             "startElement": role, "startConnector": v.name, "endConnector": name})
@@ -448,10 +495,40 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, s
 
     buf = io.BytesIO()
     ET.ElementTree(root).write(buf, encoding="UTF-8", xml_declaration=True)
-    target = dest / f"{SSP_NAME}.ssp"
+    target = dest / f"{system_name}.ssp"
     with replacing(target) as part, zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr("SystemStructure.ssd", buf.getvalue())
         for role in ROLES:
             z.write(paths[role], f"resources/{paths[role].name}")
     logger.info("wrote %s", target)
     return target
+
+
+# ------------------------------------------------------------------------------------------------
+# gacpp package: both formats of one system
+# ------------------------------------------------------------------------------------------------
+#: the formats :func:`package_system` writes
+FORMATS = ("container", "ssp")
+
+
+def package_system(fmus: dict, dest: str | Path, *, maps: dict | None = None, parameters: dict | None = None,
+                   name: str = CONTAINER_NAME, formats=FORMATS, stop_time: float = STOP_TIME,
+                   step_size: float = STEP_SIZE) -> dict[str, Path | str]:
+    """Write the system of ``fmus`` (``{role: FMU}``) as a container FMU and an SSP into ``dest``:
+    ``{format: path}``, or ``{format: reason}`` for a format that cannot hold the system (a Model
+    Exchange plant or a unit conversion in fmpy's container; ContractError from both when a role
+    cannot be filled at all). What ``gacpp package`` and ``gacpp build`` write."""
+    unknown = [f for f in formats if f not in FORMATS]
+    if unknown:
+        raise ValueError(f"formats {unknown}: expected some of {FORMATS}")
+    out: dict[str, Path | str] = {}
+    builders = {"container": build_container, "ssp": build_ssp}
+    for fmt in formats:
+        try:
+            out[fmt] = builders[fmt](fmus, dest, parameters=parameters, maps=maps, stop_time=stop_time,
+                                     step_size=step_size, name=name)
+        except PackagingError as exc:
+            if len(formats) == 1:
+                raise
+            out[fmt] = str(exc)
+    return out

@@ -14,18 +14,27 @@
  * with the system C compiler; without one the master runs its Python loop (same results).
  *
  * Operations:
- *   GET     fn(c, vr, n, buf): the outputs of one type of one FMU into its buffer
- *   SET     buf[j] = *src[j] for every input, then fn(c, vr, n, buf) unless every value equals the
- *           one sent last (== on the values: a NaN is always sent again)
- *   STEP    fmi2DoStep(c, t, h, fmi2True) with t = k * h
+ *   GET     fn(c, vr, n, buf): the outputs of one type of one FMU into its buffer; then each
+ *           converted element (a unit conversion of the role binding) becomes factor * x + offset,
+ *           the contract's unit
+ *   SET     buf[j] = *src[j] for every input, each converted element becoming (x - offset) / factor
+ *           (the FMU's unit), then fn(c, vr, n, buf) unless every value equals the one sent last
+ *           (== on the values: a NaN is always sent again)
+ *   STEP    `substeps` doSteps of h / substeps from t = k * h (sub-step i at t + i h / substeps)
  *   RECORD  every recorded value into the next row of the record, as double
+ * An operation's FMU is FMI 2.0 or 3.0 (`fmi`): FMI 3.0 gets and sets pass the number of values,
+ * its Booleans are one byte (the op's `tmp` array; the exchange buffer keeps them as int, so links
+ * and records are the same for both versions), and fmi3DoStep reports terminateSimulation, which
+ * stops the loop as an error.
  * A call that returns more than fmi2Warning stops the loop; the caller reports it.
  */
 
+#include <stdbool.h>
 #include <stddef.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
+#include "fmi3FunctionTypes.h"
 
 #if defined(_WIN32)
 #define GACPP_EXPORT __declspec(dllexport)
@@ -34,7 +43,7 @@
 #endif
 
 enum { OP_GET = 0, OP_SET = 1, OP_STEP = 2, OP_RECORD = 3 };
-enum { KIND_REAL = 0, KIND_INT = 1 }; /* fmi2Integer and fmi2Boolean are both int */
+enum { KIND_REAL = 0, KIND_INT = 1, KIND_BOOL = 2 }; /* exchanged as double, int, int */
 
 typedef struct {
     int op;
@@ -47,6 +56,13 @@ typedef struct {
     void *const *src;              /* SET: address of the value each input takes */
     void *last;                    /* SET: the values sent last, n elements */
     int have_last;                 /* SET: last holds values */
+    int fmi;                       /* 2 or 3 */
+    int substeps;                  /* STEP: doSteps per communication step (>= 1) */
+    void *tmp;                     /* FMI 3.0 Boolean GET/SET: n bools */
+    size_t nconv;                  /* GET/SET (KIND_REAL): elements with a unit conversion */
+    const size_t *conv_index;
+    const double *conv_factor;
+    const double *conv_offset;
 } GacppOp;
 
 typedef struct {
@@ -58,19 +74,36 @@ typedef struct {
     size_t count;                  /* rows written so far */
 } GacppRecord;
 
+static int set_ints(GacppOp *op, int *buf)
+{
+    size_t j;
+    if (op->fmi == 2) /* fmi2SetInteger and fmi2SetBoolean have the same signature in FMI 2.0 */
+        return ((fmi2SetIntegerTYPE *)op->fn)(op->c, op->vr, op->n, buf);
+    if (op->kind == KIND_BOOL) {
+        bool *tmp = (bool *)op->tmp;
+        for (j = 0; j < op->n; j++) tmp[j] = buf[j] != 0;
+        return ((fmi3SetBooleanTYPE *)op->fn)(op->c, op->vr, op->n, tmp, op->n);
+    }
+    return ((fmi3SetInt32TYPE *)op->fn)(op->c, op->vr, op->n, (const fmi3Int32 *)buf, op->n);
+}
+
 static int set_inputs(GacppOp *op)
 {
     size_t j;
     int same = op->have_last;
     if (op->kind == KIND_REAL) {
         double *buf = (double *)op->buf, *last = (double *)op->last;
-        for (j = 0; j < op->n; j++) {
-            buf[j] = *(const double *)op->src[j];
-            if (same && !(buf[j] == last[j])) same = 0;
+        for (j = 0; j < op->n; j++) buf[j] = *(const double *)op->src[j];
+        for (j = 0; j < op->nconv; j++) {
+            size_t i = op->conv_index[j];
+            buf[i] = (buf[i] - op->conv_offset[j]) / op->conv_factor[j];
         }
+        for (j = 0; j < op->n && same; j++)
+            if (!(buf[j] == last[j])) same = 0;
         if (same) return fmi2OK;
         {
-            int st = ((fmi2SetRealTYPE *)op->fn)(op->c, op->vr, op->n, buf);
+            int st = op->fmi == 2 ? ((fmi2SetRealTYPE *)op->fn)(op->c, op->vr, op->n, buf)
+                                  : ((fmi3SetFloat64TYPE *)op->fn)(op->c, op->vr, op->n, buf, op->n);
             if (st > fmi2Warning) return st;
         }
         memcpy(last, buf, op->n * sizeof(double));
@@ -82,14 +115,61 @@ static int set_inputs(GacppOp *op)
         }
         if (same) return fmi2OK;
         {
-            /* fmi2SetInteger and fmi2SetBoolean have the same signature in FMI 2.0 */
-            int st = ((fmi2SetIntegerTYPE *)op->fn)(op->c, op->vr, op->n, buf);
+            int st = set_ints(op, buf);
             if (st > fmi2Warning) return st;
         }
         memcpy(last, buf, op->n * sizeof(int));
     }
     op->have_last = 1;
     return fmi2OK;
+}
+
+static int get_outputs(GacppOp *op)
+{
+    size_t j;
+    int st;
+    if (op->kind == KIND_REAL) {
+        double *buf = (double *)op->buf;
+        st = op->fmi == 2 ? ((fmi2GetRealTYPE *)op->fn)(op->c, op->vr, op->n, buf)
+                          : ((fmi3GetFloat64TYPE *)op->fn)(op->c, op->vr, op->n, buf, op->n);
+        for (j = 0; j < op->nconv; j++) {
+            size_t i = op->conv_index[j];
+            buf[i] = op->conv_factor[j] * buf[i] + op->conv_offset[j];
+        }
+        return st;
+    }
+    if (op->fmi == 2)
+        return ((fmi2GetIntegerTYPE *)op->fn)(op->c, op->vr, op->n, (int *)op->buf);
+    if (op->kind == KIND_BOOL) {
+        bool *tmp = (bool *)op->tmp;
+        int *buf = (int *)op->buf;
+        st = ((fmi3GetBooleanTYPE *)op->fn)(op->c, op->vr, op->n, tmp, op->n);
+        for (j = 0; j < op->n; j++) buf[j] = tmp[j] ? 1 : 0;
+        return st;
+    }
+    return ((fmi3GetInt32TYPE *)op->fn)(op->c, op->vr, op->n, (fmi3Int32 *)op->buf, op->n);
+}
+
+static int do_step(GacppOp *op, double t, double h)
+{
+    int i, st = fmi2OK;
+    int k = op->substeps > 1 ? op->substeps : 1;
+    double hs = k > 1 ? h / k : h;
+    for (i = 0; i < k; i++) {
+        double ti = k > 1 ? t + i * hs : t;
+        int s;
+        if (op->fmi == 2) {
+            s = ((fmi2DoStepTYPE *)op->fn)(op->c, ti, hs, fmi2True);
+        } else {
+            bool event = false, terminate = false, early = false;
+            double last = ti;
+            s = ((fmi3DoStepTYPE *)op->fn)(op->c, ti, hs, true, &event, &terminate, &early, &last);
+            if (s <= fmi2Warning && terminate) s = fmi2Error; /* the FMU asked to end the simulation */
+        }
+        if (s > st) st = s;
+        if (st > fmi2Warning) return st;
+    }
+    return st;
 }
 
 /* 0, or -1 when the record is full */
@@ -124,16 +204,13 @@ GACPP_EXPORT int gacpp_cosim_steps(GacppOp *ops, size_t nops, GacppRecord *rec, 
             int st, why = STOP_STATUS;
             switch (op->op) {
             case OP_GET:
-                if (op->kind == KIND_REAL)
-                    st = ((fmi2GetRealTYPE *)op->fn)(op->c, op->vr, op->n, (double *)op->buf);
-                else
-                    st = ((fmi2GetIntegerTYPE *)op->fn)(op->c, op->vr, op->n, (int *)op->buf);
+                st = get_outputs(op);
                 break;
             case OP_SET:
                 st = set_inputs(op);
                 break;
             case OP_STEP:
-                st = ((fmi2DoStepTYPE *)op->fn)(op->c, t, h, fmi2True);
+                st = do_step(op, t, h);
                 break;
             case OP_RECORD:
                 st = record_row(rec) ? fmi2Error : fmi2OK;
