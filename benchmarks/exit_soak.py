@@ -53,7 +53,8 @@ def soak_c_host(fmu: Path, n: int, tmp: Path) -> collections.Counter:
     if cc is None:
         raise SystemExit("no C compiler")
     host = tmp / "host"
-    subprocess.run([cc, "-std=c99", "-D_DEFAULT_SOURCE", "-O1", "-I", str(Path(fmpy.__file__).parent / "c-code"),
+    subprocess.run([cc, "-std=c99", "-D_DEFAULT_SOURCE", "-O1", "-Wall", "-Wextra", "-Werror",
+                    "-I", str(Path(fmpy.__file__).parent / "c-code"),
                     str(ROOT / "tests" / "fmi2_host.c"), "-o", str(host), "-ldl"], check=True)
     unzip = tmp / "fmu"
     with zipfile.ZipFile(fmu) as z:

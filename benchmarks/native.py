@@ -148,7 +148,8 @@ def c_timer(tmp: Path):
         return None
     lib = tmp / "time_steps.so"
     lib.write_bytes(compile_shared_library(compiler, headers, "time_steps.c", _C_TIMER,
-                                           ["-O2", "-shared", "-fPIC"], ["-lm"], what="the C timing loop"))
+                                           ["-O2", "-shared", "-fPIC", "-Wall", "-Wextra", "-Werror"], ["-lm"],
+                                           what="the C timing loop"))
     fn = ctypes.CDLL(str(lib)).time_steps
     fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_long, ctypes.c_long, ctypes.c_double]
     fn.restype = ctypes.c_double

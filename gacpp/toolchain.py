@@ -17,7 +17,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Mapping, Optional, Sequence
 
 from gacpp.errors import FmuBuildError
 
@@ -47,15 +47,19 @@ def fmi2_header_dir() -> Optional[Path]:
 
 
 def compile_shared_library(compiler: str, headers: Path, name: str, code: bytes, flags: Sequence[str],
-                           libs: Sequence[str] = (), *, what: str) -> bytes:
+                           libs: Sequence[str] = (), *, what: str,
+                           beside: Optional[Mapping[str, bytes]] = None) -> bytes:
     """Compile one C source (``code``, file name ``name``) against the FMI headers into a shared
     library and return its bytes.
 
     The compiler runs in a fresh directory on relative names, so that no path of this machine
-    enters the binary. FmuBuildError naming ``what`` and the command on failure; compiler
-    warnings are logged.
+    enters the binary; ``beside`` are further files written there (``{file name: bytes}``, e.g.
+    a generated header the source includes). FmuBuildError naming ``what`` and the command on
+    failure; compiler warnings are logged.
     """
     with tempfile.TemporaryDirectory(prefix="gacpp_cc_") as tmp:
+        for other, data in (beside or {}).items():
+            (Path(tmp) / other).write_bytes(data)
         (Path(tmp) / name).write_bytes(code)
         cmd = [compiler, *flags, "-I", str(headers), name, "-o", "out.so", *libs]
         try:

@@ -688,7 +688,7 @@ def host(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("chost")
     shutil.copy(Path(__file__).with_name("fmi2_host.c"), d / "host.c")
     proc = subprocess.run([native.find_c_compiler(), "-std=c99", "-D_DEFAULT_SOURCE", "-O1", "-Wall", "-Wextra",
-                           "-I", str(Path(fmpy.__file__).parent / "c-code"), "host.c", "-o", "host", "-ldl"],
+                           "-Werror", "-I", str(Path(fmpy.__file__).parent / "c-code"), "host.c", "-o", "host", "-ldl"],
                           cwd=d, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     return d / "host"

@@ -42,7 +42,8 @@ def host(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("chost")
     shutil.copy(HOST, d / "host.c")
     cc = cplant.find_c_compiler()
-    proc = subprocess.run([cc, "-std=c99", "-D_DEFAULT_SOURCE", "-O1", "-Wall", "-Wextra", "-I", str(Path(fmpy.__file__).parent / "c-code"),
+    proc = subprocess.run([cc, "-std=c99", "-D_DEFAULT_SOURCE", "-O1", "-Wall", "-Wextra", "-Werror",
+                           "-I", str(Path(fmpy.__file__).parent / "c-code"),
                            "host.c", "-o", "host", "-ldl"], cwd=d, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     return d / "host"

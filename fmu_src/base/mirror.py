@@ -14,12 +14,101 @@ from typing import Any, Callable, Optional, Sequence
 
 from gacpp.fmu_src.base.declarations import _STEP_MODE, _Slot
 
+__all__ = ["MIRROR_FIELDS", "MIRROR_CONSTANTS", "mirror_ctype"]
+
 # ``slave`` below is an FmuSlaveBase (typed Any: slave.py imports this module)
 _pylog = logging.getLogger(__name__)
 
-_MIRROR_GET = {"Real": 1, "Integer": 4, "Boolean": 16}
-_MIRROR_SET = {"Real": 2, "Integer": 8, "Boolean": 32}
-_MIRROR_WRITTEN = 64  # set by the shim: the host set this input through the mirror
+# ------------------------------------------------------------------------------------------------
+# The block's layout: its one definition, for both sides
+# ------------------------------------------------------------------------------------------------
+# The shim's C struct ShimMirror and the constants below are written from these two tables into
+# the header gacpp_shim_mirror.h by the shim's build (gacpp.fmu.shim.mirror_header), which
+# fmu_src/shim/gacpp_fmi2_shim.c includes; _MirrorHeader below is made from the same tables. The
+# build reads them from this file as literals (ast.literal_eval), without importing it: keep
+# them plain literals, and change the layout only here.
+
+#: The header of the block, in order: ``(name, C type, what it holds)``. A C type is a scalar of
+#: :data:`_SCALARS`, a pointer (ending in ``*``) or ``<scalar>[<constant>]``.
+MIRROR_FIELDS = (
+    ("active", "int", "written by the slave: 1 in the state stepComplete"),
+    ("dirty", "int", "DIRTY_* bits, written by the shim: what the slave has not taken yet"),
+    ("n", "size_t", "value references 0 .. n-1"),
+    ("real", "double *", "Real values by value reference"),
+    ("ints", "int *", "Integer and Boolean values by value reference"),
+    ("flags", "unsigned char *", "MIRROR_* bits by value reference, written by the slave"),
+    ("reason", "char[MIRROR_REASON_SIZE]", "with DIRTY_REFUSED: why the shim refused a call"),
+    # the fast doStep, armed by the slave (_Mirror.arm); the PyObject pointers are borrowed
+    ("fast", "int", "written by the slave: 1 when the shim may run a doStep itself"),
+    ("logged", "int", "written by the slave: it queued a message for the host"),
+    ("h_accepted", "double", "the step size the slave accepted last"),
+    ("t_expected", "double", "the next communication point (written by the shim after a fast step)"),
+    ("t_tol", "double", "|t - t_expected| allowed on the fast path"),
+    ("t_last_free", "double", "steps ending by this time need no stopTime check"),
+    ("steps", "long long", "fast steps done by the shim that the slave has not counted yet"),
+    ("slave", "void *", "the slave object, valid until fmi2Reset / fmi2FreeInstance"),
+    ("step", "void *", "type(slave).step"),
+    ("problem", "void *", "type(slave)._fast_problem(slave, t, h, exception or None)"),
+    ("none", "void *", "Python's None"),
+    ("real_values", "void *", "f(slave) -> tuple of the values of real[real_first:real_stop]"),
+    ("int_values", "void *", "f(slave) -> tuple of the values of ints[int_first:int_stop], or NULL"),
+    ("real_first", "size_t", "first value reference written by real_values"),
+    ("real_stop", "size_t", "last value reference written by real_values, plus one"),
+    ("int_first", "size_t", "first value reference written by int_values"),
+    ("int_stop", "size_t", "last value reference written by int_values, plus one"),
+    ("n_pull", "size_t", "inputs the fast doStep hands over to the slave"),
+    ("pull_vr", "const size_t *", "their value references"),
+    ("pull_kind", "const int *", "their kinds (PULL_REAL, PULL_INTEGER, PULL_BOOLEAN)"),
+    ("pull_name", "void *const *", "their attribute names (str objects)"),
+)
+
+#: Constants both sides use: ``(name, value, meaning)``.
+MIRROR_CONSTANTS = (
+    ("MIRROR_REASON_SIZE", 512, "bytes of the reason, its terminating NUL included"),
+    # bits of flags[vr]
+    ("MIRROR_GET_REAL", 1, "the shim may answer fmi2GetReal of this variable"),
+    ("MIRROR_SET_REAL", 2, "the shim may store fmi2SetReal of this input"),
+    ("MIRROR_GET_INTEGER", 4, "the shim may answer fmi2GetInteger"),
+    ("MIRROR_SET_INTEGER", 8, "the shim may store fmi2SetInteger"),
+    ("MIRROR_GET_BOOLEAN", 16, "the shim may answer fmi2GetBoolean"),
+    ("MIRROR_SET_BOOLEAN", 32, "the shim may store fmi2SetBoolean"),
+    ("MIRROR_WRITTEN", 64, "set by the shim: the host set this input through the mirror at least once"),
+    # bits of dirty
+    ("DIRTY_INPUTS", 1, "inputs stored that the slave has not taken yet"),
+    ("DIRTY_REFUSED", 2, "the shim refused a call: the slave enters the error state with the reason"),
+    # pull_kind[i]
+    ("PULL_REAL", 0, "a Real input: a Python float"),
+    ("PULL_INTEGER", 1, "an Integer input: a Python int"),
+    ("PULL_BOOLEAN", 2, "a Boolean input: a Python bool"),
+)
+
+_SCALARS = {"int": ctypes.c_int, "size_t": ctypes.c_size_t, "double": ctypes.c_double,
+            "long long": ctypes.c_longlong, "char": ctypes.c_char, "unsigned char": ctypes.c_ubyte}
+_CONSTANT = {name: value for name, value, _meaning in MIRROR_CONSTANTS}
+
+
+def mirror_ctype(ctype: str) -> Any:
+    """The ctypes type of a C type of :data:`MIRROR_FIELDS` (every pointer is ``c_void_p``: this
+    side handles addresses). ValueError naming the type when it is none of the three forms."""
+    if ctype.endswith("*"):
+        return ctypes.c_void_p
+    if ctype in _SCALARS:
+        return _SCALARS[ctype]
+    base, bracket, size = ctype.partition("[")
+    if bracket and size.endswith("]") and base in _SCALARS and size[:-1] in _CONSTANT:
+        return _SCALARS[base] * _CONSTANT[size[:-1]]
+    raise ValueError(f"mirror layout: C type {ctype!r} is not a scalar of {sorted(_SCALARS)}, a pointer or "
+                     "<scalar>[<constant of MIRROR_CONSTANTS>]")
+
+
+_MIRROR_GET = {"Real": _CONSTANT["MIRROR_GET_REAL"], "Integer": _CONSTANT["MIRROR_GET_INTEGER"],
+               "Boolean": _CONSTANT["MIRROR_GET_BOOLEAN"]}
+_MIRROR_SET = {"Real": _CONSTANT["MIRROR_SET_REAL"], "Integer": _CONSTANT["MIRROR_SET_INTEGER"],
+               "Boolean": _CONSTANT["MIRROR_SET_BOOLEAN"]}
+_MIRROR_WRITTEN = _CONSTANT["MIRROR_WRITTEN"]
+_DIRTY_INPUTS = _CONSTANT["DIRTY_INPUTS"]
+_DIRTY_REFUSED = _CONSTANT["DIRTY_REFUSED"]
+_PULL_KIND = {float: _CONSTANT["PULL_REAL"], int: _CONSTANT["PULL_INTEGER"], bool: _CONSTANT["PULL_BOOLEAN"]}
 _MIRROR_CLAIM = "gacpp_shim_claim_mirror"
 
 
@@ -43,24 +132,9 @@ def _values_getter(names: Sequence[str]) -> Callable[[Any], tuple]:
 
 
 class _MirrorHeader(ctypes.Structure):
-    # must match ShimMirror in fmu_src/shim/gacpp_fmi2_shim.c
-    _fields_ = [("active", ctypes.c_int), ("dirty", ctypes.c_int), ("n", ctypes.c_size_t),
-                ("real", ctypes.c_void_p), ("ints", ctypes.c_void_p), ("flags", ctypes.c_void_p),
-                ("reason", ctypes.c_char * 512),
-                # the shim's fast doStep (_Mirror.arm)
-                ("fast", ctypes.c_int), ("logged", ctypes.c_int), ("h_accepted", ctypes.c_double),
-                ("t_expected", ctypes.c_double), ("t_tol", ctypes.c_double), ("t_last_free", ctypes.c_double),
-                ("steps", ctypes.c_longlong), ("slave", ctypes.c_void_p), ("step", ctypes.c_void_p),
-                ("problem", ctypes.c_void_p), ("none", ctypes.c_void_p), ("real_values", ctypes.c_void_p),
-                ("int_values", ctypes.c_void_p),
-                ("real_first", ctypes.c_size_t), ("real_stop", ctypes.c_size_t), ("int_first", ctypes.c_size_t),
-                ("int_stop", ctypes.c_size_t), ("n_pull", ctypes.c_size_t), ("pull_vr", ctypes.c_void_p),
-                ("pull_kind", ctypes.c_void_p), ("pull_name", ctypes.c_void_p)]
+    """The block's header (ShimMirror in the shim), made from :data:`MIRROR_FIELDS`."""
 
-
-# bits of _MirrorHeader.dirty (DIRTY_INPUTS, DIRTY_REFUSED in the shim)
-_DIRTY_INPUTS = 1
-_DIRTY_REFUSED = 2
+    _fields_ = [(name, mirror_ctype(ctype)) for name, ctype, _what in MIRROR_FIELDS]
 
 
 class _Mirror:
@@ -187,7 +261,7 @@ class _Mirror:
         h = self.header
         names = tuple(sys.intern(name) for _vr, name, _t in self.pull_slots)
         vrs = (ctypes.c_size_t * max(len(names), 1))(*[vr for vr, _n, _t in self.pull_slots])
-        kinds = (ctypes.c_int * max(len(names), 1))(*[0 if t is float else 2 if t is bool else 1
+        kinds = (ctypes.c_int * max(len(names), 1))(*[_PULL_KIND.get(t, _PULL_KIND[int])
                                                       for _vr, _n, t in self.pull_slots])
         name_ptrs = (ctypes.c_void_p * max(len(names), 1))(*[id(n) for n in names])
         step, problem = cls.step, cls._fast_problem

@@ -1,7 +1,7 @@
 /*
  * gacpp_fmi2_shim.c -- the front binary of the project's pythonfmu FMUs (FMI 2.0 co-simulation).
  *
- * gacpp.fmubuild.build_fmu compiles this file into binaries/linux64/<modelIdentifier>.so and
+ * gacpp.fmu.builder.build_fmu compiles this file into binaries/linux64/<modelIdentifier>.so and
  * keeps pythonfmu's own binary beside it as binaries/linux64/pythonfmu-export.so. Every FMI call
  * of the importer lands here and is forwarded to that inner binary.
  *
@@ -120,8 +120,9 @@
  * reuses the same libraries (and the same interpreter; a second Py_Initialize after a
  * Py_Finalize would not work with numpy).
  *
- * Build: cc -O2 -fPIC -shared -fvisibility=hidden -I<fmpy>/c-code gacpp_fmi2_shim.c -ldl -pthread
- * (done by gacpp.fmubuild; the headers are those of the installed fmpy, not copied here).
+ * Build: cc -std=c99 -O2 -fPIC -shared -fvisibility=hidden -Wall -Wextra -Werror -I<fmpy>/c-code
+ * gacpp_fmi2_shim.c -ldl -pthread (done by gacpp.fmu.shim; the FMI headers are those of the installed
+ * fmpy, not copied here; gacpp_shim_mirror.h is written beside this file for each compile).
  */
 
 #define _GNU_SOURCE
@@ -136,6 +137,7 @@
 #include <sys/types.h>
 
 #include "fmi2Functions.h"
+#include "gacpp_shim_mirror.h"
 
 #define SHIM_INNER_BINARY "pythonfmu-export.so"
 #define SHIM_LIBPYTHON_FILE "gacpp_libpython.txt"
@@ -173,45 +175,10 @@ static __thread struct Shim_ *g_creating; /* the instance whose slave is being c
 /* one instance                                                                                */
 /* ------------------------------------------------------------------------------------------ */
 
-/* The value mirror (see "The value mirror" above); the layout must match _MirrorHeader in
-   fmu_src/base/mirror.py. One allocation: the header, then the arrays. */
-typedef struct {
-    int active;               /* written by the slave: 1 in the state stepComplete */
-    int dirty;                /* written here: inputs stored that the slave has not taken yet */
-    size_t n;                 /* value references 0 .. n-1 */
-    double *real;             /* Real values by value reference */
-    int *ints;                /* Integer and Boolean values by value reference */
-    unsigned char *flags;     /* MIRROR_* bits by value reference, written by the slave */
-    char reason[512];         /* with DIRTY_REFUSED: why the shim refused a call */
-    /* the fast doStep (see "The fast doStep"), armed by the slave; PyObject pointers borrowed */
-    int fast;                 /* written by the slave: 1 when this shim may run a doStep itself */
-    int logged;               /* written by the slave: it queued a message for the host */
-    double h_accepted;        /* the step size the slave accepted last */
-    double t_expected;        /* the next communication point (written here after a fast step) */
-    double t_tol;             /* |t - t_expected| allowed on the fast path */
-    double t_last_free;       /* steps ending by this time need no stopTime check */
-    long long steps;          /* fast steps done here that the slave has not counted yet */
-    void *slave;              /* the slave object, valid until fmi2Reset / fmi2FreeInstance */
-    void *step;               /* type(slave).step */
-    void *problem;            /* type(slave)._fast_problem(slave, t, h, exception or None) */
-    void *none;               /* Python's None */
-    void *real_values;        /* f(slave) -> tuple of the values of real[real_first:real_stop] */
-    void *int_values;         /* f(slave) -> tuple of the values of ints[int_first:int_stop], or NULL */
-    size_t real_first, real_stop, int_first, int_stop;
-    size_t n_pull;            /* inputs handed over: value reference, kind (0 Real, 1 Integer, */
-    const size_t *pull_vr;    /* 2 Boolean) and attribute name (a str) each */
-    const int *pull_kind;
-    void *const *pull_name;
-} ShimMirror;
-
-enum {
-    MIRROR_GET_REAL = 1, MIRROR_SET_REAL = 2, MIRROR_GET_INTEGER = 4, MIRROR_SET_INTEGER = 8,
-    MIRROR_GET_BOOLEAN = 16, MIRROR_SET_BOOLEAN = 32,
-    MIRROR_WRITTEN = 64 /* written here: the host set this input at least once (e.g. connected it) */
-};
-
-/* bits of ShimMirror.dirty */
-enum { DIRTY_INPUTS = 1, DIRTY_REFUSED = 2 };
+/* The value mirror (see "The value mirror" above): ShimMirror and the MIRROR_*, DIRTY_* and PULL_*
+   constants come from gacpp_shim_mirror.h, which the build (gacpp.fmu.shim.mirror_header) writes
+   from the tables in fmu_src/base/mirror.py, the one definition of the layout. One allocation:
+   the header, then the arrays. MIRROR_WRITTEN is written here, the other flags by the slave. */
 
 typedef struct Shim_ {
     fmi2Component inner;
@@ -363,7 +330,7 @@ static void instance_log(Shim *s, fmi2Status status, const char *fmt, ...)
    is not told, and for it such a refusal is not sticky. */
 static fmi2Status shim_refuse(Shim *s, const char *fmt, ...)
 {
-    char text[1024];
+    char text[MIRROR_REASON_SIZE]; /* the size of the reason, which holds all of it */
     va_list ap;
     va_start(ap, fmt);
     vsnprintf(text, sizeof text, fmt, ap);
@@ -663,11 +630,11 @@ __attribute__((visibility("default"))) void *gacpp_shim_claim_mirror(size_t n)
     return m;
 }
 
-/* Whether every value reference is below n and has the flag. */
+/* Whether the mirror is active and every value reference is below n and has the flag (never for flag 0). */
 static int mirrored(const ShimMirror *m, const fmi2ValueReference vr[], size_t nvr, unsigned char flag)
 {
     size_t i;
-    if (m == NULL || !m->active || nvr == 0) return 0;
+    if (m == NULL || !m->active || nvr == 0 || flag == 0) return 0;
     for (i = 0; i < nvr; i++)
         if (vr[i] >= m->n || !(m->flags[vr[i]] & flag)) return 0;
     return 1;
@@ -786,8 +753,8 @@ static int hand_over_inputs(ShimMirror *m)
     for (i = 0; i < m->n_pull; i++) {
         size_t vr = m->pull_vr[i];
         int kind = m->pull_kind[i];
-        void *v = kind == 0 ? g_py.Float_FromDouble(m->real[vr])
-                            : kind == 1 ? g_py.Long_FromLong(m->ints[vr]) : g_py.Bool_FromLong(m->ints[vr] != 0);
+        void *v = kind == PULL_REAL ? g_py.Float_FromDouble(m->real[vr])
+                  : kind == PULL_INTEGER ? g_py.Long_FromLong(m->ints[vr]) : g_py.Bool_FromLong(m->ints[vr] != 0);
         int rc;
         if (v == NULL) return 0;
         rc = g_py.Object_SetAttr(m->slave, m->pull_name[i], v);
@@ -1043,104 +1010,60 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component c)
 
 /* ---- get / set ---- */
 
-FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+/* The shared get/set code is inlined into each of the eight functions, where the value type is a
+   constant: each is then the code written for its type alone (the mirrored calls take a few ns). */
+#define SHIM_INLINE static inline __attribute__((always_inline))
+
+/* The four value types of FMI 2.0, the index of the tables below. */
+typedef enum { VALUE_REAL, VALUE_INTEGER, VALUE_BOOLEAN, VALUE_STRING } ValueType;
+
+static const char *const GET_CALL[] = {"fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2GetString"};
+static const char *const SET_CALL[] = {"fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString"};
+/* the flag with which the mirror serves the call (0: never, a String) */
+static const unsigned char GET_FLAG[] = {MIRROR_GET_REAL, MIRROR_GET_INTEGER, MIRROR_GET_BOOLEAN, 0};
+static const unsigned char SET_FLAG[] = {MIRROR_SET_REAL, MIRROR_SET_INTEGER, MIRROR_SET_BOOLEAN, 0};
+
+/* A get the mirror answers: 1 with value[] filled when it serves every value reference, else 0. */
+SHIM_INLINE int mirror_read(const ShimMirror *m, ValueType type, const fmi2ValueReference vr[], size_t nvr, void *value)
 {
-    SHIM_ENTER(c, "fmi2GetReal");
-    SHIM_NEED_ARRAYS("fmi2GetReal", nvr, vr, value);
-    if (mirrored(s->mirror, vr, nvr, MIRROR_GET_REAL)) {
-        size_t i;
-        for (i = 0; i < nvr; i++) value[i] = s->mirror->real[vr[i]];
-        return fmi2OK;
+    size_t i;
+    if (!mirrored(m, vr, nvr, GET_FLAG[type])) return 0;
+    if (type == VALUE_REAL) {
+        fmi2Real *x = (fmi2Real *)value;
+        for (i = 0; i < nvr; i++) x[i] = m->real[vr[i]];
+    } else if (type == VALUE_INTEGER) {
+        fmi2Integer *x = (fmi2Integer *)value;
+        for (i = 0; i < nvr; i++) x[i] = m->ints[vr[i]];
+    } else {
+        fmi2Boolean *x = (fmi2Boolean *)value;
+        for (i = 0; i < nvr; i++) x[i] = m->ints[vr[i]] ? fmi2True : fmi2False;
     }
-    return settle(s, g_api.GetReal(s->inner, vr, nvr, value));
+    return 1;
 }
 
-FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                      fmi2Integer value[])
+/* A set the mirror takes: 1 with the values stored (a Boolean as 0/1), the inputs marked written
+   and the block dirty, when it takes every value reference; else 0 and nothing stored. A Real
+   that is not finite is never taken: the slave refuses it by name. */
+SHIM_INLINE int mirror_store(ShimMirror *m, ValueType type, const fmi2ValueReference vr[], size_t nvr,
+                             const void *value)
 {
-    SHIM_ENTER(c, "fmi2GetInteger");
-    SHIM_NEED_ARRAYS("fmi2GetInteger", nvr, vr, value);
-    if (mirrored(s->mirror, vr, nvr, MIRROR_GET_INTEGER)) {
-        size_t i;
-        for (i = 0; i < nvr; i++) value[i] = s->mirror->ints[vr[i]];
-        return fmi2OK;
+    size_t i;
+    if (!mirrored(m, vr, nvr, SET_FLAG[type])) return 0;
+    if (type == VALUE_REAL) {
+        const fmi2Real *x = (const fmi2Real *)value;
+        for (i = 0; i < nvr; i++)
+            if (!isfinite(x[i])) return 0;
+        for (i = 0; i < nvr; i++) m->real[vr[i]] = x[i];
+    } else if (type == VALUE_INTEGER) {
+        const fmi2Integer *x = (const fmi2Integer *)value;
+        for (i = 0; i < nvr; i++) m->ints[vr[i]] = x[i];
+    } else {
+        const fmi2Boolean *x = (const fmi2Boolean *)value;
+        for (i = 0; i < nvr; i++) m->ints[vr[i]] = x[i] != fmi2False;
     }
-    return settle(s, g_api.GetInteger(s->inner, vr, nvr, value));
-}
-
-FMI2_Export fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                      fmi2Boolean value[])
-{
-    SHIM_ENTER(c, "fmi2GetBoolean");
-    SHIM_NEED_ARRAYS("fmi2GetBoolean", nvr, vr, value);
-    if (mirrored(s->mirror, vr, nvr, MIRROR_GET_BOOLEAN)) {
-        size_t i;
-        for (i = 0; i < nvr; i++) value[i] = s->mirror->ints[vr[i]] ? fmi2True : fmi2False;
-        return fmi2OK;
-    }
-    return settle(s, g_api.GetBoolean(s->inner, vr, nvr, value));
-}
-
-FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                     fmi2String value[])
-{
-    SHIM_ENTER(c, "fmi2GetString");
-    SHIM_NEED_ARRAYS("fmi2GetString", nvr, vr, value);
-    return settle(s, g_api.GetString(s->inner, vr, nvr, value));
-}
-
-FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                   const fmi2Real value[])
-{
-    SHIM_ENTER(c, "fmi2SetReal");
-    SHIM_NEED_ARRAYS("fmi2SetReal", nvr, vr, value);
-    if (mirrored(s->mirror, vr, nvr, MIRROR_SET_REAL)) {
-        size_t i;
-        for (i = 0; i < nvr && isfinite(value[i]); i++) {}
-        if (i == nvr) { /* a NaN or infinity goes to the slave, which refuses it by name */
-            for (i = 0; i < nvr; i++) {
-                s->mirror->real[vr[i]] = value[i];
-                s->mirror->flags[vr[i]] |= MIRROR_WRITTEN;
-            }
-            s->mirror->dirty |= DIRTY_INPUTS;
-            return fmi2OK;
-        }
-    }
-    return settle(s, g_api.SetReal(s->inner, vr, nvr, value));
-}
-
-FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                      const fmi2Integer value[])
-{
-    SHIM_ENTER(c, "fmi2SetInteger");
-    SHIM_NEED_ARRAYS("fmi2SetInteger", nvr, vr, value);
-    if (mirrored(s->mirror, vr, nvr, MIRROR_SET_INTEGER)) {
-        size_t i;
-        for (i = 0; i < nvr; i++) {
-            s->mirror->ints[vr[i]] = value[i];
-            s->mirror->flags[vr[i]] |= MIRROR_WRITTEN;
-        }
-        s->mirror->dirty |= DIRTY_INPUTS;
-        return fmi2OK;
-    }
-    return settle(s, g_api.SetInteger(s->inner, vr, nvr, value));
-}
-
-FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                      const fmi2Boolean value[])
-{
-    SHIM_ENTER(c, "fmi2SetBoolean");
-    SHIM_NEED_ARRAYS("fmi2SetBoolean", nvr, vr, value);
-    if (mirrored(s->mirror, vr, nvr, MIRROR_SET_BOOLEAN)) {
-        size_t i;
-        for (i = 0; i < nvr; i++) {
-            s->mirror->ints[vr[i]] = value[i] != fmi2False;
-            s->mirror->flags[vr[i]] |= MIRROR_WRITTEN;
-        }
-        s->mirror->dirty |= DIRTY_INPUTS;
-        return fmi2OK;
-    }
-    return settle(s, g_api.SetBoolean(s->inner, vr, nvr, value));
+    for (i = 0; i < nvr; i++) m->flags[vr[i]] |= MIRROR_WRITTEN;
+    m->dirty |= DIRTY_INPUTS;
+    return 1;
 }
 
 /* Offset of the first byte of text that is not strict UTF-8 (as Python decodes it: no overlong
@@ -1168,13 +1091,12 @@ static long utf8_error(const char *text)
     return -1;
 }
 
-FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                     const fmi2String value[])
+/* Why fmi2SetString must not pass these strings to the slave (a NULL or one that is not UTF-8),
+   refused with the reason; fmi2OK when they may pass. */
+static fmi2Status refuse_strings(Shim *s, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
 {
     size_t i;
     long bad;
-    SHIM_ENTER(c, "fmi2SetString");
-    SHIM_NEED_ARRAYS("fmi2SetString", nvr, vr, value);
     for (i = 0; i < nvr; i++) {
         if (value[i] == NULL) return refuse(s, "fmi2SetString: value[%zu] is NULL", i);
         if ((bad = utf8_error(value[i])) >= 0)
@@ -1182,8 +1104,61 @@ FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference v
                           "is 0x%02x); nothing was set", i, (unsigned)vr[i], bad,
                           (unsigned)(unsigned char)value[i][bad]);
     }
-    return settle(s, g_api.SetString(s->inner, vr, nvr, value));
+    return fmi2OK;
 }
+
+/* fmi2GetReal, fmi2GetInteger, fmi2GetBoolean, fmi2GetString: from the mirror when it serves the
+   call, else from the slave. */
+SHIM_INLINE fmi2Status get_values(fmi2Component c, ValueType type, const fmi2ValueReference vr[], size_t nvr,
+                                  void *value)
+{
+    SHIM_ENTER(c, GET_CALL[type]);
+    SHIM_NEED_ARRAYS(GET_CALL[type], nvr, vr, value);
+    if (mirror_read(s->mirror, type, vr, nvr, value)) return fmi2OK;
+    switch (type) {
+    case VALUE_REAL: return settle(s, g_api.GetReal(s->inner, vr, nvr, (fmi2Real *)value));
+    case VALUE_INTEGER: return settle(s, g_api.GetInteger(s->inner, vr, nvr, (fmi2Integer *)value));
+    case VALUE_BOOLEAN: return settle(s, g_api.GetBoolean(s->inner, vr, nvr, (fmi2Boolean *)value));
+    default: return settle(s, g_api.GetString(s->inner, vr, nvr, (fmi2String *)value));
+    }
+}
+
+/* fmi2SetReal, fmi2SetInteger, fmi2SetBoolean, fmi2SetString: into the mirror when it takes the
+   call, else to the slave (a String only when the slave can take it). */
+SHIM_INLINE fmi2Status set_values(fmi2Component c, ValueType type, const fmi2ValueReference vr[], size_t nvr,
+                                  const void *value)
+{
+    fmi2Status refused;
+    SHIM_ENTER(c, SET_CALL[type]);
+    SHIM_NEED_ARRAYS(SET_CALL[type], nvr, vr, value);
+    if (mirror_store(s->mirror, type, vr, nvr, value)) return fmi2OK;
+    switch (type) {
+    case VALUE_REAL: return settle(s, g_api.SetReal(s->inner, vr, nvr, (const fmi2Real *)value));
+    case VALUE_INTEGER: return settle(s, g_api.SetInteger(s->inner, vr, nvr, (const fmi2Integer *)value));
+    case VALUE_BOOLEAN: return settle(s, g_api.SetBoolean(s->inner, vr, nvr, (const fmi2Boolean *)value));
+    default:
+        refused = refuse_strings(s, vr, nvr, (const fmi2String *)value);
+        return refused != fmi2OK ? refused : settle(s, g_api.SetString(s->inner, vr, nvr, (const fmi2String *)value));
+    }
+}
+
+/* The eight exported functions fmi2GetReal ... fmi2SetString, as declared in fmi2Functions.h. */
+#define SHIM_GET_SET(Type, type)                                                               \
+    FMI2_Export fmi2Status fmi2Get##Type(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, \
+                                         fmi2##Type value[])                                   \
+    {                                                                                          \
+        return get_values(c, type, vr, nvr, value);                                           \
+    }                                                                                          \
+    FMI2_Export fmi2Status fmi2Set##Type(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, \
+                                         const fmi2##Type value[])                             \
+    {                                                                                          \
+        return set_values(c, type, vr, nvr, value);                                           \
+    }
+SHIM_GET_SET(Real, VALUE_REAL)
+SHIM_GET_SET(Integer, VALUE_INTEGER)
+SHIM_GET_SET(Boolean, VALUE_BOOLEAN)
+SHIM_GET_SET(String, VALUE_STRING)
+#undef SHIM_GET_SET
 
 /* ---- FMU state ---- */
 
@@ -1337,13 +1312,10 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunication
 {
     fmi2Status status, inner;
     SHIM_ENTER(c, "fmi2DoStep");
-    if (fast_do_step(s, currentCommunicationPoint, communicationStepSize, &inner)) {
-        status = settle(s, inner);
-    } else {
+    if (!fast_do_step(s, currentCommunicationPoint, communicationStepSize, &inner))
         inner = g_api.DoStep(s->inner, currentCommunicationPoint, communicationStepSize,
                              noSetFMUStatePriorToCurrentPoint);
-        status = settle(s, inner);
-    }
+    status = settle(s, inner);
     /* as pythonfmu does: the step's end when done; its start, and "terminate", when discarded.
        Decided on the settled status: the slave base refuses a call by returning False, which
        pythonfmu reports as fmi2Discard, but the shim settles a refusal as fmi2Error, and a
@@ -1374,48 +1346,44 @@ static fmi2Status no_status(Shim *s, const char *call, int kind)
     return fmi2Discard;
 }
 
-FMI2_Export fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Status *value)
-{
-    SHIM_ENTER(c, "fmi2GetStatus");
-    (void)value; /* never written: no fmi2Status kind is available (a NULL value is no error) */
-    return no_status(s, "fmi2GetStatus", (int)kind);
-}
+/* The five status inquiries, the index of INQUIRY_CALL. */
+typedef enum { INQUIRY_STATUS, INQUIRY_REAL, INQUIRY_INTEGER, INQUIRY_BOOLEAN, INQUIRY_STRING } Inquiry;
 
-FMI2_Export fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Real *value)
+static const char *const INQUIRY_CALL[] = {"fmi2GetStatus", "fmi2GetRealStatus", "fmi2GetIntegerStatus",
+                                           "fmi2GetBooleanStatus", "fmi2GetStringStatus"};
+
+/* fmi2LastSuccessfulTime and fmi2Terminated from the shim (it keeps them for both doStep paths), the
+   other Real and Boolean kinds from pythonfmu, no fmi2Status, Integer or String kind (no_status).
+   fmi2GetStatus never writes *value, so a NULL value is no error there. */
+static fmi2Status inquire(fmi2Component c, Inquiry what, fmi2StatusKind kind, void *value)
 {
-    SHIM_ENTER(c, "fmi2GetRealStatus");
-    if (value == NULL) return refuse(s, "fmi2GetRealStatus: value is NULL");
-    if (kind == fmi2LastSuccessfulTime) {
-        *value = s->last_successful_time;
+    SHIM_ENTER(c, INQUIRY_CALL[what]);
+    if (what != INQUIRY_STATUS && value == NULL) return refuse(s, "%s: value is NULL", INQUIRY_CALL[what]);
+    if (what == INQUIRY_REAL && kind == fmi2LastSuccessfulTime) {
+        *(fmi2Real *)value = s->last_successful_time;
         return fmi2OK;
     }
-    return settle(s, g_api.GetRealStatus(s->inner, kind, value));
-}
-
-FMI2_Export fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Integer *value)
-{
-    SHIM_ENTER(c, "fmi2GetIntegerStatus");
-    if (value == NULL) return refuse(s, "fmi2GetIntegerStatus: value is NULL");
-    return no_status(s, "fmi2GetIntegerStatus", (int)kind);
-}
-
-FMI2_Export fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Boolean *value)
-{
-    SHIM_ENTER(c, "fmi2GetBooleanStatus");
-    if (value == NULL) return refuse(s, "fmi2GetBooleanStatus: value is NULL");
-    if (kind == fmi2Terminated) {
-        *value = s->wants_to_terminate ? fmi2True : fmi2False;
+    if (what == INQUIRY_BOOLEAN && kind == fmi2Terminated) {
+        *(fmi2Boolean *)value = s->wants_to_terminate ? fmi2True : fmi2False;
         return fmi2OK;
     }
-    return settle(s, g_api.GetBooleanStatus(s->inner, kind, value));
+    if (what == INQUIRY_REAL) return settle(s, g_api.GetRealStatus(s->inner, kind, (fmi2Real *)value));
+    if (what == INQUIRY_BOOLEAN) return settle(s, g_api.GetBooleanStatus(s->inner, kind, (fmi2Boolean *)value));
+    return no_status(s, INQUIRY_CALL[what], (int)kind);
 }
 
-FMI2_Export fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind kind, fmi2String *value)
-{
-    SHIM_ENTER(c, "fmi2GetStringStatus");
-    if (value == NULL) return refuse(s, "fmi2GetStringStatus: value is NULL");
-    return no_status(s, "fmi2GetStringStatus", (int)kind);
-}
+/* fmi2GetStatus, fmi2GetRealStatus, ..., fmi2GetStringStatus, as declared in fmi2Functions.h */
+#define SHIM_INQUIRY(Name, Type, what)                                                         \
+    FMI2_Export fmi2Status fmi2Get##Name##Status(fmi2Component c, const fmi2StatusKind kind, Type *value) \
+    {                                                                                          \
+        return inquire(c, what, kind, value);                                                 \
+    }
+SHIM_INQUIRY(, fmi2Status, INQUIRY_STATUS)
+SHIM_INQUIRY(Real, fmi2Real, INQUIRY_REAL)
+SHIM_INQUIRY(Integer, fmi2Integer, INQUIRY_INTEGER)
+SHIM_INQUIRY(Boolean, fmi2Boolean, INQUIRY_BOOLEAN)
+SHIM_INQUIRY(String, fmi2String, INQUIRY_STRING)
+#undef SHIM_INQUIRY
 
 /* ------------------------------------------------------------------------------------------ */
 /* FMI 2.0 model-exchange functions: stubs (this FMU is co-simulation only)                    */

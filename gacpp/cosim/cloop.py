@@ -45,7 +45,7 @@ KIND_REAL, KIND_INT = 0, 1
 STOP_NONE, STOP_STATUS, STOP_RECORD_FULL, STOP_UNKNOWN_OP = 0, 1, 2, 3  # why gacpp_cosim_steps returned
 
 _SOURCE = Path(__file__).resolve().parent / "csrc" / "cosim_steps.c"
-_CFLAGS = ("-O2", "-fPIC", "-shared")
+_CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror")
 _ENV_LOOP = "GACPP_MASTER_LOOP"
 
 
