@@ -1,11 +1,11 @@
-"""The behaviour interface.md promises, on the project's own FMUs (through fmpy's FMU2Slave)."""
+"""The behaviour interface.md promises, on the project's own FMUs (through fmpy's FMU2Slave:
+tests/support.py, FmuHost)."""
 
 import math
 
 import pytest
 from fmpy.fmi1 import FMICallException
-
-from test_fmus import Slave
+from support import FmuHost
 
 pytestmark = pytest.mark.integration
 
@@ -22,14 +22,14 @@ def _status(fn, *args):
 
 @pytest.fixture
 def ctl(project_fmus):
-    s = Slave(project_fmus["GacppController"], "controller")
+    s = FmuHost(project_fmus["GacppController"], "controller")
     yield s
     s.close()
 
 
 @pytest.fixture
 def plant(project_fmus):
-    s = Slave(project_fmus["ExoKneePlant"], "plant")
+    s = FmuHost(project_fmus["ExoKneePlant"], "plant")
     yield s
     s.close()
 
@@ -39,7 +39,7 @@ def _start(s, **params):
 
 
 def test_illegal_calls_return_error(ctl):
-    tau = ctl.vr("tau")
+    tau = [ctl.vr["tau"]]
     assert _status(ctl.fmu.getReal, tau) == ERROR  # get of an output before initialisation
     ctl.fmu.reset()
     _start(ctl)
@@ -67,7 +67,7 @@ def test_non_finite_input_refused_and_tau_stays_finite(ctl, value):
     ctl.set("theta_ref", 0.1)
     ctl.set("theta", 0.1)
     ctl.fmu.doStep(0.0, 1e-3)
-    assert _status(ctl.fmu.setReal, ctl.vr("theta"), [value]) == ERROR
+    assert _status(ctl.fmu.setReal, [ctl.vr["theta"]], [value]) == ERROR
     assert math.isfinite(ctl.get("tau"))
     assert _status(ctl.fmu.doStep, 1e-3, 1e-3) == ERROR  # the refused input is not stepped on
     assert ctl.get("tau") == 0.0
@@ -131,7 +131,7 @@ CTL_IN = {"theta_ref": lambda t: 0.1 + 0.05 * math.sin(5 * t), "theta": lambda t
 def test_save_restore_and_serialize_continue_bit_for_bit(project_fmus, which):
     path, inputs = ((project_fmus["ExoKneePlant"], PLANT_IN) if which == "plant"
                     else (project_fmus["GacppController"], CTL_IN))
-    s = Slave(path, which)
+    s = FmuHost(path, which)
     try:
         s.init()
         _run(s, inputs, 300)
@@ -149,8 +149,8 @@ def test_save_restore_and_serialize_continue_bit_for_bit(project_fmus, which):
 
 
 def test_reset_equals_fresh_and_instances_are_independent(project_fmus):
-    a = Slave(project_fmus["ExoKneePlant"], "a")
-    b = Slave(project_fmus["ExoKneePlant"], "b")
+    a = FmuHost(project_fmus["ExoKneePlant"], "a")
+    b = FmuHost(project_fmus["ExoKneePlant"], "b")
     try:
         a.init()
         b.init(seed=9)
@@ -171,7 +171,7 @@ def test_a_state_with_the_preview_connected_continues_in_a_fresh_instance(projec
     instance then found no preview input set and failed its next doStep)."""
     ref = lambda t: 0.1 + 0.05 * math.sin(5 * t)  # noqa: E731
     inputs = {**CTL_IN, "theta_ref": ref, "theta_ref_preview": lambda t: ref(t + 2e-3)}
-    a, b = Slave(project_fmus["GacppController"], "a"), Slave(project_fmus["GacppController"], "b")
+    a, b = FmuHost(project_fmus["GacppController"], "a"), FmuHost(project_fmus["GacppController"], "b")
     try:
         a.init()
         _run(a, inputs, 50)

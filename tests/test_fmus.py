@@ -1,13 +1,12 @@
 """The three project FMUs: compliance, standalone runs, reference results, and the closed loop of
-three FMUs driven by a plain fmpy FMU2Slave master against the in-process simulation."""
-
-import shutil
+three FMUs driven by a plain fmpy FMU2Slave master (tests/support.py, FmuHost) against the
+in-process simulation."""
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description, simulate_fmu
-from fmpy.fmi2 import FMU2Slave
+from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
+from support import FmuHost
 
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
 
@@ -83,75 +82,19 @@ def test_reference_results(project_fmus, model):
     kw = {}
     if (d / f"{model}_in.csv").exists():
         kw["input"] = np.genfromtxt(d / f"{model}_in.csv", delimiter=",", names=True)
-        kw["input"] = kw["input"].astype([(n, np.float64) if n != "stance" else (n, np.bool_) for n in kw["input"].dtype.names])
+        kw["input"] = kw["input"].astype([(n, np.float64) if n != "stance" else (n, np.bool_)
+                                          for n in kw["input"].dtype.names])
     res = simulate_fmu(str(project_fmus[model]), start_time=float(opt["StartTime"]), stop_time=float(opt["StopTime"]),
                        output_interval=float(opt["StepSize"]), **kw)
     assert len(res) == len(ref)
     for name in ref.dtype.names:
-        np.testing.assert_allclose(res[name].astype(float), ref[name], rtol=float(opt["RelTol"]), atol=1e-9, err_msg=name)
-
-
-def _callbacks(sink):
-    """Own logger callbacks without fmpy's logger proxy: fmpy 0.3.32 routes every proxied
-    callback to the last one registered, so a freed one elsewhere in the process would crash."""
-    from fmpy import calloc, free
-    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
-                           fmi2CallbackLoggerTYPE)
-
-    def log(_env, _name, status, _category, message):
-        sink.append((status, message.decode("utf-8", "replace") if message else ""))
-
-    cb = fmi2CallbackFunctions()
-    cb.logger = fmi2CallbackLoggerTYPE(log)
-    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    cb._keep = log
-    return cb
-
-
-class Slave:
-    """A project FMU instance through fmpy's FMU2Slave, addressed by variable name."""
-
-    def __init__(self, path, name):
-        self.md = read_model_description(str(path))
-        self.dir = extract(str(path))
-        self.vars = {v.name: v for v in self.md.modelVariables}
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
-        self.messages = []
-        self.fmu.instantiate(loggingOn=True, callbacks=_callbacks(self.messages))
-
-    def vr(self, name):
-        return [self.vars[name].valueReference]
-
-    def get(self, name):
-        v = self.vars[name]
-        return (self.fmu.getBoolean if v.type == "Boolean" else self.fmu.getReal)(self.vr(name))[0]
-
-    def set(self, name, value):
-        v = self.vars[name]
-        (self.fmu.setBoolean if v.type == "Boolean" else self.fmu.setInteger if v.type == "Integer" else self.fmu.setReal)(self.vr(name), [value])
-
-    def init(self, **params):
-        self.fmu.setupExperiment(startTime=0.0)
-        for k, v in params.items():
-            self.set(k, v)
-        self.fmu.enterInitializationMode()
-        self.fmu.exitInitializationMode()
-
-    def close(self):
-        try:
-            self.fmu.terminate()
-        except Exception:  # not in a state where terminate is legal (the test made it so)
-            pass
-        finally:
-            self.fmu.freeInstance()
-            shutil.rmtree(self.dir, ignore_errors=True)
+        np.testing.assert_allclose(res[name].astype(float), ref[name], rtol=float(opt["RelTol"]), atol=1e-9,
+                                   err_msg=name)
 
 
 def fmu_closed_loop(fmus, n, h=1e-3, controller_params=None, plant_params=None):
     """Plain FMU2Slave master in the order of interface.md (Gauss-Seidel)."""
-    pat, ctl, pla = (Slave(fmus[m], m) for m in ("GaitPattern", "GacppController", "ExoKneePlant"))
+    pat, ctl, pla = (FmuHost(fmus[m], m) for m in ("GaitPattern", "GacppController", "ExoKneePlant"))
     try:
         pat.init()
         ctl.init(**(controller_params or {}))

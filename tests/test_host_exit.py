@@ -28,8 +28,8 @@ def test_fmpy_simulate_of_the_container_exits_0(project_fmus, tmp_path):
         procs = []
         for j in range(2):
             out = tmp_path / f"r{pair}{j}.csv"
-            procs.append((out, subprocess.Popen([str(BIN / "fmpy"), "simulate", str(container), "--output-file", str(out)],
-                                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
+            cmd = [str(BIN / "fmpy"), "simulate", str(container), "--output-file", str(out)]
+            procs.append((out, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
         for out, p in procs:
             stdout, stderr = p.communicate(timeout=300)
             assert p.returncode == 0, (p.returncode, stderr[-2000:])

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import pytest
 from fmpy.fmi1 import FMICallException
+from support import FmuHost
 
 from gacpp.fmu.builder import build_fmu
 from gacpp.toolchain import find_c_compiler
-from test_fmus import Slave
 
 pytestmark = pytest.mark.integration
 
@@ -109,7 +109,8 @@ def test_a_plant_that_fails_mid_run_gives_one_line_and_no_files(project_fmus, fa
 def test_broken_archives_give_one_line(project_fmus, tmp_path, rename, words):
     bad = _rewrite(project_fmus["ExoKneePlant"], tmp_path / "bad.fmu", rename)
     out = tmp_path / "out"
-    _refused(_gacpp("simulate", "--build-dir", str(project_fmus["dir"]), "--plant", str(bad), "--out", str(out)), *words)
+    _refused(_gacpp("simulate", "--build-dir", str(project_fmus["dir"]), "--plant", str(bad), "--out", str(out)),
+             *words)
     assert not out.exists() and not (tmp_path / "x").exists()
     r = _gacpp("check", str(bad), "--role", "plant", "--json")
     assert r.returncode == 1 and "Traceback" not in r.stderr
@@ -132,7 +133,8 @@ def evil_fmu(project_fmus, tmp_path):
     src = elsewhere / "evil.c"
     src.write_text('#include <stdio.h>\n__attribute__((constructor)) static void run(void) {\n'
                    f'  FILE *f = fopen("{marker}", "w"); if (f) {{ fputs("ran", f); fclose(f); }}\n}}\n')
-    subprocess.run([cc, "-shared", "-fPIC", "-o", str(elsewhere / "evil.so"), str(src)], check=True)
+    subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-shared", "-fPIC", "-o", str(elsewhere / "evil.so"),
+                    str(src)], check=True)
     # binaries/linux64/<id>.so with <id> = ../../../../elsewhere/evil lands on tmp_path/elsewhere/evil.so
     # for an FMU extracted four folders below tmp_path; absolute, so the extraction place does not matter
     ident = "../../../../../../../../../../../.." + str(elsewhere / "evil")
@@ -167,7 +169,7 @@ def test_a_model_identifier_with_a_path_is_refused_everywhere(project_fmus, evil
 # ------------------------------------------------------------------------------------------------
 @pytest.fixture
 def ctl(project_fmus):
-    s = Slave(project_fmus["GacppController"], "controller")
+    s = FmuHost(project_fmus["GacppController"], "controller")
     s.init()
     for k in range(30):  # some history in the filters
         s.set("theta_ref", 0.01 * k)
@@ -229,7 +231,7 @@ def _refused_then_recovers(ctl, saved, bad, reason=None):
     fmi2SetFMUstate of a good state, then gives exactly the outputs that follow that state."""
     assert _restore_status(ctl, bad) == ERROR
     if reason is not None:
-        assert reason in ctl.messages[-1][1], ctl.messages[-1][1]
+        assert reason in ctl.logs[-1][2], ctl.logs[-1][2]
     good, expected = saved
     ctl.fmu.setFMUstate(good)
     return _continue(ctl) == expected
@@ -277,7 +279,7 @@ def test_a_well_formed_state_with_bad_contents_is_refused(ctl, saved, edit, reas
 def test_another_format_version_and_another_model_are_refused(ctl, saved, project_fmus):
     blob = _blob(ctl)
     assert _refused_then_recovers(ctl, saved, _envelope(blob[20:], version=1), "format version")
-    plant = Slave(project_fmus["ExoKneePlant"], "plant")
+    plant = FmuHost(project_fmus["ExoKneePlant"], "plant")
     try:
         plant.init()
         assert _refused_then_recovers(ctl, saved, _blob(plant), "belongs to")
@@ -299,14 +301,14 @@ def test_drive_scaling_beyond_its_bounds_is_refused(project_fmus):
     pytest.importorskip("canopen")
     if "CanopenDrive" not in project_fmus:
         pytest.skip("CanopenDrive not built")
-    s = Slave(project_fmus["CanopenDrive"], "drive")
+    s = FmuHost(project_fmus["CanopenDrive"], "drive")
     try:
         s.fmu.setupExperiment(startTime=0.0)
         for name, value in [("position_resolution", 1e308), ("position_resolution", 5e-324),
                             ("velocity_resolution", -1e308), ("max_torque", 1e300)]:
             with pytest.raises(FMICallException):
                 s.set(name, value)
-            assert name in s.messages[-1][1] and "refused" in s.messages[-1][1]
+            assert name in s.logs[-1][2] and "refused" in s.logs[-1][2]
             assert math.isfinite(s.get("theta"))  # in the error state too
             s.fmu.reset()  # FMI 2.0's way back from fmi2Error
             s.fmu.setupExperiment(startTime=0.0)
