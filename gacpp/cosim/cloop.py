@@ -46,7 +46,8 @@ STOP_NONE, STOP_STATUS, STOP_RECORD_FULL, STOP_UNKNOWN_OP = 0, 1, 2, 3  # why ga
 
 _SOURCE = Path(__file__).resolve().parent / "csrc" / "cosim_steps.c"
 _HEADERS = ("fmi2FunctionTypes.h", "fmi2TypesPlatform.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")
-_CFLAGS = ("-O2", "-fPIC", "-shared")
+# -ffp-contract=off: the unit conversions (a * x + b) round as in the Python loop, FMA or not
+_CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror")
 _ENV_LOOP = "GACPP_MASTER_LOOP"
 
 
