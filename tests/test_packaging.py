@@ -412,3 +412,26 @@ def test_the_packaged_loop_as_built_is_the_projects_loop_in_the_container_and_li
     pytest.importorskip("libcosimpy", reason=f"needs {ssp_tools.LIBCOSIMPY_REQUIREMENT}")
     lc = ssp_tools.run_ssp_libcosim(path, variables=["plant.theta"])
     np.testing.assert_allclose(lc["plant.theta"], gs["theta"][1:n + 1], rtol=0, atol=1e-9)
+
+
+def test_ecos_runs_the_built_ssp_with_no_options_as_gacpp_simulate(project_fmus):
+    """The Ecos engine applies an SSP parameter set only when it is named on its command line;
+    the packaged plant has its delay off in its own start values, so ecos with no option gives the
+    Gauss-Seidel loop of `gacpp simulate` (to its CSV's 6 decimals)."""
+    from gacpp.cosim.fmu_engine import run_cosimulation
+    from gacpp.cosim.ssp import ecos_binary, run_ssp_ecos
+
+    if ecos_binary() is None:
+        pytest.skip("ecospy is not installed")
+    n = 2000
+    try:
+        data = run_ssp_ecos(project_fmus["GacppWalkOn.ssp"], stop_time=n * H, step_size=H)
+    except RuntimeError as exc:
+        if "libtbb" in str(exc):
+            pytest.skip(f"ecos needs Debian's libtbb12: {exc}")
+        raise
+    ref = run_cosimulation(duration=n * H, build_dir=project_fmus["dir"])
+    # ecos's row k holds the values at t_k; a Jacobi controller's torque at t_k is the one it
+    # computed from the inputs at t_(k-1), the master's row k - 1
+    np.testing.assert_allclose(data["plant.theta"][1:n], ref.data["theta"][1:n], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(data["controller.tau"][1:n], ref.data["tau"][:n - 1], rtol=0, atol=1e-5)

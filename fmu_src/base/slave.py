@@ -49,7 +49,13 @@ from gacpp.fmu_src.base.declarations import _STEP_MODE, _TYPES, Mode, Var, _coer
 from gacpp.fmu_src.base.mirror import _entry, _Mirror, _values_getter
 from gacpp.fmu_src.base.state import conform, decode_envelope, encode, plain
 
-__all__ = ["FmuSlaveBase", "COMM_POINT_RTOL", "STEP_SIZE_RTOL"]
+__all__ = ["FmuSlaveBase", "COMM_POINT_RTOL", "STEP_SIZE_RTOL", "START_VALUES"]
+
+#: a resource of the FMU with start values that replace the declared ones, one ``name = value``
+#: line each (a number, or true/false): ``gacpp package`` bakes a system's parameters into its
+#: FMUs this way, so that a tool that skips an SSP parameter set still runs the system as
+#: packaged. The project's C FMUs read the same file (fmu_src/native).
+START_VALUES = "gacpp_start_values.txt"
 
 _pylog = logging.getLogger(__name__)
 
@@ -185,6 +191,7 @@ class FmuSlaveBase(Fmi2Slave):
         self._setup_done = False
         self._init_dirty = True
         self._safe: dict[str, Any] = {}
+        self._starts, why = self._start_values()
         for var in self.variables:
             self._declare(var)
         self._resolve_structure()
@@ -193,6 +200,8 @@ class FmuSlaveBase(Fmi2Slave):
         self._real_outputs_of = _values_getter(self._real_outputs)
         self._mirror: Optional[_Mirror] = None
         self._written: set[str] = set()  # variables the host set (through Python; the mirror keeps its own)
+        # a baked start value is the system's choice, as if the host had set it
+        self._written.update(name for name in self._starts if name in self._slot_by_name)
         self._check_origin()
         try:
             self._mirror = _Mirror.claim(self)
@@ -202,6 +211,33 @@ class FmuSlaveBase(Fmi2Slave):
         self._fast_out = self._mirror.fast_outputs() if self._mirror is not None else None
         if self._fast_out is not None and self.shim_do_step:
             self._mirror.arm(self)
+        unknown = sorted(set(self._starts) - set(self._slot_by_name))
+        if why or unknown:
+            self._fail(f"resources/{START_VALUES}: " + (why or f"no such variable(s) {unknown}"))
+
+    def _start_values(self) -> tuple[dict, Optional[str]]:
+        """The start values of resources/START_VALUES (empty without the file), and a reason
+        when it cannot be used (then the declared starts hold and the instance is in error)."""
+        try:
+            path = Path(self.resources) / START_VALUES if self.resources else None
+            if path is None or not path.is_file():
+                return {}, None
+            if path.stat().st_size > 1 << 16:
+                return {}, "larger than 64 KiB"
+            text = path.read_text(encoding="utf-8")
+        except (OSError, ValueError) as exc:
+            return {}, f"cannot be read: {exc}"
+        data = {}
+        for number, line in enumerate(text.splitlines(), 1):
+            line = line.split("#", 1)[0].strip()
+            if not line:
+                continue
+            name, eq, value = (part.strip() for part in line.partition("="))
+            if not eq or not name.isidentifier() or not value:
+                return {}, f"line {number}: expected name = value, got {line!r}"
+            low = value.lower()
+            data[name] = True if low == "true" else False if low == "false" else value
+        return data, None
 
     # ---------------------------------------------------------------- declaration
     def _declare(self, var: Var) -> None:
@@ -214,6 +250,20 @@ class FmuSlaveBase(Fmi2Slave):
         if hasattr(type(self), name) or name in self.__dict__:
             raise ValueError(f"variable name {name!r} collides with an attribute of {type(self).__name__}")
         slot = _Slot(var, len(self._slots))
+        if name in self._starts and slot.causality == "parameter":  # a start value baked into the FMU
+            try:
+                raw = self._starts[name]
+                if slot.pytype is bool and raw in ("0", "1"):
+                    raw = raw == "1"
+                if slot.pytype is bool and not isinstance(raw, bool):
+                    raise ValueError("expected true or false")
+                baked = _coerce(slot.pytype, raw)
+                reason = slot.refusal(baked)
+            except (TypeError, ValueError) as exc:
+                baked, reason = None, str(exc)
+            if reason:
+                raise ValueError(f"resources/{START_VALUES}: {name} = {self._starts[name]!r} refused: {reason}")
+            slot.start = baked
         if slot.start is not None:
             reason = slot.refusal(slot.start) if slot.causality in ("parameter", "input") else None
             if reason:
@@ -323,7 +373,8 @@ class FmuSlaveBase(Fmi2Slave):
 
     def was_set(self, name: str) -> bool:
         """Whether the host set the variable ``name`` since this instance was created (through
-        the slave or the shim's mirror): for an input, whether the master connected it."""
+        the slave or the shim's mirror), or its start value was baked into the FMU
+        (:data:`START_VALUES`): for an input, whether the master connected it."""
         mirror = self._mirror
         return name in self._written or (mirror is not None and mirror.written(self._slot_by_name[name].vr))
 

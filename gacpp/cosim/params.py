@@ -117,9 +117,20 @@ def coerce(kind: str, value: Any, where: str, codes: Mapping[str, int] | None = 
     raise ValueError(f"{where}: variables of type {kind} cannot be set")
 
 
+_FMI3_KINDS = {"Float64": "Real", "Float32": "Real", "Int8": "Integer", "Int16": "Integer", "Int32": "Integer",
+               "Int64": "Integer", "UInt8": "Integer", "UInt16": "Integer", "UInt32": "Integer", "UInt64": "Integer"}
+
+
 def coerce_variable(var: Any, value: Any, where: str) -> Any:
-    """``value`` for the model variable ``var`` (fmpy's ModelVariable): its type, its choices."""
-    return coerce(var.type, value, where, choice_codes(var.description) if var.type == "Integer" else None)
+    """``value`` for the model variable ``var`` (fmpy's ModelVariable, FMI 2.0 or 3.0): its type,
+    its choices (an Integer's documented codes, an Enumeration's items)."""
+    kind = _FMI3_KINDS.get(var.type, var.type)
+    codes = None
+    if kind in ("Integer", "Enumeration"):
+        codes = choice_codes(var.description)
+        items = getattr(getattr(var, "declaredType", None), "items", None) or ()
+        codes.update({item.name.lower(): int(item.value) for item in items if item.value is not None})
+    return coerce(kind, value, where, codes)
 
 
 _KINDS = {bool: "Boolean", int: "Integer", float: "Real", str: "String"}

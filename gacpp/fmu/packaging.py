@@ -56,6 +56,7 @@ from gacpp.cosim.params import coerce_variable
 from gacpp.cosim.roles import DEFAULT_MODELS, ROLES, ContractError, variable_unit
 from gacpp.cosim.ssp import SSD_NAMESPACES as _NS
 from gacpp.errors import PackagingError
+from gacpp.fmu.bake import bake_start_values, can_bake
 from gacpp.files import replacing
 
 __all__ = [
@@ -517,18 +518,45 @@ def package_system(fmus: dict, dest: str | Path, *, maps: dict | None = None, pa
     """Write the system of ``fmus`` (``{role: FMU}``) as a container FMU and an SSP into ``dest``:
     ``{format: path}``, or ``{format: reason}`` for a format that cannot hold the system (a Model
     Exchange plant or a unit conversion in fmpy's container; ContractError from both when a role
-    cannot be filled at all). What ``gacpp package`` and ``gacpp build`` write."""
+    cannot be filled at all). What ``gacpp package`` and ``gacpp build`` write.
+
+    ``parameters`` (``{role: {name: value}}``) are baked into copies of the project's FMUs
+    (:mod:`gacpp.fmu.bake`), so that the packaged FMUs' own start values are the system's and no
+    tool has to apply a parameter set; those of an FMU made elsewhere stay in the SSP's parameter
+    set and the container's parameters."""
     unknown = [f for f in formats if f not in FORMATS]
     if unknown:
         raise ValueError(f"formats {unknown}: expected some of {FORMATS}")
+    paths = role_paths(fmus)
+    mds = _read(paths)
+    values = _parameter_values(parameters, mds)  # refuses a name that is not a parameter, before anything is written
     out: dict[str, Path | str] = {}
     builders = {"container": build_container, "ssp": build_ssp}
-    for fmt in formats:
-        try:
-            out[fmt] = builders[fmt](fmus, dest, parameters=parameters, maps=maps, stop_time=stop_time,
-                                     step_size=step_size, name=name)
-        except PackagingError as exc:
-            if len(formats) == 1:
-                raise
-            out[fmt] = str(exc)
+    with tempfile.TemporaryDirectory(prefix="gacpp-package-") as tmp:
+        baked, rest = _bake(paths, values, Path(tmp))
+        for fmt in formats:
+            try:
+                out[fmt] = builders[fmt](baked, dest, parameters=rest, maps=maps, stop_time=stop_time,
+                                         step_size=step_size, name=name)
+            except PackagingError as exc:
+                if len(formats) == 1:
+                    raise
+                out[fmt] = str(exc)
     return out
+
+
+def _bake(paths: dict[str, Path], values: dict, tmp: Path) -> tuple[dict[str, Path], dict]:
+    """The role FMUs with the parameters baked where they can be (a copy under ``tmp``, same file
+    name), and the parameters left for the SSP's parameter set: ``({role: path}, {role: {name: value}})``."""
+    baked, rest = dict(paths), {}
+    for role in ROLES:
+        mine = {name: v for (r, name), v in values.items() if r == role}
+        if not mine:
+            continue
+        if can_bake(paths[role]):
+            baked[role] = bake_start_values(paths[role], mine, tmp / role / paths[role].name)
+        else:
+            logger.warning("%s FMU %s: its parameters %s go into the SSP's parameter set, which a tool may skip "
+                           "(it holds its start values in its binary)", role, paths[role].name, sorted(mine))
+            rest[role] = mine
+    return baked, rest

@@ -12,9 +12,11 @@
   GaitPattern with no Python at run time), when a C compiler is found (each skipped with a
   logged reason otherwise);
 * ``GacppWalkOn.fmu`` (the three role FMUs in fmpy's container) and ``GacppWalkOn.ssp`` (SSP
-  1.0), see :mod:`gacpp.fmu.packaging`. Both couple the FMUs with a Jacobi scheme, so they are
-  built with the plant's one-sample ``delay`` effect off: the coupling itself supplies that
-  sample, and the packaged loop then equals the contract's Gauss-Seidel walkon loop;
+  1.0), written by :func:`gacpp.fmu.packaging.package_system` as ``gacpp package`` writes them.
+  Both couple the FMUs with a Jacobi scheme, so they are built with the plant's one-sample
+  ``delay`` effect off, baked into the packaged plant's start values: the coupling itself
+  supplies that sample, and the packaged loop then equals the contract's Gauss-Seidel walkon
+  loop in any tool, whether it applies the SSP's parameter set or not;
 * a stamp with the digest of the sources (:func:`is_current`).
 
 The default FMU of each role is :data:`gacpp.cosim.roles.DEFAULT_MODELS`.
@@ -34,7 +36,7 @@ from gacpp.fmu.builder import build_fmu
 from gacpp.fmu.catalog import PACKAGED_PARAMETERS, PYTHON_FMUS, STAMP, PythonFmu, is_current
 from gacpp.fmu.description import fmu_readme
 from gacpp.fmu.native import NATIVE_FMUS, NativeFmu, build_native, native_spec
-from gacpp.fmu.packaging import build_container, build_ssp
+from gacpp.fmu.packaging import package_system
 from gacpp.fmu.references import REF_DURATION, reference_signals, write_reference_files
 from gacpp.fmu.sources import fmu_src_file, sources_digest, sources_fingerprint
 
@@ -92,10 +94,10 @@ def build_all(out_dir: str | Path = "build", *, references: bool = True, package
         path = build_native(native, out, mirrored=built.get(native.mirrors))
         if path is not None:
             built[native.model] = path
-    if packages:
+    if packages:  # what `gacpp package --out DIR` writes for the project's FMUs
         roles = {role: built[model] for role, model in DEFAULT_MODELS.items()}
-        built["GacppWalkOn.fmu"] = build_container(roles, out, parameters=PACKAGED_PARAMETERS)
-        built["GacppWalkOn.ssp"] = build_ssp(roles, out, parameters=PACKAGED_PARAMETERS)
+        written = package_system(roles, out, parameters=PACKAGED_PARAMETERS)
+        built["GacppWalkOn.fmu"], built["GacppWalkOn.ssp"] = written["container"], written["ssp"]
     if references:
         refs = reference_signals()
         Ts = refs["_meta"]["Ts"]
