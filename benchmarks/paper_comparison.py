@@ -63,7 +63,7 @@ TABLE = (
 )
 ALPHA0 = (-1.0, -0.75, -0.5, -0.25, 0.0)
 DAMPING = (0.0, 0.05, 0.1, 0.2, 0.5)
-#: identification cases: (name, plant sets, dither N m, torque column, tau_delay)
+#: identification cases: (name, plant sets, dither N m, torque column, tau_delay or "auto")
 IDENT = (
     ("walkon, 14 bit, no dither", [], 0.0, "tau", 1),
     ("walkon, 14 bit, dither", [], 10.0, "tau", 1),
@@ -76,6 +76,9 @@ IDENT = (
      10.0, "tau", 1),
     ("same, torque delay ignored", ["plant.compliance=false", "plant.actuator=false",
                                     "plant.encoder_counts=4194304", "plant.disturbance=false"], 10.0, "tau", 0),
+    ("same, torque delay estimated", ["plant.compliance=false", "plant.actuator=false",
+                                      "plant.encoder_counts=4194304", "plant.disturbance=false"], 10.0, "tau", "auto"),
+    ("walkon, 14 bit, no dither, torque delay estimated", [], 0.0, "tau", "auto"),
 )
 IDENT_FIG8 = 5  # the case drawn as Fig. 8
 
@@ -152,7 +155,9 @@ def _identification(duration: float) -> tuple[list[dict], object]:
         d = simulate_inprocess(make_setup("pd", "walkon", duration, [
             *sets, f"controller.dither_amplitude={dither}", "plant.seed=1"])).data
         res = identify(d["time"], d["theta"], d[column], d["stance"] > 0.5, tau_delay=delay)
-        row = {"case": name, "dither_nm": dither, "tau_column": column, "tau_delay": delay}
+        used = res.options["tau_delay"]
+        row = {"case": name, "dither_nm": dither, "tau_column": column,
+               "tau_delay": f"{used} (estimated, {res.delay.confidence})" if delay == "auto" else used}
         for ph in ("stance", "swing"):
             pe = res.phase(ph)
             errs, errs_b = [], []
@@ -162,6 +167,7 @@ def _identification(duration: float) -> tuple[list[dict], object]:
                     errs.append(s.J / d["J"][inside].mean() - 1.0)
                     errs_b.append(s.B / d["B"][inside].mean() - 1.0)
             row[f"{ph}_valid"] = pe.n_steps
+            row[f"{ph}_identifiable"] = pe.identifiable
             row[f"{ph}_steps"] = len(pe.steps)
             row[f"{ph}_J_mean"] = pe.J_mean
             row[f"{ph}_J_err_pct"] = 100 * float(np.mean(errs)) if errs else math.nan
@@ -169,6 +175,7 @@ def _identification(duration: float) -> tuple[list[dict], object]:
             row[f"{ph}_B_mean"] = pe.B_mean
             row[f"{ph}_B_err_max_pct"] = 100 * float(np.max(np.abs(errs_b))) if errs_b else math.nan
             row[f"{ph}_cause"] = ("" if pe.identifiable else
+                                  f"{pe.reason.split(':')[0]}: {pe.n_steps} of {len(pe.steps)}" if pe.n_steps else
                                   "quantum against motion" if "quantum against motion" in pe.reason else
                                   "model mismatch" if "model mismatch" in pe.reason else pe.reason.split(":")[0])
         rows.append(row)

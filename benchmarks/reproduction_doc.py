@@ -45,6 +45,11 @@ def _yes(x) -> bool:
     return str(x) == "True"
 
 
+def _delay(row) -> int:
+    """The torque delay of an identification row: ``1`` or ``1 (estimated, sure)``."""
+    return int(str(row["tau_delay"]).split()[0])
+
+
 def _num(x) -> float:
     try:
         return float(x)
@@ -199,7 +204,7 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
     I = {r["case"]: r for r in ident}
 
     def icell(r, ph):
-        if int(r[f"{ph}_valid"]) == 0:
+        if int(r[f"{ph}_valid"]) == 0 or r.get(f"{ph}_identifiable", "True") != "True":
             return f"refused ({r[f'{ph}_cause']})"
         return (f"{r[f'{ph}_valid']}/{r[f'{ph}_steps']} steps, J {_num(r[f'{ph}_J_err_pct']):+.1f} +- "
                 f"{_num(r[f'{ph}_J_err_sd_pct']):.1f} %, B within {_num(r[f'{ph}_B_err_max_pct']):.1f} %")
@@ -224,7 +229,9 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
         "model does not fit ('model mismatch'), and the swing J comes out low by the motor side's share; the "
         "wearer's own torques are an unmeasured input (the spread of the 22-bit rigid case). With a fine encoder, "
         "the dither, a rigid transmission and no wearer both phases are exact to a fraction of a percent; with the "
-        "delay ignored the fit is valid-looking and wrong by a factor of two to three. Fig. 8 shows the case "
+        "delay ignored the fit is valid-looking and wrong by a factor of two to three; estimated from the data (the "
+        "default of `gacpp identify`: the delay from 0 to 5 samples whose per-step fits leave the smallest residual, "
+        "`gacpp.core.identify.delay`), it is found, and the fit is that of the given delay. Fig. 8 shows the case "
         f"'{rep['ident_fig8_case']}' (stance {icell(fig8, 'stance')}). ![Fig. 8](figures/fig8_adaptation.png)", "",
         "*Table 2's J is an effective parameter, not the hardware's inertia.* The paper's actuator is a 127-mm frameless "
         "torque motor (MF0127020) with a cycloidal reducer. A rotor ring of that size has an inertia of the order "
@@ -461,11 +468,13 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
         f"ideal and walkon plants, and on the backlash plant with the default Q ({chat('hybrid', 'backlash', Q2):.2f} N m), "
         "the hybrid DOB does not chatter.",
         "* **Holds in part:** identification of J and B per phase (Fig. 8, Table 2): swing B in every case of the "
-        f"table (within {max(_num(r['swing_B_err_max_pct']) for r in ident if int(r['tau_delay']) == 1):.1f} % with the "
+        f"table (within {max(_num(r['swing_B_err_max_pct']) for r in ident if _delay(r) == 1):.1f} % with the "
         "torque delay aligned), swing J with a rigid transmission, stance J with an encoder finer than 14 bits, "
         f"excitation and a rigid transmission (at 14 bits {I['rigid, no lag, 14 bit, dither']['stance_valid']} of "
-        f"{I['rigid, no lag, 14 bit, dither']['stance_steps']} stance steps pass); elsewhere the phase is refused with "
-        "its reason.",
+        f"{I['rigid, no lag, 14 bit, dither']['stance_steps']} stance steps pass"
+        + ("" if I['rigid, no lag, 14 bit, dither'].get("stance_identifiable", "True") == "True" else
+           ", too few: the phase is refused")
+        + "); elsewhere the phase is refused with its reason.",
         "* **Does not hold on any plant:** the hybrid DOB's RMS error of 1.6040 (every hybrid row is below "
         f"{max(rms('hybrid', s, q) for s, q in plants):.2f} deg) and GACPP's 80.74 % reduction of it: with eq. 5 and "
         f"alpha0 = -1 the error is {min(ratios):.0f} to {max(ratios):.0f} times the hybrid DOB's, by the analytic "

@@ -71,7 +71,8 @@ examples:
 """,
     "identify": """\
 examples:
-  gacpp identify out/walk/result.csv --tau-delay 1   per-phase RLS estimates of J and B from a run
+  gacpp identify out/walk/result.csv           per-phase estimates of J and B (+- SE), the torque delay estimated
+  gacpp identify out/walk/result.csv --tau-delay 1   ... with the delay given (and checked against the data)
   gacpp identify log.csv --json                a log with columns time, theta, tau, stance
 """,
     "sweep": """\
@@ -101,6 +102,15 @@ def _positive_float(text: str) -> float:
     if not v > 0 or v == float("inf"):
         raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
     return v
+
+
+def _tau_delay(text: str) -> int | str:
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer number of samples or 'auto', got {text!r}") from None
 
 
 def _positive_int(text: str) -> int:
@@ -193,12 +203,18 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--json", action="store_true", help="machine-readable output")
     for phase in ("stance", "swing"):
         m, l_ = TABLE2[phase]["m"], TABLE2[phase]["l"]
-        i.add_argument(f"--m-{phase}", type=_positive_float, default=m, help=f"{phase} gravity mass in kg (default {m})")
+        i.add_argument(f"--m-{phase}", type=_positive_float, default=m,
+                       help=f"{phase} gravity mass in kg (default {m})")
         i.add_argument(f"--l-{phase}", type=_positive_float, default=l_, help=f"{phase} lever arm in m (default {l_})")
     i.add_argument("--tau-column", default="tau", metavar="NAME",
                    help="the torque column (default tau: the command; tau_applied: what the plant applied)")
-    i.add_argument("--tau-delay", type=int, default=0, metavar="N",
-                   help="samples by which the torque acts late (the walkon plant's command: 1; may be negative)")
+    i.add_argument("--tau-delay", type=_tau_delay, default="auto", metavar="N|auto",
+                   help="samples by which the torque acts late: the torque over row k is the one logged at row "
+                        "k - N (the walkon plant's command: 1; tau_applied: -1); default auto: the delay from 0 to "
+                        "--max-tau-delay that the data fit best, with a line saying how sure. A given N is "
+                        "checked against the data")
+    i.add_argument("--max-tau-delay", type=int, default=5, metavar="N",
+                   help="largest delay compared, in samples (default 5)")
     i.add_argument("--encoder-quantum", type=_positive_float, metavar="RAD",
                    help="the angle's quantum, when the log's own steps do not show it")
 
@@ -456,7 +472,7 @@ def _cmd_identify(args) -> int:
         raise CliError(f"log file not found: {path}")
     result = identify_log(path, m_stance=args.m_stance, l_stance=args.l_stance, m_swing=args.m_swing,
                           l_swing=args.l_swing, tau_column=args.tau_column, tau_delay=args.tau_delay,
-                          encoder_quantum=args.encoder_quantum)
+                          max_tau_delay=args.max_tau_delay, check_delay=True, encoder_quantum=args.encoder_quantum)
     print(json.dumps(result_to_dict(result), indent=2) if args.json else format_table(result))
     return 0
 

@@ -21,9 +21,6 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.signal import cont2discrete
 
-from gacpp.cosim.inprocess import make_setup, simulate_inprocess
-from gacpp.cosim.results import write_results
-
 from gacpp.core.identify import (
     IdentificationResult,
     PhaseRLS,
@@ -36,6 +33,8 @@ from gacpp.core.identify import (
     result_to_dict,
     zoh_coefficients,
 )
+from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.cosim.results import write_results
 
 TS = 1e-3
 G = 9.81
@@ -285,6 +284,56 @@ def test_format_table_and_dict(log):
     assert again["swing"]["n_steps"] == 3
     assert len(again["swing"]["steps"]) == 3
     assert len(again["swing"]["trace"]["J"]) == result.swing.trace_J.size
+
+
+def test_standard_errors_are_printed_beside_each_estimate(log):
+    """Text: an SE column beside each phase's mean / max / min; JSON: se_mean / se_max / se_min.
+    The mean's SE is the larger of the steps' propagated SEs and their scatter."""
+    result = identify(*log)
+    lines = format_table(result).splitlines()
+    row = next(x for x in lines if x.startswith("Load inertia J"))
+    sw = result.swing
+    assert f"{sw.J_mean:.5g}  +- {sw.se_J_mean:.2g}" in row
+    d = result_to_dict(result)
+    for ph in ("stance", "swing"):
+        pe = result.phase(ph)
+        J = np.array([s.J for s in pe.steps if s.valid])
+        se = np.array([s.se_J for s in pe.steps if s.valid])
+        propagated = math.sqrt(np.sum(se ** 2)) / J.size
+        scatter = np.std(J, ddof=1) / math.sqrt(J.size)
+        assert pe.se_J_mean == pytest.approx(max(propagated, scatter), rel=1e-12)
+        top = max((s for s in pe.steps if s.valid), key=lambda s: s.J)
+        assert d[ph]["J"]["se_max"] == pytest.approx(top.se_J, rel=1e-15)
+        assert d[ph]["J"]["se_mean"] == pytest.approx(pe.se_J_mean, rel=1e-15) and d[ph]["B"]["se_min"] > 0
+        assert all(s["residual_std"] > 0 for s in d[ph]["steps"])
+
+
+def test_a_phase_whose_steps_scatter_beyond_their_errors_is_not_reported_as_good():
+    """Three noise-free swing steps of J = 0.008, 0.03, 0.008 kg m^2: each step is exact, but the
+    mean (0.015) has a relative standard error of 0.48 from the scatter: refused, not averaged."""
+    segments = [(True, *STANCE_A), (False, 0.008, 3.0), (True, *STANCE_A), (False, 0.03, 3.0),
+                (True, *STANCE_A), (False, 0.008, 3.0)]
+    result = identify(*simulate(segments))
+    assert result.swing.n_steps == 3 and not result.swing.identifiable
+    assert result.swing.reason.startswith("mean too uncertain: relative standard errors of the mean J 0.4")
+    assert math.isnan(result.swing.J_mean) and result.stance.identifiable
+    relaxed = identify(*simulate(segments), max_rel_se=0.6)
+    assert relaxed.swing.identifiable and relaxed.swing.J_mean == pytest.approx((0.008 + 0.03 + 0.008) / 3, rel=1e-3)
+
+
+def test_a_phase_with_a_minority_of_valid_steps_is_refused(log):
+    """The angle held constant in two of the three swing steps (no motion: not identifiable):
+    the one valid step is not reported as the phase's value unless min_valid_fraction allows it."""
+    t, theta, tau, stance = log
+    theta = theta.copy()
+    for a in (1000, 3000):                       # the first two swing segments
+        theta[a:a + 1000] = theta[a]
+    result = identify(t, theta, tau, stance)
+    assert result.swing.n_steps == 1 and not result.swing.identifiable
+    assert result.swing.reason.startswith("too few valid steps: 1 of 3 swing steps are identifiable")
+    assert identify(t, theta, tau, stance, min_valid_fraction=0.3).swing.identifiable
+    with pytest.raises(ValueError, match=r"min_valid_fraction must be in \[0, 1\], got 1.5"):
+        identify(*log, min_valid_fraction=1.5)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -134,11 +134,31 @@ receives, which acts one bus cycle later (CiA 402 cyclic synchronous torque: the
 acts from SYNC k+1): identify such a log with ``tau_delay=1`` (the walkon plant's delay of one
 1-ms sample; in general ``delay_s / Ts``), which pairs row k's angle with the torque logged
 ``tau_delay`` rows earlier and drops the first rows. Without it the fit is wrong by a factor of two
-to three and can still pass every check. The project's ``result.csv`` has both ``tau`` (the
-command: use it with the plant's delay) and ``tau_applied`` (the torque acting at the end of the
-previous interval: ``tau_delay=-1`` aligns it, exact without actuator lag). :func:`load_log` reads
-``result.csv`` (units in brackets in the header) and the CSV files ``fmpy simulate`` writes
-(quoted names, ``True``/``False``) as they are.
+to three and can still pass every check. :mod:`gacpp.core.identify.align` holds the one
+definition (the torque acting at row k is the command of row k - d), for arrays
+(:func:`align_torque`) and sample by sample (:class:`TorqueDelayLine`, for an online estimator).
+``tau_delay="auto"`` (the default of ``gacpp identify``) takes the delay from 0 to
+``max_tau_delay`` whose per-step fits leave the smallest residual and says how sure that is
+(:mod:`gacpp.core.identify.delay`, :func:`estimate_tau_delay`); measured on 50 logs of the
+project's loops (PD, hybrid, GACPP; bus delays of 0 to 3 samples; several seeds): every choice
+reported "sure" right, and the default run's delay found. The project's ``result.csv`` has
+both ``tau`` (the command: use it with the plant's delay) and ``tau_applied`` (the torque acting
+at the end of the previous interval: ``tau_delay=-1`` aligns it, exact without actuator lag; the
+estimate does not search negative delays). :func:`load_log` reads ``result.csv`` (units in
+brackets in the header) and the CSV files ``fmpy simulate`` writes (quoted names,
+``True``/``False``) as they are.
+
+Standard errors, and the phase's checks
+---------------------------------------
+Every estimate carries a standard error: a step's from the estimator's covariance (delta method),
+a phase's mean the larger of the steps' errors propagated to the mean and the steps' scatter
+(``sd / sqrt(n)``), a max / min its step's. A standard error measures the variance, not a bias
+(a misaligned delay gives a tight, wrong fit): that is what the delay's estimate is for. On top
+of the steps' checks, a phase is reported only when at least ``min_valid_fraction`` (0.5) of its
+steps are valid (when most steps of a phase fit no physical J, B, the one that passes does so by
+chance: the default run with the delay taken as 0 has one swing step of five at 3.5 times the
+plant's J, relative standard error 0.21) and when the relative standard error of its mean J and
+B is at most ``max_rel_se``.
 
 Which data identify the stance inertia
 --------------------------------------
@@ -170,9 +190,12 @@ variables, recursive least squares); P. C. Young, *Recursive Estimation and Time
 
 from __future__ import annotations
 
+from gacpp.core.identify.align import MAX_TAU_DELAY, TorqueDelayLine, acting_torque, align_torque
 from gacpp.core.identify.arx import PHASE_NAMES, PhaseRLS, physical_parameters, zoh_coefficients
-from gacpp.core.identify.estimate import IdentificationResult, PhaseEstimate, StepEstimate, estimate_quantum, identify
-from gacpp.core.identify.logs import format_table, identify_log, load_log, result_to_dict
+from gacpp.core.identify.delay import DelayEstimate, choose_delay
+from gacpp.core.identify.estimate import IdentificationResult, PhaseEstimate, estimate_tau_delay, identify
+from gacpp.core.identify.logs import delay_line, format_table, identify_log, load_log, result_to_dict
+from gacpp.core.identify.steps import StepEstimate, estimate_quantum, fit_steps
 
 __all__ = [
     "PHASE_NAMES",
@@ -184,8 +207,17 @@ __all__ = [
     "physical_parameters",
     "identify",
     "estimate_quantum",
+    "fit_steps",
+    "MAX_TAU_DELAY",
+    "acting_torque",
+    "align_torque",
+    "TorqueDelayLine",
+    "DelayEstimate",
+    "choose_delay",
+    "estimate_tau_delay",
     "load_log",
     "identify_log",
     "format_table",
+    "delay_line",
     "result_to_dict",
 ]

@@ -1,6 +1,7 @@
 """Identification of J and B per phase and per step from a log's arrays (:func:`identify`).
 
-See :mod:`gacpp.core.identify` for steps, restarts, forgetting and identifiability.
+See :mod:`gacpp.core.identify` for steps, restarts, forgetting and identifiability, and
+:mod:`gacpp.core.identify.delay` for the choice of the torque delay.
 """
 
 from __future__ import annotations
@@ -8,62 +9,25 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
+from gacpp.core.identify.align import align_torque, check_tau_delay
 from gacpp.core.identify.arx import PHASE_NAMES, PhaseRLS, _check_finite
-from gacpp.core.paper import G, TABLE2
+from gacpp.core.identify.delay import DelayEstimate, choose_delay
+from gacpp.core.identify.steps import StepEstimate, estimate_quantum, fit_steps, validate_series
+from gacpp.core.paper import TABLE2, G
 
-__all__ = ["StepEstimate", "PhaseEstimate", "IdentificationResult", "identify", "validate_series",
-           "estimate_quantum"]
+__all__ = ["PhaseEstimate", "IdentificationResult", "identify", "estimate_tau_delay"]
 
 logger = logging.getLogger(__name__)
 
+#: Largest delay tried by default when the delay is estimated [samples].
+MAX_TAU_DELAY_AUTO = 5
+
 # --------------------------------------------------------------------------------------------
 # results
-
-
-@dataclass
-class StepEstimate:
-    """Estimate of one step (one contiguous phase segment) [SI units].
-
-    Attributes
-    ----------
-    index : int
-        Number of the segment among this phase's segments in the log (0-based).
-    t_start, t_end : float
-        Times of the first and last sample fed to the estimator [s].
-    n_rows : int
-        Regression rows used.
-    J, B : float
-        Estimate at the end of the step [kg m^2], [N m s/rad]; NaN when not valid.
-    se_J, se_B : float
-        Approximate standard errors [kg m^2], [N m s/rad].
-    p, b1, b0 : float
-        Identified ZOH model ``(b1 z + b0)/((z-1)(z-p))`` [-], [rad/(N m)], [rad/(N m)].
-    excitation : float
-        Reciprocal condition number of the normalised information matrix [-].
-    valid : bool
-        True when the step passed the identifiability checks.
-    reason : str
-        Why the step is not valid ("" when valid).
-    """
-
-    index: int
-    t_start: float
-    t_end: float
-    n_rows: int
-    J: float
-    B: float
-    se_J: float
-    se_B: float
-    p: float
-    b1: float
-    b0: float
-    excitation: float
-    valid: bool
-    reason: str = ""
 
 
 @dataclass
@@ -79,17 +43,22 @@ class PhaseEstimate:
     n_segments : int
         Segments of this phase in the log, including those too short to use.
     J_mean, J_max, J_min : float
-        Statistics of J over the valid steps [kg m^2]; NaN when there is none.
+        Statistics of J over the valid steps [kg m^2]; NaN when the phase is not identifiable.
     B_mean, B_max, B_min : float
-        Statistics of B over the valid steps [N m s/rad]; NaN when there is none.
+        Statistics of B over the valid steps [N m s/rad]; NaN likewise.
     identifiable : bool
-        True when at least one step is valid.
+        True when the phase passed its checks (see :func:`identify`'s Returns).
     reason : str
         Why the phase is not identifiable ("" when it is).
     trace_time : numpy.ndarray
         Time at which each regression row became available [s] (adaptation trace).
     trace_J, trace_B : numpy.ndarray
         Estimate after each row [kg m^2], [N m s/rad]; NaN while not physical.
+    se_J_mean, se_B_mean : float
+        Standard errors of ``J_mean`` [kg m^2] and ``B_mean`` [N m s/rad]: the larger of the
+        steps' own standard errors propagated to the mean, ``sqrt(sum se_i^2) / n``, and the
+        scatter between steps, ``sd / sqrt(n)`` (n >= 2); NaN when not identifiable. The
+        standard error of ``J_max`` / ``J_min`` is that of its step (:meth:`step_at`).
     """
 
     phase: str
@@ -106,6 +75,8 @@ class PhaseEstimate:
     trace_time: np.ndarray = field(repr=False)
     trace_J: np.ndarray = field(repr=False)
     trace_B: np.ndarray = field(repr=False)
+    se_J_mean: float = math.nan
+    se_B_mean: float = math.nan
 
     @property
     def n_steps(self) -> int:
@@ -127,6 +98,14 @@ class PhaseEstimate:
         """End time of each valid step [s]."""
         return np.array([s.t_end for s in self.steps if s.valid], dtype=float)
 
+    def step_at(self, qty: str, stat: str) -> StepEstimate | None:
+        """The valid step whose ``qty`` ("J" or "B") is the phase's ``stat`` ("max" or "min")."""
+        good = [s for s in self.steps if s.valid]
+        if not good or not self.identifiable:
+            return None
+        pick = max if stat == "max" else min
+        return pick(good, key=lambda s: getattr(s, qty))
+
 
 @dataclass
 class IdentificationResult:
@@ -141,9 +120,12 @@ class IdentificationResult:
     n_samples : int
         Samples in the data.
     options : dict
-        Settings used (gravity parameters, method, restart, lam, guard, ...).
+        Settings used (gravity parameters, method, restart, lam, guard, tau_delay, ...).
     source : str
         File name, or "<arrays>".
+    delay : DelayEstimate or None
+        The data's evidence on the torque delay, when it was estimated (``tau_delay="auto"``,
+        then ``options["tau_delay_estimated"]`` is True) or checked (``check_delay``).
     """
 
     stance: PhaseEstimate
@@ -152,6 +134,7 @@ class IdentificationResult:
     n_samples: int
     options: dict[str, Any]
     source: str = "<arrays>"
+    delay: DelayEstimate | None = None
 
     def phase(self, name: str) -> PhaseEstimate:
         """Result of phase ``name`` ("stance" or "swing")."""
@@ -161,91 +144,106 @@ class IdentificationResult:
 
 
 # --------------------------------------------------------------------------------------------
-# validation of series
+# options and data
 
 
-def validate_series(
-    time,
-    theta,
-    tau,
-    stance,
-    *,
-    where: Callable[[int], str],
-    source: str,
-    min_samples: int,
-    ts_rtol: float,
-    names: dict[str, str] | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
-    label = dict(names or {})
-    for role in ("time", "theta", "tau", "stance"):
-        label.setdefault(role, role)
-    arrays = {}
-    for name, values in (("time", time), ("theta", theta), ("tau", tau), ("stance", stance)):
-        a = np.asarray(values)
-        if a.ndim != 1:
-            raise ValueError(f"{source}: {name} must be one-dimensional, got shape {a.shape}")
-        try:
-            arrays[name] = a.astype(float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{source}: {name} must be numeric, got dtype {a.dtype}") from None
-    n = arrays["time"].size
-    for name, a in arrays.items():
-        if a.size != n:
-            raise ValueError(f"{source}: {name} has {a.size} samples, time has {n}")
-    if n < min_samples:
-        raise ValueError(f"{source}: too few samples: got {n}, need at least {min_samples}")
-    for name, a in arrays.items():
-        bad = np.flatnonzero(~np.isfinite(a))
-        if bad.size:
-            i = int(bad[0])
+def _options(masses: dict, **kw) -> dict:
+    """The estimation options, validated (ValueError names the option and its value)."""
+    for name in ("guard", "min_rows"):
+        value = kw[name]
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+    if not isinstance(kw["restart"], (bool, np.bool_)):
+        raise ValueError(f"restart must be True or False, got {kw['restart']!r}")
+    if kw["min_rows"] < 3:
+        raise ValueError(f"min_rows must be >= 3 (three parameters), got {kw['min_rows']!r}")
+    for name in ("max_rel_se", "ts_rtol"):
+        kw[name] = _check_finite(name, kw[name], positive=True)
+    kw["min_excitation"] = _check_finite("min_excitation", kw["min_excitation"], nonneg=True)
+    frac = _check_finite("min_valid_fraction", kw["min_valid_fraction"], nonneg=True)
+    if frac > 1.0:
+        raise ValueError(f"min_valid_fraction must be in [0, 1], got {frac!r}")
+    kw["min_valid_fraction"] = frac
+    kw["initial"] = dict(kw["initial"] or {})
+    for key in kw["initial"]:
+        if key not in PHASE_NAMES:
+            raise ValueError(f"initial keys must be in {PHASE_NAMES}, got {key!r}")
+    kw["max_tau_delay"] = check_tau_delay(kw["max_tau_delay"], name="max_tau_delay", causal=True)
+    kw["gains"] = {"stance": masses["m_stance"] * masses["g"] * masses["l_stance"],
+                   "swing": -masses["m_swing"] * masses["g"] * masses["l_swing"]}
+    return kw
+
+
+def _masses(m_stance, l_stance, m_swing, l_swing, g) -> dict:
+    return {"m_stance": _check_finite("m_stance", m_stance, nonneg=True),
+            "l_stance": _check_finite("l_stance", l_stance, nonneg=True),
+            "m_swing": _check_finite("m_swing", m_swing, nonneg=True),
+            "l_swing": _check_finite("l_swing", l_swing, nonneg=True),
+            "g": _check_finite("g", g, nonneg=True)}
+
+
+def _series(time, theta, tau, stance, opts: dict, Ts, source: str):
+    t, th, tq, st, Ts_data = validate_series(
+        time, theta, tau, stance, where=lambda i: f"index {i}", source=source,
+        min_samples=opts["min_rows"] + 3, ts_rtol=opts["ts_rtol"],
+    )
+    if Ts is not None:
+        Ts = _check_finite("Ts", Ts, positive=True)
+        if not math.isclose(Ts, Ts_data, rel_tol=opts["ts_rtol"]):
             raise ValueError(
-                f"{source}: column {label[name]!r} is not finite ({float(a[i])!r}) at {where(i)}"
-                + (f" and {bad.size - 1} more" if bad.size > 1 else "")
+                f"{source}: sampling period of the data {Ts_data!r} s does not match Ts={Ts!r} s"
             )
-    st = arrays["stance"]
-    bad = np.flatnonzero((st != 0.0) & (st != 1.0))
-    if bad.size:
-        i = int(bad[0])
-        raise ValueError(
-            f"{source}: column {label['stance']!r} must be 0 or 1, got {float(st[i])!r} "
-            f"at {where(i)}"
-        )
-    t = arrays["time"]
-    dt = np.diff(t)
-    bad = np.flatnonzero(dt <= 0.0)
-    if bad.size:
-        i = int(bad[0]) + 1
-        raise ValueError(
-            f"{source}: time must be strictly increasing, got {float(t[i])!r} after "
-            f"{float(t[i - 1])!r} at {where(i)}"
-        )
-    Ts = float((t[-1] - t[0]) / (n - 1))
-    dev = np.abs(dt - Ts)
-    i = int(np.argmax(dev))
-    if float(dev[i]) > ts_rtol * Ts:
-        raise ValueError(
-            f"{source}: non-uniform sampling: step {float(dt[i])!r} s at {where(i + 1)} differs "
-            f"from the mean step {Ts!r} s by more than ts_rtol={ts_rtol!r} (relative)"
-        )
-    return t, arrays["theta"], arrays["tau"], st.astype(bool), Ts
+    return t, th, tq, st, Ts_data
 
 
-def _segments(stance: np.ndarray) -> list[tuple[int, int, bool]]:
-    """Maximal runs ``(start, stop, is_stance)`` of equal phase, stop exclusive."""
-    edges = np.flatnonzero(stance[1:] != stance[:-1]) + 1
-    starts = np.concatenate(([0], edges))
-    stops = np.concatenate((edges, [stance.size]))
-    return [(int(a), int(b), bool(stance[a])) for a, b in zip(starts, stops)]
+def _fit(series, Ts: float, opts: dict, tau_delay: int, quantum, source: str, *, first_row=None,
+         trace=True):
+    """:func:`fit_steps` on the rows aligned with ``tau_delay``; returns the fit and the quantum."""
+    t, th, tq, st = align_torque(*series, tau_delay, first_row=first_row)
+    if t.size < opts["min_rows"] + 3:
+        raise ValueError(f"{source}: too few samples after tau_delay={tau_delay}: {t.size}")
+    if quantum is None:
+        quantum = estimate_quantum(th)
+    estimators = {ph: PhaseRLS(Ts, gravity_gain=opts["gains"][ph], lam=opts["lam"], p0=opts["p0"],
+                               method=opts["method"], gravity_hold=opts["gravity_hold"],
+                               initial=opts["initial"].get(ph))
+                  for ph in PHASE_NAMES}
+    fit = fit_steps(t, th, tq, st, estimators=estimators, restart=opts["restart"], guard=opts["guard"],
+                    min_rows=opts["min_rows"], max_rel_se=opts["max_rel_se"],
+                    min_excitation=opts["min_excitation"], quantum=quantum, source=source, trace=trace)
+    return fit, quantum, t.size
+
+
+def _delay_evidence(series, Ts: float, opts: dict, quantum, source: str) -> DelayEstimate:
+    """Every delay 0 .. max_tau_delay fitted on the same rows, and the choice among them."""
+    top = opts["max_tau_delay"]
+    candidates = range(0, top + 1)
+    fits, informative = [], set()
+    for d in candidates:
+        (steps, _, _), _, _ = _fit(series, Ts, opts, d, quantum, source, first_row=top, trace=False)
+        fits.append(steps)
+        informative |= {ph for ph in PHASE_NAMES if _phase_ok(ph, steps[ph], opts)}
+    return choose_delay(candidates, fits, informative)
+
+
+def _phase_ok(ph: str, steps: list[StepEstimate], opts: dict) -> bool:
+    """True when a phase's steps pass the phase-level checks of :func:`identify`."""
+    good = [s for s in steps if s.valid]
+    if not good:
+        return False
+    means = (float(np.mean([s.J for s in good])), float(np.mean([s.B for s in good])))
+    ses = (_mean_se([s.J for s in good], [s.se_J for s in good]), _mean_se([s.B for s in good], [s.se_B for s in good]))
+    return not _phase_check(ph, steps, good, means, ses, opts)
+
+
+# --------------------------------------------------------------------------------------------
+# batch identification
 
 
 def _stats(values: list[float]) -> tuple[float, float, float]:
     if not values:
         return math.nan, math.nan, math.nan
     return float(np.mean(values)), float(np.max(values)), float(np.min(values))
-
-
-# --------------------------------------------------------------------------------------------
-# batch identification
 
 
 def identify(
@@ -273,7 +271,10 @@ def identify(
     initial: dict[str, tuple[float, float]] | None = None,
     strict: bool = False,
     source: str = "<arrays>",
-    tau_delay: int = 0,
+    tau_delay: int | str = 0,
+    max_tau_delay: int = MAX_TAU_DELAY_AUTO,
+    check_delay: bool = False,
+    min_valid_fraction: float = 0.5,
     encoder_quantum: float | None = None,
 ) -> IdentificationResult:
     """Identify J and B of both gait phases from a sampled log.
@@ -326,13 +327,25 @@ def identify(
         the reason is logged at INFO level, so a table that prints it shows it once).
     source : str, optional
         Name of the data used in messages.
-    tau_delay : int, optional
+    tau_delay : int or "auto", optional
         Samples by which the logged torque precedes the torque acting on the knee: the torque
-        held over row k's interval is ``tau[k - tau_delay]`` (default 0). A drive logs the
-        command it receives, which acts one bus cycle later (``tau_delay=1`` for the walkon
-        plant's 1-ms delay); the first ``tau_delay`` rows are dropped. A negative value takes the
-        torque from later rows: the plant's ``tau_applied`` of result.csv is the torque at the
-        end of the previous interval, so ``tau_delay=-1`` aligns it (without actuator lag).
+        held over row k's interval is ``tau[k - tau_delay]`` (default 0;
+        :func:`gacpp.core.identify.align_torque`). A drive logs the command it receives, which
+        acts one bus cycle later (``tau_delay=1`` for the walkon plant's 1-ms delay); the first
+        ``tau_delay`` rows are dropped. A negative value takes the torque from later rows: the
+        plant's ``tau_applied`` of result.csv is the torque at the end of the previous interval,
+        so ``tau_delay=-1`` aligns it (without actuator lag). ``"auto"``: the delay from 0 to
+        ``max_tau_delay`` that the data fit best (:func:`estimate_tau_delay`), in the result's
+        ``delay``.
+    max_tau_delay : int, optional
+        Largest delay tried by ``tau_delay="auto"`` and ``check_delay`` [samples] (default 5).
+    check_delay : bool, optional
+        With a given ``tau_delay``, also compare the delays 0 to ``max_tau_delay`` on the data
+        and put that evidence in the result's ``delay`` (the given delay is the one used).
+    min_valid_fraction : float, optional
+        A phase is identifiable only when at least this fraction of its steps is valid (default
+        0.5): when most steps of a phase fit no physical J, B, the model does not describe that
+        phase's data and the few that pass do so by chance.
     encoder_quantum : float, optional
         Resolution of the angle [rad], used to say why a step is refused; default: estimated
         from the data (the smallest change of theta when every change is a multiple of it,
@@ -341,6 +354,9 @@ def identify(
     Returns
     -------
     IdentificationResult
+        Per phase the valid steps' mean / max / min with standard errors; a phase is
+        identifiable when it has valid steps, at least ``min_valid_fraction`` of its steps are
+        valid and the relative standard error of its mean J and B is at most ``max_rel_se``.
 
     Raises
     ------
@@ -348,112 +364,31 @@ def identify(
         On malformed data or options (the message names the problem), or with ``strict=True``
         when a phase is not identifiable.
     """
-    masses = {
-        "m_stance": _check_finite("m_stance", m_stance, nonneg=True),
-        "l_stance": _check_finite("l_stance", l_stance, nonneg=True),
-        "m_swing": _check_finite("m_swing", m_swing, nonneg=True),
-        "l_swing": _check_finite("l_swing", l_swing, nonneg=True),
-        "g": _check_finite("g", g, nonneg=True),
-    }
-    for name, value in (("guard", guard), ("min_rows", min_rows)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-            raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
-    if not isinstance(restart, (bool, np.bool_)):
-        raise ValueError(f"restart must be True or False, got {restart!r}")
-    if min_rows < 3:
-        raise ValueError(f"min_rows must be >= 3 (three parameters), got {min_rows!r}")
-    max_rel_se = _check_finite("max_rel_se", max_rel_se, positive=True)
-    min_excitation = _check_finite("min_excitation", min_excitation, nonneg=True)
-    ts_rtol = _check_finite("ts_rtol", ts_rtol, positive=True)
-    initial = dict(initial or {})
-    for key in initial:
-        if key not in PHASE_NAMES:
-            raise ValueError(f"initial keys must be in {PHASE_NAMES}, got {key!r}")
-
-    t, th, tq, st, Ts_data = validate_series(
-        time, theta, tau, stance, where=lambda i: f"index {i}", source=source,
-        min_samples=min_rows + 3, ts_rtol=ts_rtol,
-    )
-    if Ts is not None:
-        Ts = _check_finite("Ts", Ts, positive=True)
-        if not math.isclose(Ts, Ts_data, rel_tol=ts_rtol):
-            raise ValueError(
-                f"{source}: sampling period of the data {Ts_data!r} s does not match Ts={Ts!r} s"
-            )
-    Ts = Ts_data
-    if isinstance(tau_delay, bool) or not isinstance(tau_delay, (int, np.integer)) or not -1000 <= tau_delay <= 1000:
-        raise ValueError(f"tau_delay must be an integer from -1000 to 1000 samples, got {tau_delay!r}")
-    tau_delay = int(tau_delay)
-    if tau_delay:
-        d = abs(tau_delay)
-        if t.size - d < min_rows + 3:
-            raise ValueError(f"{source}: too few samples after tau_delay={tau_delay}: {t.size - d}")
-        if tau_delay > 0:   # the torque over row k's interval was logged d rows earlier
-            t, th, tq, st = t[d:], th[d:], tq[:-d], st[d:]
-        else:               # ... or d rows later (a torque logged at the end of its interval)
-            t, th, tq, st = t[:-d], th[:-d], tq[d:], st[:-d]
-    quantum = (estimate_quantum(th) if encoder_quantum is None
+    masses = _masses(m_stance, l_stance, m_swing, l_swing, g)
+    opts = _options(masses, method=method, restart=restart, lam=lam, p0=p0, guard=guard, min_rows=min_rows,
+                    gravity_hold=gravity_hold, max_rel_se=max_rel_se, min_excitation=min_excitation,
+                    ts_rtol=ts_rtol, initial=initial, max_tau_delay=max_tau_delay,
+                    min_valid_fraction=min_valid_fraction)
+    if not (isinstance(tau_delay, str) and tau_delay == "auto"):
+        tau_delay = check_tau_delay(tau_delay)
+    quantum = (None if encoder_quantum is None
                else _check_finite("encoder_quantum", encoder_quantum, nonneg=True))
-    n = t.size
-    th_list = th.tolist()
-    tq_list = tq.tolist()
-
-    gains = {
-        "stance": masses["m_stance"] * masses["g"] * masses["l_stance"],
-        "swing": -masses["m_swing"] * masses["g"] * masses["l_swing"],
-    }
-    est = {
-        ph: PhaseRLS(
-            Ts, gravity_gain=gains[ph], lam=lam, p0=p0, method=method,
-            gravity_hold=gravity_hold, initial=initial.get(ph),
-        )
-        for ph in PHASE_NAMES
-    }
-    steps: dict[str, list[StepEstimate]] = {ph: [] for ph in PHASE_NAMES}
-    n_segments = {ph: 0 for ph in PHASE_NAMES}
-    traces: dict[str, tuple[list[float], list[float], list[float]]] = {
-        ph: ([], [], []) for ph in PHASE_NAMES
-    }
-
-    for a, b, is_stance in _segments(st):
-        ph = "stance" if is_stance else "swing"
-        index = n_segments[ph]
-        n_segments[ph] += 1
-        first = a + guard if a > 0 else a
-        last = b - guard if b < n else n - 1  # last sample fed; closes interval last-1
-        rows = last - first - 1
-        if rows < min_rows:
-            logger.debug("%s: %s segment %d (t = %.6g s) skipped: %d rows < min_rows=%d",
-                         source, ph, index, t[a], max(rows, 0), min_rows)
-            continue
-        rls = est[ph]
-        if restart:
-            rls.reset()
-        rls.start_segment()
-        tt, tJ, tB = traces[ph]
-        for i in range(first, last):
-            if rls.update(th_list[i], tq_list[i]):
-                J_i, B_i = rls.estimate
-                tt.append(t[i])
-                tJ.append(J_i)
-                tB.append(B_i)
-        if rls.update(th_list[last]):
-            J_i, B_i = rls.estimate
-            tt.append(t[last])
-            tJ.append(J_i)
-            tB.append(B_i)
-        dT = float(np.sqrt(np.mean(np.diff(tq[first:last]) ** 2))) if last - first > 1 else 0.0
-        steps[ph].append(_step_estimate(rls, index, t[first], t[last], max_rel_se, min_excitation,
-                                        quantum, dT, ph))
-
-    phases = {}
-    for ph in PHASE_NAMES:
-        phases[ph] = _phase_estimate(ph, steps[ph], n_segments[ph], traces[ph], source, strict)
+    *series, Ts = _series(time, theta, tau, stance, opts, Ts, source)
+    delay = None
+    if tau_delay == "auto" or check_delay:
+        delay = _delay_evidence(series, Ts, opts, quantum, source)
+    estimated = tau_delay == "auto"
+    if estimated:
+        tau_delay = delay.delay
+    (steps, n_segments, traces), quantum, n = _fit(series, Ts, opts, tau_delay, quantum, source)
+    phases = {ph: _phase_estimate(ph, steps[ph], n_segments[ph], traces[ph], source, strict, opts)
+              for ph in PHASE_NAMES}
     options = dict(masses, method=method, restart=restart, lam=lam, p0=p0, guard=guard,
-                   min_rows=min_rows, gravity_hold=gravity_hold, max_rel_se=max_rel_se,
-                   min_excitation=min_excitation, ts_rtol=ts_rtol, tau_delay=tau_delay,
+                   min_rows=min_rows, gravity_hold=gravity_hold, max_rel_se=opts["max_rel_se"],
+                   min_excitation=opts["min_excitation"], ts_rtol=opts["ts_rtol"], tau_delay=tau_delay,
+                   tau_delay_estimated=estimated, min_valid_fraction=opts["min_valid_fraction"],
                    encoder_quantum=quantum)
-    result = IdentificationResult(phases["stance"], phases["swing"], Ts, n, options, source)
+    result = IdentificationResult(phases["stance"], phases["swing"], Ts, n, options, source, delay)
     for ph in PHASE_NAMES:
         pe = phases[ph]
         if pe.identifiable:
@@ -462,93 +397,104 @@ def identify(
     return result
 
 
-def estimate_quantum(theta: np.ndarray) -> float:
-    """Resolution of a quantised angle [rad]: the smallest change between samples when every
-    change is a whole multiple of it (to 1e-6), else 0 (not quantised, or unknown)."""
-    d = np.abs(np.diff(np.asarray(theta, float)))
-    d = d[d > 0]
-    if not d.size:
-        return 0.0
-    q = float(np.min(d))
-    ratio = d / q
-    return q if np.all(np.abs(ratio - np.round(ratio)) <= 1e-6 * np.maximum(ratio, 1.0)) else 0.0
+def estimate_tau_delay(
+    time,
+    theta,
+    tau,
+    stance,
+    *,
+    max_tau_delay: int = MAX_TAU_DELAY_AUTO,
+    source: str = "<arrays>",
+    encoder_quantum: float | None = None,
+    Ts: float | None = None,
+    **options: Any,
+) -> DelayEstimate:
+    """The torque delay, 0 to ``max_tau_delay`` samples, that a log's per-phase fits support.
+
+    The method is :mod:`gacpp.core.identify.delay`'s; the delay's meaning is
+    :func:`gacpp.core.identify.align_torque`'s (the torque acting at row k is the command of row
+    k - delay). Arguments as :func:`identify` (``options``: its estimation options, ``m_stance``,
+    ``method``, ``guard``, ``max_rel_se``, ...).
+
+    Returns
+    -------
+    DelayEstimate
+        The delay, the residual per candidate, and how sure the choice is (``summary()``).
+    """
+    known = {"m_stance", "l_stance", "m_swing", "l_swing", "g", "method", "restart", "lam", "p0", "guard",
+             "min_rows", "gravity_hold", "max_rel_se", "min_excitation", "ts_rtol", "initial",
+             "min_valid_fraction"}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ValueError(f"estimate_tau_delay got unknown option(s) {unknown}; known: {sorted(known)}")
+    defaults = dict(m_stance=TABLE2["stance"]["m"], l_stance=TABLE2["stance"]["l"], m_swing=TABLE2["swing"]["m"],
+                    l_swing=TABLE2["swing"]["l"], g=G, method="iv", restart=True, lam=1.0, p0=1e6, guard=2,
+                    min_rows=100, gravity_hold="trapezoid", max_rel_se=0.25, min_excitation=1e-8, ts_rtol=1e-2,
+                    initial=None, min_valid_fraction=0.5)
+    kw = {**defaults, **options}
+    masses = _masses(*(kw.pop(k) for k in ("m_stance", "l_stance", "m_swing", "l_swing", "g")))
+    opts = _options(masses, max_tau_delay=max_tau_delay, **kw)
+    quantum = (None if encoder_quantum is None
+               else _check_finite("encoder_quantum", encoder_quantum, nonneg=True))
+    *series, Ts = _series(time, theta, tau, stance, opts, Ts, source)
+    return _delay_evidence(series, Ts, opts, quantum, source)
 
 
-def _nominal_gain(phase: str, Ts: float) -> float:
-    """Per-sample motion per N m of a held torque change at the paper's mean J, B [rad/(N m)]:
-    ``Ts (1 - p) / B``, the b1 + b0 of the ZOH model."""
-    J, B = TABLE2[phase]["J"][0], TABLE2[phase]["B"][0]
-    return Ts * -math.expm1(-B * Ts / J) / B
+def _mean_se(values: list[float], ses: list[float]) -> float:
+    """Standard error of the mean of per-step estimates (see :class:`PhaseEstimate`)."""
+    n = len(values)
+    if not n:
+        return math.nan
+    propagated = math.sqrt(sum(s * s for s in ses)) / n
+    scatter = float(np.std(values, ddof=1)) / math.sqrt(n) if n >= 2 else 0.0
+    return max(propagated, scatter)
 
 
-def _why(reason: str, quantum: float, motion: float, dT: float) -> str:
-    """The cause of a refusal: the encoder quantum against the motion the torque's changes cause
-    per sample, or (with a quantum small enough) a model that does not describe the data."""
-    if quantum > motion:
-        return (f"quantum against motion: the encoder quantum {quantum:.2g} rad is larger than the "
-                f"per-sample motion {motion:.2g} rad that the torque's sample-to-sample change "
-                f"({dT:.3g} N m RMS) causes: a finer encoder or more excitation (the controller's "
-                f"dither) is needed ({reason})")
-    return (f"model mismatch: the per-sample motion {motion:.2g} rad exceeds the encoder quantum "
-            f"{quantum:.2g} rad, yet the ZOH model of 1/(J s^2 + B s) does not fit ({reason}); "
-            "transmission compliance, actuator lag or a torque delay not aligned (tau_delay) act on "
-            "the pole's time scale")
+def _why_not(ph: str, steps: list[StepEstimate], n_segments: int) -> str:
+    """Why a phase without a valid step is not identifiable."""
+    if n_segments == 0:
+        return f"no {ph} segment in the data"
+    if not steps:
+        return f"all {n_segments} {ph} segments are shorter than min_rows"
+    kinds: dict[str, int] = {}
+    for s in steps:
+        kind = ": ".join(s.reason.split(": ")[:2])  # the check, and the cause
+        kinds[kind] = kinds.get(kind, 0) + 1
+    summary = ", ".join(f"{count} x {kind}" for kind, count in kinds.items())
+    return f"none of {len(steps)} {ph} steps is identifiable ({summary}); first: {steps[0].reason}"
 
 
-def _step_estimate(rls: PhaseRLS, index: int, t0: float, t1: float,
-                   max_rel_se: float, min_excitation: float, quantum: float = 0.0,
-                   dT: float = 0.0, phase: str = "stance") -> StepEstimate:
-    J, B = rls.estimate
-    p, b1, b0 = rls.parameters
-    exc = rls.excitation()
-    se_J, se_B = rls.standard_errors()
-    reason = ""
-    if exc < min_excitation:
-        reason = (f"insufficient excitation: excitation={exc:.3g} < "
-                  f"min_excitation={min_excitation:.3g} "
-                  "(torque nearly constant or regressors collinear)")
-    elif not math.isfinite(J):
-        reason = (f"no positive J, B: pole p={p:.6g} (needs 0 < p < 1), "
-                  f"b1+b0={b1 + b0:.6g} rad/(N m) (needs > 0)")
-    elif not (se_J <= max_rel_se * J and se_B <= max_rel_se * B):
-        reason = (f"estimate too uncertain: relative standard errors J {se_J / J:.3g}, "
-                  f"B {se_B / B:.3g} exceed max_rel_se={max_rel_se:.3g}")
-    valid = not reason
-    if not valid:
-        if exc >= min_excitation:  # say why: the encoder, or the model
-            gain = b1 + b0 if math.isfinite(J) else _nominal_gain(phase, rls.Ts)
-            reason = f"{reason.split(':', 1)[0]}: {_why(reason, quantum, gain * dT, dT)}"
-        J = B = math.nan
-    return StepEstimate(index, float(t0), float(t1), rls.segment_rows, J, B, se_J, se_B,
-                        p, b1, b0, exc, valid, reason)
+def _phase_check(ph: str, steps: list[StepEstimate], good: list[StepEstimate], means, ses, opts: dict) -> str:
+    """The phase-level checks of a phase with valid steps: enough of them, a precise mean."""
+    frac = opts["min_valid_fraction"]
+    if len(good) < frac * len(steps):
+        bad = next(s for s in steps if not s.valid)
+        return (f"too few valid steps: {len(good)} of {len(steps)} {ph} steps are identifiable, fewer than "
+                f"min_valid_fraction={frac:g} of them: the model does not describe this phase's data and "
+                f"the steps that pass do so by chance; first refused: {bad.reason}")
+    rel = [se / m for m, se in zip(means, ses)]
+    if not all(r <= opts["max_rel_se"] for r in rel):
+        return (f"mean too uncertain: relative standard errors of the mean J {rel[0]:.3g}, B {rel[1]:.3g} "
+                f"exceed max_rel_se={opts['max_rel_se']:.3g} (the steps scatter beyond their own errors)")
+    return ""
 
 
 def _phase_estimate(ph: str, steps: list[StepEstimate], n_segments: int, trace, source: str,
-                    strict: bool) -> PhaseEstimate:
+                    strict: bool, opts: dict) -> PhaseEstimate:
     good = [s for s in steps if s.valid]
     Js = _stats([s.J for s in good])
     Bs = _stats([s.B for s in good])
-    reason = ""
-    if not good:
-        if n_segments == 0:
-            reason = f"no {ph} segment in the data"
-        elif not steps:
-            reason = f"all {n_segments} {ph} segments are shorter than min_rows"
-        else:
-            kinds: dict[str, int] = {}
-            for s in steps:
-                kind = ": ".join(s.reason.split(": ")[:2])  # the check, and the cause
-                kinds[kind] = kinds.get(kind, 0) + 1
-            summary = ", ".join(f"{count} x {kind}" for kind, count in kinds.items())
-            reason = (f"none of {len(steps)} {ph} steps is identifiable ({summary}); "
-                      f"first: {steps[0].reason}")
+    ses = (_mean_se([s.J for s in good], [s.se_J for s in good]),
+           _mean_se([s.B for s in good], [s.se_B for s in good]))
+    reason = _phase_check(ph, steps, good, (Js[0], Bs[0]), ses, opts) if good else _why_not(ph, steps, n_segments)
+    if reason:
+        Js = Bs = (math.nan,) * 3
+        ses = (math.nan, math.nan)
         if strict:
             raise ValueError(f"{source}: {ph} phase not identifiable: {reason}")
         logger.info("%s: %s phase not identifiable: %s", source, ph, reason)
     tt, tJ, tB = trace
     return PhaseEstimate(
-        ph, steps, n_segments, *Js, *Bs, bool(good), reason,
-        np.array(tt, dtype=float), np.array(tJ, dtype=float), np.array(tB, dtype=float),
+        ph, steps, n_segments, *Js, *Bs, not reason, reason,
+        np.array(tt, dtype=float), np.array(tJ, dtype=float), np.array(tB, dtype=float), *ses,
     )
-
-

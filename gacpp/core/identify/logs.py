@@ -13,9 +13,10 @@ from typing import Any
 import numpy as np
 
 from gacpp.core.identify.arx import PHASE_NAMES
-from gacpp.core.identify.estimate import IdentificationResult, identify, validate_series
+from gacpp.core.identify.estimate import IdentificationResult, identify
+from gacpp.core.identify.steps import validate_series
 
-__all__ = ["load_log", "identify_log", "format_table", "result_to_dict"]
+__all__ = ["load_log", "identify_log", "format_table", "delay_line", "result_to_dict"]
 
 logger = logging.getLogger(__name__)
 
@@ -149,7 +150,8 @@ def identify_log(path: str | os.PathLike, **kw: Any) -> IdentificationResult:
         Options of :func:`identify` (``m_stance``, ``method``, ``restart``, ``tau_delay``, ...),
         and ``tau_column`` of :func:`load_log`. A hardware log holds the command torque, which
         acts ``tau_delay`` samples later: ``identify_log(log, tau_column="tau", tau_delay=1)``
-        for the walkon plant's result.csv.
+        for the walkon plant's result.csv, or ``tau_delay="auto"`` to take the delay the data
+        fit best.
 
     Returns
     -------
@@ -173,8 +175,32 @@ def _fmt(x: float) -> str:
     return "n/a" if not math.isfinite(x) else f"{x:.5g}"
 
 
+def _fmt_se(x: float) -> str:
+    return "" if not math.isfinite(x) else f"+- {x:.2g}"
+
+
+def _se(pe, qty: str, stat: str) -> float:
+    """Standard error of a phase's statistic: the mean's, or that of the step at max / min."""
+    if stat == "mean":
+        return getattr(pe, f"se_{qty}_mean")
+    step = pe.step_at(qty, stat)
+    return math.nan if step is None else getattr(step, f"se_{qty}")
+
+
+def delay_line(result: IdentificationResult) -> str:
+    """One line on the torque delay: estimated (with how sure), or given (and what the data say)."""
+    d = result.options.get("tau_delay", 0)
+    ev = result.delay
+    if ev is None:
+        return f"torque delay {d} sample(s), given"
+    if result.options.get("tau_delay_estimated"):
+        return ev.summary()
+    agree = "the data agree" if ev.delay == d else f"the data fit best at {ev.delay}"
+    return f"torque delay {d} sample(s), given; {agree} (of {ev.candidates[0]}..{ev.candidates[-1]}, {ev.evidence()})"
+
+
 def format_table(result: IdentificationResult) -> str:
-    """Table-2-style text: J and B mean / max / min per phase, with units.
+    """Table-2-style text: J and B mean / max / min per phase with standard errors, with units.
 
     Parameters
     ----------
@@ -183,27 +209,31 @@ def format_table(result: IdentificationResult) -> str:
     Returns
     -------
     str
-        Multi-line table; phases that are not identifiable show "n/a" and a note.
+        Multi-line table; the first line after the title says which torque delay was used and
+        why (:func:`delay_line`); the standard error of a mean is the mean's (see
+        :class:`~gacpp.core.identify.PhaseEstimate`), that of a max / min its step's; phases
+        that are not identifiable show "n/a" and a note.
     """
     st, sw = result.stance, result.swing
     head = ("Identified physical parameters "
             f"({result.source}, Ts = {result.Ts * 1e3:.6g} ms, "
-            f"{st.n_steps} stance / {sw.n_steps} swing steps, "
+            f"{st.n_steps} of {len(st.steps)} stance / {sw.n_steps} of {len(sw.steps)} swing steps valid, "
             f"method {result.options.get('method')}"
-            + (f", torque delay {result.options['tau_delay']} sample(s)" if result.options.get("tau_delay") else "")
-            + ")")
-    rows = [("Model parameter", "", "Units", "Stance", "Swing")]
+            f", torque delay {result.options.get('tau_delay', 0)} sample(s))")
+    rows = [("Model parameter", "", "Units", "Stance", "SE", "Swing", "SE")]
     for qty, label, unit in (("J", "Load inertia J", "kg m^2"), ("B", "Damping B", "N m s/rad")):
         for i, stat in enumerate(("mean", "max", "min")):
             rows.append((label if i == 0 else "", stat.capitalize(), unit,
-                         _fmt(getattr(st, f"{qty}_{stat}")), _fmt(getattr(sw, f"{qty}_{stat}"))))
-    widths = [max(len(r[c]) for r in rows) for c in range(5)]
-    out = [head]
+                         _fmt(getattr(st, f"{qty}_{stat}")), _fmt_se(_se(st, qty, stat)),
+                         _fmt(getattr(sw, f"{qty}_{stat}")), _fmt_se(_se(sw, qty, stat))))
+    widths = [max(len(r[c]) for r in rows) for c in range(7)]
+    out = [head, delay_line(result)]
     for k, r in enumerate(rows):
-        out.append("  ".join([r[0].ljust(widths[0]), r[1].ljust(widths[1]), r[2].ljust(widths[2]),
-                              r[3].rjust(widths[3]), r[4].rjust(widths[4])]).rstrip())
+        cells = [r[0].ljust(widths[0]), r[1].ljust(widths[1]), r[2].ljust(widths[2]),
+                 r[3].rjust(widths[3]), r[4].ljust(widths[4]), r[5].rjust(widths[5]), r[6].ljust(widths[6])]
+        out.append("  ".join(cells).rstrip())
         if k == 0:
-            out.append("-" * len(out[-1]))
+            out.append("-" * len("  ".join(cells)))
     for pe in (st, sw):
         if not pe.identifiable:
             out.append(f"note: {pe.phase} not identifiable: {pe.reason}")
@@ -226,15 +256,21 @@ def result_to_dict(result: IdentificationResult, *, include_trace: bool = False)
     Returns
     -------
     dict
-        ``{"source", "Ts", "n_samples", "options", "units", "stance": {...}, "swing": {...}}``.
+        ``{"source", "Ts", "n_samples", "options", "delay", "delay_line", "units", "stance": {...},
+        "swing": {...}}``; per phase ``J`` and ``B`` hold ``mean``, ``max``, ``min`` and their
+        standard errors ``se_mean``, ``se_max``, ``se_min``; ``delay`` is the data's evidence on
+        the torque delay (:meth:`~gacpp.core.identify.DelayEstimate.to_dict`) or None.
     """
     out: dict[str, Any] = {
         "source": result.source,
         "Ts": result.Ts,
         "n_samples": result.n_samples,
         "options": dict(result.options),
+        "delay": None if result.delay is None else result.delay.to_dict(),
+        "delay_line": delay_line(result),
         "units": {
             "J": "kg m^2", "B": "N m s/rad", "time": "s", "b1": "rad/(N m)", "b0": "rad/(N m)",
+            "residual_std": "rad/s", "tau_delay": "samples",
         },
     }
     for ph in PHASE_NAMES:
@@ -244,15 +280,18 @@ def result_to_dict(result: IdentificationResult, *, include_trace: bool = False)
             "reason": pe.reason,
             "n_steps": pe.n_steps,
             "n_segments": pe.n_segments,
-            "J": {"mean": _clean(pe.J_mean), "max": _clean(pe.J_max), "min": _clean(pe.J_min)},
-            "B": {"mean": _clean(pe.B_mean), "max": _clean(pe.B_max), "min": _clean(pe.B_min)},
+            "n_steps_total": len(pe.steps),
+            **{qty: {**{stat: _clean(getattr(pe, f"{qty}_{stat}")) for stat in ("mean", "max", "min")},
+                     **{f"se_{stat}": _clean(_se(pe, qty, stat)) for stat in ("mean", "max", "min")}}
+               for qty in ("J", "B")},
             "steps": [
                 {
                     "index": s.index, "t_start": s.t_start, "t_end": s.t_end, "n_rows": s.n_rows,
                     "J": _clean(s.J), "B": _clean(s.B),
                     "se_J": _clean(s.se_J), "se_B": _clean(s.se_B),
                     "p": _clean(s.p), "b1": _clean(s.b1), "b0": _clean(s.b0),
-                    "excitation": _clean(s.excitation), "valid": s.valid, "reason": s.reason,
+                    "excitation": _clean(s.excitation), "residual_std": _clean(s.residual_std),
+                    "valid": s.valid, "reason": s.reason,
                 }
                 for s in pe.steps
             ],
