@@ -34,7 +34,7 @@ examples:
   gacpp build                                  every FMU (and SSP, container) into build/
   gacpp compare --scenario ideal               every controller variant, one table and figure
   gacpp check build/*.fmu                      compliance checks beyond fmpy validate
-  gacpp analyze --json                         sampling zeros, Ga zeros and |Zd/G| per phase
+  gacpp analyze --json                         sampling zeros, Ga zeros, |Zd/G|, loops, robustness map
   gacpp identify out/walk/result.csv           per-phase RLS estimates of J and B
   gacpp sweep examples/sweep_ci.toml           a robustness sweep on Dask
 """,
@@ -65,9 +65,11 @@ examples:
 """,
     "analyze": """\
 examples:
-  gacpp analyze                                poles, margins, noise gain, zeros, |Zd/G| per phase
+  gacpp analyze                                poles, margins, noise gain, zeros, |Zd/G|, robustness map per phase
   gacpp analyze --set controller.q_rel_degree=1 --set plant.resonance_hz=300
   gacpp analyze --plant nominal --set controller.Ts=0.0005 --json
+  gacpp analyze --figure out/robustness.png    ... and the robustness map over nominal/true J and B as a figure
+  gacpp analyze --guard factor_max=2 --guard rate_up=1.1   the adaptive guards' reach with other bounds
 """,
     "identify": """\
 examples:
@@ -188,8 +190,8 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--role", choices=ROLES, help="also check this role's contract")
     k.add_argument("--json", action="store_true", help="machine-readable output")
 
-    a = _command(sub, "analyze", "loop analysis per phase: poles, margins, noise gain, sampling zeros, |Zd/G|",
-                 common)
+    a = _command(sub, "analyze", "loop analysis per phase: poles, margins, noise gain, sampling zeros, |Zd/G|, "
+                 "robustness map", common)
     a.add_argument("--json", action="store_true", help="machine-readable output")
     a.add_argument("--plant", default="walkon", choices=("walkon", "nominal"),
                    help="linear plant model: walkon (two-mass transmission, torque lag, one sample of delay; "
@@ -197,6 +199,14 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--set", dest="sets", action="append", default=[], metavar="ROLE.NAME=VALUE",
                    help="override a controller parameter (controller.q_rel_degree=1) or a field of the plant model "
                         "(plant.resonance_hz=300)")
+    a.add_argument("--figure", metavar="FILE.png",
+                   help="write the robustness map (largest closed-loop pole modulus over nominal/true J and B "
+                        "ratios, per phase, with the adaptive guards' reach) to FILE")
+    a.add_argument("--robustness-vary", default="nominal", choices=("nominal", "plant"),
+                   help="what the robustness map scales: the controller's nominal J, B (default) or the plant's")
+    a.add_argument("--guard", dest="guards", action="append", default=[], metavar="NAME=VALUE",
+                   help="a bound of the adaptive nominal for the robustness map: factor_min, factor_max (of the "
+                        "initial value; default 0.2, 5), rate_up, rate_down (per update; 1.25, 2.5), update_rows (200)")
 
     i = _command(sub, "identify", "per-phase RLS identification of J and B from a log", common)
     i.add_argument("log", help="CSV with columns time, theta, tau (or tau_applied), stance (s, rad, N m, 1/0)")
@@ -446,8 +456,24 @@ def _cmd_check(args) -> int:
     return 1 if failed else 0
 
 
+def _guard_values(texts: list[str]) -> dict:
+    """``--guard NAME=VALUE`` as ``{name: number}`` (the names are checked by robustness_map)."""
+    out: dict = {}
+    for text in texts:
+        name, sep, value = text.partition("=")
+        name = name.strip()
+        try:
+            out[name] = int(value) if name == "update_rows" else float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name:
+            raise CliError(f"--guard {text!r}: expected NAME=NUMBER, e.g. factor_max=3")
+    return out
+
+
 def _cmd_analyze(args) -> int:
-    from gacpp.core.analysis import plant_model, report
+    from gacpp.core.analysis import plant_model
+    from gacpp.core.robustness import analyze_report, robustness_map
     from gacpp.cosim.inprocess import apply_assignments
 
     sets: dict[str, dict] = {"controller": {}, "plant": {}}
@@ -460,7 +486,17 @@ def _cmd_analyze(args) -> int:
     cfg.validate()
     plant = apply_assignments(plant_model(args.plant), "plant", sets["plant"])
     plant.validate()
-    print(report(cfg, plant, as_json=args.json))
+    figure = Path(args.figure) if args.figure else None
+    if figure is not None and (figure.is_dir() or not figure.parent.is_dir()):
+        raise CliError(f"--figure {args.figure}: not a file in an existing folder")
+    robustness = robustness_map(cfg, plant, vary=args.robustness_vary, guards=_guard_values(args.guards))
+    print(analyze_report(cfg, plant, as_json=args.json, robustness=robustness))
+    if figure is not None:
+        from gacpp.study.figures import fig_robustness
+
+        fig_robustness(figure, robustness)
+        if not args.json:
+            print(f"wrote robustness map: {figure}")
     return 0
 
 

@@ -2,6 +2,8 @@
 
 import json
 import math
+import subprocess
+import sys
 
 import control
 import numpy as np
@@ -30,6 +32,7 @@ from gacpp.core.analysis import (
 from gacpp.core.controller import ControllerConfig
 from gacpp.core.design import dob_filters, pd_filter, q_filter
 from gacpp.core.models import phase_models
+from gacpp.core.robustness import analyze_report, format_robustness, robustness_map
 
 TS = 1e-3
 MODELS = phase_models(TS)
@@ -262,3 +265,119 @@ def test_json_and_text_forms(loops):
     line = next(x for x in text.splitlines() if x.startswith("hybrid       swing"))
     assert "@   500 Hz" in line
     assert "unstable" in next(x for x in text.splitlines() if x.startswith("dob-mean     swing"))
+
+
+# ------------------------------------------------------------------------------------------------
+# robustness map over nominal / true J and B (gacpp analyze)
+
+@pytest.fixture(scope="module")
+def rmap():
+    return robustness_map()
+
+
+def _at(result, phase, rj, rb):
+    i, k = result["j_ratios"].index(rj), result["b_ratios"].index(rb)
+    return result["phases"][phase]["max_modulus"][i][k]
+
+
+def test_analyze_report_is_the_report_and_the_map(rmap):
+    text = analyze_report(robustness=rmap)
+    assert text == report() + "\n\n" + format_robustness(rmap)
+    assert json.loads(analyze_report(robustness=rmap, as_json=True))["robustness"]["phases"].keys() == {"stance", "swing"}
+
+
+def test_the_map_is_the_loops_largest_pole_at_every_cell(rmap):
+    """The batched evaluation equals closed_loop_poles of the controller with its nominal J, B
+    scaled, around the walkon plant (to 1e-9), at cells on both sides of the boundary."""
+    for phase in ("stance", "swing"):
+        G = two_inertia_plant(WALKON, phase, TS)
+        J, B = TABLE2_MEANS[phase]
+        for rj, rb in ((1.0, 1.0), (0.25, 4.0), (4.0, 0.25), (2.0, 2.0)):
+            cfg = ControllerConfig(**{f"J_{phase}": J * rj, f"B_{phase}": B * rb})
+            ref = np.max(np.abs(closed_loop_poles(cfg, phase, G)))
+            assert _at(rmap, phase, rj, rb) == pytest.approx(ref, rel=1e-9), (phase, rj, rb)
+    loop = loop_analysis(ControllerConfig())["variants"]["gacpp-dc"]
+    for phase in ("stance", "swing"):
+        assert _at(rmap, phase, 1.0, 1.0) == pytest.approx(loop[phase]["max_modulus"], rel=1e-9)
+
+
+def test_the_map_reproduces_the_study(rmap):
+    """The study (nominal J, B of the default controller scaled by 1/4 .. 4, walkon plant) found the
+    swing loop unstable from a B ratio of 2 (largest pole 1.017) and stance from 4, the J ratio
+    barely mattering. On its grid of powers of two at J ratio 1 the map gives the same: swing
+    1.017 (to 5e-4) at B ratio 2, stance stable at 2 (0.996) and unstable at 4. Between the grid
+    points the boundary is at B ratio 1.83 in swing (within 10 % of 2) and at 2.13 in stance, not
+    4: the study's grid had no point between 2 and 4. Over J ratios 1/4 .. 4 the boundary stays
+    within 25 % of its J-ratio-1 value (measured: swing 1.56-2.05, stance 2.01-2.48)."""
+    assert _at(rmap, "swing", 1.0, 2.0) == pytest.approx(1.017, abs=5e-4)
+    assert _at(rmap, "swing", 1.0, 1.0) < 1.0
+    assert _at(rmap, "stance", 1.0, 2.0) < 1.0 < _at(rmap, "stance", 1.0, 4.0)
+    one = rmap["j_ratios"].index(1.0)
+    edges = {ph: np.array(rmap["phases"][ph]["unstable_from_b_ratio"], dtype=float) for ph in ("stance", "swing")}
+    assert edges["swing"][one] == pytest.approx(2.0, rel=0.10)
+    assert 2.0 < edges["stance"][one] < 2.5
+    for ph, e in edges.items():
+        assert np.all(np.isfinite(e)) and np.all(np.abs(e / e[one] - 1.0) < 0.25), (ph, e)
+        assert all(v is None for v in rmap["phases"][ph]["unstable_below_b_ratio"])  # stable down to 1/4
+        # the B ratio moves the largest pole far more than the J ratio does
+        m = np.array(rmap["phases"][ph]["max_modulus"], dtype=float)
+        assert np.ptp(m[one, :]) > 3 * np.ptp(m[:, rmap["b_ratios"].index(1.0)])
+
+
+def test_the_guards_of_the_prototype_reach_unstable_nominals(rmap):
+    """Bounds of 0.2-5 x the initial model let the nominal B reach the unstable region: from B x1.42
+    in swing (at the lowest J factor), two updates at x1.25 (0.4 s at 200 rows per update); bounds
+    of 0.5-1.3 keep every reachable nominal stable."""
+    for ph in ("stance", "swing"):
+        g = rmap["phases"][ph]["guards"]
+        assert not g["all_stable"] and g["worst"]["b_ratio"] == pytest.approx(5.0)
+        assert g["ratios"][0] == pytest.approx(0.2) and g["ratios"][-1] == pytest.approx(5.0) and 1.0 in g["ratios"]
+    sw = rmap["phases"]["swing"]["guards"]
+    assert sw["unstable_from_b_ratio"] == pytest.approx(1.42, abs=0.01) and sw["stable_b_range"][1] == sw[
+        "unstable_from_b_ratio"]
+    assert sw["updates_to_unstable_up"] == 2 and sw["time_to_unstable_up_s"] == pytest.approx(0.4)
+    narrow = robustness_map(guards={"factor_min": 0.5, "factor_max": 1.3}, j_ratios=(0.5, 1, 2), b_ratios=(0.5, 1, 2))
+    assert all(narrow["phases"][ph]["guards"]["all_stable"] for ph in ("stance", "swing"))
+    with pytest.raises(ValueError, match="guards factor_min, factor_max must satisfy 0 < factor_min <= 1"):
+        robustness_map(guards={"factor_min": 2.0})
+    with pytest.raises(ValueError, match=r"guards has no entry \['factor'\]"):
+        robustness_map(guards={"factor": 2.0})
+
+
+def test_scaling_the_plant_instead_is_not_the_same_loop():
+    """The reverse (the plant's J, B divided by the ratio, the nominal at Table 2) is a different
+    loop: the PD gains and the transmission are absolute. Measured at swing B ratio 2: 1.044
+    against 1.017; the cells whose load J would fall below the motor side's (J ratio 4 in swing)
+    have no plant."""
+    rev = robustness_map(vary="plant", j_ratios=(0.5, 1.0, 4.0), b_ratios=(1.0, 2.0))
+    assert _at(rev, "swing", 1.0, 2.0) == pytest.approx(1.044, abs=1e-3)
+    assert _at(rev, "swing", 1.0, 1.0) == pytest.approx(
+        loop_analysis(ControllerConfig())["variants"]["gacpp-dc"]["swing"]["max_modulus"], rel=1e-6)
+    assert _at(rev, "swing", 4.0, 1.0) is None and rev["phases"]["swing"]["stable"][2][0] is None
+    assert _at(rev, "stance", 4.0, 1.0) is not None
+
+
+def test_analyze_prints_the_robustness_section_and_writes_the_figure(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "gacpp.cli", "analyze", "--figure", str(tmp_path / "map.png")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "Robustness to the nominal model" in r.stdout and "Adaptive guards" in r.stdout
+    assert "unstable from B ratio" in r.stdout and f"wrote robustness map: {tmp_path / 'map.png'}" in r.stdout
+    assert (tmp_path / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    j = subprocess.run([sys.executable, "-m", "gacpp.cli", "analyze", "--json", "--guard", "factor_max=3"],
+                       capture_output=True, text=True)
+    assert j.returncode == 0, j.stderr
+    rob = json.loads(j.stdout)["robustness"]
+    assert rob["vary"] == "nominal" and rob["ratio"] == "nominal / true" and rob["guards"]["factor_max"] == 3.0
+    assert rob["j_ratios"] == rob["b_ratios"] and len(rob["b_ratios"]) == 17 and rob["time_s"] > 0
+    for ph in ("stance", "swing"):
+        p = rob["phases"][ph]
+        assert np.array(p["max_modulus"], dtype=float).shape == (17, 17)
+        assert len(p["unstable_from_b_ratio"]) == 17 and set(p["guards"]) >= {"all_stable", "worst", "stable_b_range"}
+        assert p["guards"]["ratios"][-1] == pytest.approx(3.0)
+    bad = subprocess.run([sys.executable, "-m", "gacpp.cli", "analyze", "--guard", "factor_min=2"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "factor_min" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    nodir = subprocess.run([sys.executable, "-m", "gacpp.cli", "analyze", "--figure", str(tmp_path / "no" / "x.png")],
+                           capture_output=True, text=True)
+    assert nodir.returncode == 2 and "--figure" in nodir.stderr

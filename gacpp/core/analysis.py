@@ -21,7 +21,8 @@ measured angle; times ``q / sqrt(12)`` the torque RMS a quantum ``q`` causes), t
 of that transfer near Nyquist and where it is, and the loop's phase margin and vector margin
 (``control.stability_margins``). Chatter needs both: a lightly damped pole near Nyquist rings,
 and a high noise gain near Nyquist turns the encoder's quantum and the impacts of backlash into
-torque at those frequencies.
+torque at those frequencies. The same loops over a grid of nominal / true J and B ratios, and
+what an adaptive nominal's guards reach, are :mod:`gacpp.core.robustness`.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from dataclasses import dataclass
 
 import control
 import numpy as np
-from scipy import signal
+from scipy import linalg, signal
 
 from gacpp.core import paper
 from gacpp.core.controller import ControllerConfig
@@ -60,6 +61,7 @@ __all__ = [
     "loop_analysis",
     "format_loop_analysis",
     "format_analysis",
+    "two_inertia_plants",
     "report",
 ]
 
@@ -111,7 +113,8 @@ def pole_zero_data(Ts: float = 1e-3, alpha0: float = -1.0) -> dict:
     out = {}
     for phase, tab in TABLE2.items():
         rows = []
-        for (jn, J), (bn, B) in itertools.product(zip(("mean", "max", "min"), tab["J"]), zip(("mean", "max", "min"), tab["B"])):
+        stats = ("mean", "max", "min")
+        for (jn, J), (bn, B) in itertools.product(zip(stats, tab["J"]), zip(stats, tab["B"])):
             m = discretize(PhaseModel(J, B), Ts)
             row = {"J": J, "B": B, "J_is": jn, "B_is": bn, "poles": [1.0, m.p], "zero_G": m.sampling_zero}
             for form in ("paper", "dc"):
@@ -162,7 +165,8 @@ def closed_loop_poles(cfg: ControllerConfig, phase: str, actual: TF) -> np.ndarr
     cfb = pd_filter(cfg.Kp, cfg.Kd, cfg.Ts)
     if cfg.mode == "pd":
         return _roots(_add(Ap, polymul(Bp, cfb)))
-    models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing, B_swing=cfg.B_swing)
+    models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing,
+                          B_swing=cfg.B_swing)
     nominal = models[cfg.nominal if cfg.mode == "dob" else phase]
     form = cfg.allowance if cfg.mode == "gacpp" else None
     _, ((nth, dth), (nu, du)) = _dob(nominal, cfg, form)
@@ -206,7 +210,8 @@ def stability_table(
             sign = -1.0 if phase == "stance" else 1.0
             k = sign * GRAVITY[phase] * math.cos(theta0) if gravity else 0.0
             plants = [("nominal", tab["J"][0], tab["B"][0])]
-            plants += [(f"J{jn}-B{bn}", J, B) for (jn, J), (bn, B) in itertools.product(zip(("max", "min"), tab["J"][1:]), zip(("max", "min"), tab["B"][1:]))]
+            corners = itertools.product(zip(("max", "min"), tab["J"][1:]), zip(("max", "min"), tab["B"][1:]))
+            plants += [(f"J{jn}-B{bn}", J, B) for (jn, J), (bn, B) in corners]
             for name, J, B in plants:
                 poles = closed_loop_poles(cfg, phase, actual_plant(J, B, Ts, k=k, delay_samples=delay_samples))
                 rows.append(StabilityRow(cfg.mode, variant, phase, J, B, name, float(np.max(np.abs(poles)))))
@@ -218,7 +223,8 @@ def analyze(cfg: ControllerConfig | None = None) -> dict:
     allowance form and ``|Zd/G|`` at 0.1 Hz and 10 Hz for each DOB variant (actual = nominal of the
     phase; the conventional DOB on the mean model sees the phase's plant as a mismatch)."""
     cfg = cfg or ControllerConfig()
-    models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing, B_swing=cfg.B_swing)
+    models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing,
+                          B_swing=cfg.B_swing)
     freqs = (0.1, 10.0)
     out = {"Ts": cfg.Ts, "q_cutoff_hz": cfg.q_cutoff_hz, "q_order": cfg.q_order, "q_rel_degree": cfg.q_rel_degree,
            "alpha0": cfg.alpha0, "phases": {}}
@@ -330,10 +336,8 @@ def plant_model(name: str = "walkon", **overrides) -> PlantModel:
     return model
 
 
-def two_inertia_plant(model: PlantModel, phase: str, Ts: float) -> TF:
-    """ZOH equivalent from the torque command to the load angle of ``model`` in ``phase``
-    (``stance`` or ``swing``), as ``(num, den)`` in powers of ``z^-1``."""
-    Ts = check_sampling_period(Ts)
+def _continuous_plant(model: PlantModel, phase: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """State space ``(A, b, c)`` from the torque command to the load angle of ``model`` in ``phase``."""
     J, B = getattr(model, f"J_{phase}"), getattr(model, f"B_{phase}")
     sign = -1.0 if phase == "stance" else 1.0
     kg = sign * GRAVITY[phase] * math.cos(model.theta0) if model.gravity else 0.0   # restoring stiffness
@@ -352,14 +356,52 @@ def two_inertia_plant(model: PlantModel, phase: str, Ts: float) -> TF:
         A2 = np.zeros((n + 1, n + 1))
         A2[:n, :n], A2[:n, n], A2[n, n] = A, Bv, -wa
         A, Bv, C = A2, np.r_[np.zeros(n), wa], np.r_[C, 0.0]
-    Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, Bv[:, None], C[None, :], np.zeros((1, 1))), Ts, method="zoh")
-    num, den = signal.ss2tf(Ad, Bd, Cd, Dd)
+    return A, Bv, C
+
+
+def _discrete_tf(Ad, Bd, Cd, delay_samples: int) -> TF:
+    """``z^-1`` transfer function of a discrete single-input single-output state space, with an
+    input delay of whole samples."""
+    num, den = signal.ss2tf(Ad, Bd, Cd, np.zeros((1, 1)))
     num = np.atleast_1d(np.squeeze(num)).astype(float)
     num[np.abs(num) < 1e-14 * np.max(np.abs(num))] = 0.0
-    d = int(model.delay_samples)
+    d = int(delay_samples)
     num = np.concatenate([np.zeros(d), num])
     den = np.concatenate([np.asarray(den, float), np.zeros(d)])
     return tuple(num / den[0]), tuple(den / den[0])
+
+
+def two_inertia_plant(model: PlantModel, phase: str, Ts: float) -> TF:
+    """ZOH equivalent from the torque command to the load angle of ``model`` in ``phase``
+    (``stance`` or ``swing``), as ``(num, den)`` in powers of ``z^-1``."""
+    Ts = check_sampling_period(Ts)
+    A, Bv, C = _continuous_plant(model, phase)
+    Ad, Bd, Cd, _, _ = signal.cont2discrete((A, Bv[:, None], C[None, :], np.zeros((1, 1))), Ts, method="zoh")
+    return _discrete_tf(Ad, Bd, Cd, model.delay_samples)
+
+
+def _zoh_exp(em: np.ndarray) -> np.ndarray:
+    """``expm(em)`` through the eigenvectors when they are well conditioned, else scipy's ``expm``.
+    (scipy's Pade ``expm`` of these stiff matrices, norms of 1e4 to 1e6, sometimes takes
+    milliseconds; a map needs hundreds of them.)"""
+    w, V = np.linalg.eig(em)
+    if np.linalg.cond(V) < 1e6:
+        return ((V * np.exp(w)) @ np.linalg.inv(V)).real
+    return linalg.expm(em)
+
+
+def two_inertia_plants(models: list[PlantModel], phase: str, Ts: float) -> list[TF]:
+    """:func:`two_inertia_plant` of many models (the map's cells), the ZOH matrix exponential of
+    ``[[A, b], [0, 0]] Ts`` taken by :func:`_zoh_exp` (equal to scipy's ZOH to about 1e-8)."""
+    out = []
+    for m in models:
+        A, Bv, C = _continuous_plant(m, phase)
+        n = A.shape[0]
+        em = np.zeros((n + 1, n + 1))
+        em[:n, :n], em[:n, n] = A, Bv
+        ms = _zoh_exp(Ts * em)
+        out.append(_discrete_tf(ms[:n, :n], ms[:n, n:], C[None, :], m.delay_samples))
+    return out
 
 
 def _ctf(tf: TF, Ts: float) -> "control.TransferFunction":
@@ -509,7 +551,8 @@ def format_loop_analysis(result: dict) -> str:
     lag = f"torque lag {pl['actuator_bandwidth_hz']:g} Hz" if pl["actuator_bandwidth_hz"] > 0 else "no torque lag"
     grav = f"gravity linearised at {math.degrees(pl['theta0']):.3g} deg" if pl["gravity"] else "no gravity"
     lines = [f"Closed loops around the linear knee: {trans}, {lag}, {pl['delay_samples']} sample(s) of delay, {grav}",
-             f"Q order {result['q_order']}, relative degree {result['q_rel_degree']}, cut-off {result['q_cutoff_hz']:g} Hz, "
+             f"Q order {result['q_order']}, relative degree {result['q_rel_degree']}, "
+             f"cut-off {result['q_cutoff_hz']:g} Hz, "
              f"alpha0 {result['alpha0']:g}; near Nyquist: from {result['near_nyquist_from_hz']:g} Hz; "
              f"noise: encoder quantum {pl['quantum_rad']:.3g} rad",
              "",
@@ -544,8 +587,9 @@ def format_analysis(result: dict) -> str:
 
 
 def report(cfg: ControllerConfig | None = None, plant: PlantModel | None = None, *, as_json: bool = False) -> str:
-    """What ``gacpp analyze`` prints: :func:`analyze` and :func:`loop_analysis` of ``cfg`` (and
-    ``plant``) as text, or as one JSON object (``analyze``'s keys, and ``loop``)."""
+    """:func:`analyze` and :func:`loop_analysis` of ``cfg`` (and ``plant``) as text, or as one JSON
+    object (``analyze``'s keys, and ``loop``); ``gacpp analyze`` prints it with the robustness map
+    (:func:`gacpp.core.robustness.analyze_report`)."""
     cfg = cfg or ControllerConfig()
     zeros, loop = analyze(cfg), loop_analysis(cfg, plant)
     if as_json:

@@ -19,7 +19,7 @@ from gacpp.core.filters import SwitchedFilter
 from gacpp.core.models import phase_models
 from gacpp.study.plotting import _pyplot, save_figure
 
-__all__ = ["fig3_pole_zero", "fig8_adaptation", "fig10_switching", "sweep", "fig_sweep"]
+__all__ = ["fig3_pole_zero", "fig8_adaptation", "fig10_switching", "sweep", "fig_sweep", "fig_robustness"]
 
 
 def fig3_pole_zero(path: str | Path, Ts: float = 1e-3) -> dict:
@@ -134,3 +134,65 @@ def fig_sweep(path: str | Path, results: dict[str, list[dict]], xlabel: str, tit
     ax.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def fig_robustness(path: str | Path, result: dict) -> dict:
+    """The robustness map of :func:`gacpp.core.analysis.robustness_map`: per phase the largest
+    closed-loop pole modulus over nominal / true J (rows) and B (columns) ratios, the stability
+    boundary (|z| = 1), the B ratio from which each J ratio is unstable, and the box the adaptive
+    guards let the nominal reach (for a wearer equal to the initial model)."""
+    plt = _pyplot()
+    from matplotlib.colors import TwoSlopeNorm
+    from matplotlib.patches import Rectangle
+    from matplotlib.ticker import FixedFormatter, FixedLocator, NullLocator
+
+    jr, br = np.asarray(result["j_ratios"]), np.asarray(result["b_ratios"])
+    g = result["guards"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.4), sharey=True)
+    fig.subplots_adjust(top=0.82, bottom=0.11, left=0.07, right=0.82, wspace=0.08)
+    allm = np.array([result["phases"][ph]["max_modulus"] for ph in ("stance", "swing")], dtype=float)
+    lo, hi = float(np.nanmin(allm)), float(np.nanmax(allm))
+    norm = TwoSlopeNorm(vcenter=1.0, vmin=min(lo, 0.999), vmax=max(hi, 1.001))
+    out = {}
+    for ax, phase in zip(axes, ("stance", "swing")):
+        p = result["phases"][phase]
+        m = np.array(p["max_modulus"], dtype=float)
+        mesh = ax.pcolormesh(br, jr, m, cmap="RdYlGn_r", norm=norm, shading="nearest")
+        if np.nanmin(m) < 1.0 < np.nanmax(m):
+            ax.contour(br, jr, m, levels=[1.0], colors="k", linewidths=1.2)
+        edge = np.array([np.nan if v is None else v for v in p["unstable_from_b_ratio"]], dtype=float)
+        ax.plot(edge, jr, "k.", ms=5, label="unstable from (per J ratio)")
+        gr = p["guards"]
+        ax.add_patch(Rectangle((g["factor_min"], g["factor_min"]), g["factor_max"] - g["factor_min"],
+                               g["factor_max"] - g["factor_min"], fill=False, ls="--", lw=1.2, ec="C0",
+                               label=f"guards x{g['factor_min']:g}..x{g['factor_max']:g}"))
+        gm = np.array(gr["max_modulus"], dtype=float)
+        gj, gb = np.meshgrid(gr["ratios"], gr["ratios"], indexing="ij")
+        bad = gm >= 1.0
+        ax.plot(gb[bad], gj[bad], "x", color="C0", ms=4, mew=1.0, label="guards' reach: unstable")
+        ax.plot(gb[~bad], gj[~bad], "o", color="C0", ms=3, mfc="none", mew=0.8, label="guards' reach: stable")
+        verdict = "all stable" if gr["all_stable"] else f"worst |z| {gr['worst']['modulus']:.3f}"
+        rng = gr["stable_b_range"]
+        keep = "" if rng is None or gr["all_stable"] else f"\nstable for every J while B is x{rng[0]:.3g}..x{rng[1]:.3g}"
+        ax.set_title(f"{phase}: guards' reach {verdict}{keep}", fontsize=10)
+        ax.plot([1.0], [1.0], "w*", ms=10, mec="k")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlim(min(br[0], g["factor_min"]) / 1.08, max(br[-1], g["factor_max"]) * 1.08)
+        ax.set_ylim(min(jr[0], g["factor_min"]) / 1.08, max(jr[-1], g["factor_max"]) * 1.08)
+        ticks = [2.0 ** k for k in range(-6, 7) if ax.get_xlim()[0] <= 2.0 ** k <= ax.get_xlim()[1]]
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_locator(FixedLocator(ticks))
+            axis.set_major_formatter(FixedFormatter([f"{t:g}" for t in ticks]))
+            axis.set_minor_locator(NullLocator())
+        ax.set_xlabel("B ratio, nominal / true")
+        out[phase] = {"max_modulus": m.tolist(), "unstable_from_b_ratio": p["unstable_from_b_ratio"]}
+    axes[0].set_ylabel("J ratio, nominal / true")
+    axes[0].legend(loc="lower left", fontsize=8)
+    fig.colorbar(mesh, ax=axes, label="largest closed-loop |z| (stable < 1)")
+    allowance = f", {result['allowance']}" if result["allowance"] else ""
+    fig.suptitle(f"{result['mode']}{allowance}: loop stability against the nominal model "
+                 f"({'nominal' if result['vary'] == 'nominal' else 'plant'} scaled; {result['loops']} loops)",
+                 fontsize=11, y=0.98)
+    save_figure(fig, path)
+    return out
