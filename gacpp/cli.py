@@ -220,9 +220,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the torque column (default tau: the command; tau_applied: what the plant applied)")
     i.add_argument("--tau-delay", type=_tau_delay, default="auto", metavar="N|auto",
                    help="samples by which the torque acts late: the torque over row k is the one logged at row "
-                        "k - N (the walkon plant's command: 1; tau_applied: -1); default auto: the delay from 0 to "
-                        "--max-tau-delay that the data fit best, with a line saying how sure. A given N is "
-                        "checked against the data")
+                        "k - N (the walkon plant's command: 1; tau_applied: -1, which auto does not search); default "
+                        "auto: the delay from 0 to --max-tau-delay that the data fit best, with a line saying how "
+                        "sure. A given N is checked against the data")
     i.add_argument("--max-tau-delay", type=int, default=5, metavar="N",
                    help="largest delay compared, in samples (default 5)")
     i.add_argument("--encoder-quantum", type=_positive_float, metavar="RAD",

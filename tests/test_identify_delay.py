@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from gacpp.core.identify import (
+    PhaseRLS,
     TorqueDelayLine,
     acting_torque,
     align_torque,
@@ -45,6 +46,11 @@ def test_acting_torque_is_the_command_of_row_k_minus_d():
     assert th[0] == 4 and tq[0] == 3 and th.size == 6
     with pytest.raises(ValueError, match="first_row must be >= tau_delay = 2"):
         align_torque(tau, tau, tau, tau, 2, first_row=1)
+    t, th, tq, _ = align_torque(tau, tau, tau, tau, -1, first_row=2, stop_row=8)
+    np.testing.assert_array_equal(th, np.arange(2.0, 8.0))
+    np.testing.assert_array_equal(tq, th + 1)
+    with pytest.raises(ValueError, match="stop_row must be <= 9"):
+        align_torque(tau, tau, tau, tau, -1, stop_row=10)
     with pytest.raises(ValueError, match=r"tau_delay must be an integer from -1000 to 1000 samples, got 1.5"):
         acting_torque(tau, 1.5)
 
@@ -81,6 +87,25 @@ def walk_logs():
     """PD walking with the controller's dither, seed 1, bus delay 0, 1 and 2 samples."""
     return {d: simulate_inprocess(make_setup("pd", "walkon", 10.0, [
         *sets, "controller.dither_amplitude=10", "plant.seed=1"])).data for d, sets in DELAY_SETS.items()}
+
+
+def test_an_online_estimator_fed_through_the_delay_line_is_the_batch_identification(walk_logs):
+    """PhaseRLS fed sample by sample with TorqueDelayLine(1)'s torque over the first swing step
+    gives identify(tau_delay=1)'s estimate of that step, bit for bit: one definition of the delay."""
+    d = walk_logs[1]
+    stance = d["stance"] > 0.5
+    batch = identify(d["time"], d["theta"], d["tau"], stance, tau_delay=1)
+    step = batch.swing.steps[0]
+    first = int(np.flatnonzero(np.isclose(d["time"], step.t_start))[0])
+    last = int(np.flatnonzero(np.isclose(d["time"], step.t_end))[0])
+    rls = PhaseRLS(1e-3, gravity_gain=-11.0 * 9.81 * 0.237)
+    line = TorqueDelayLine(1)
+    for k in range(last + 1):
+        acting = line.push(d["tau"][k])
+        if first <= k < last:
+            rls.update(d["theta"][k], acting)
+    rls.update(d["theta"][last])
+    assert rls.estimate == (step.J, step.B) and rls.n_rows == step.n_rows
 
 
 def test_identify_with_a_delay_is_identify_of_the_aligned_rows(walk_logs):
@@ -173,3 +198,15 @@ def test_a_wrong_given_delay_is_contradicted_and_refused(default_run):
     lines = r.stdout.splitlines()
     assert lines[1].startswith("torque delay 0 sample(s), given; the data fit best at 1 ")
     assert "note: swing not identifiable: too few valid steps" in r.stdout
+
+
+def test_a_given_negative_delay_is_checked_among_the_candidates(default_run):
+    """tau_applied is the torque at the end of the interval it acted over: --tau-delay -1, which the
+    automatic search (0..5) does not try, is compared with the others and found best."""
+    r = _gacpp("identify", str(default_run), "--tau-column", "tau_applied", "--tau-delay", "-1", "--json",
+               cwd=default_run.parent)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["delay"]["candidates"] == [-1, 0, 1, 2, 3, 4, 5] and data["delay"]["delay"] == -1
+    assert data["delay_line"].startswith("torque delay -1 sample(s), given; the data agree (of -1..5, ")
+    assert data["swing"]["identifiable"] and not data["options"]["tau_delay_estimated"]

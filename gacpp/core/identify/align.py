@@ -72,7 +72,8 @@ def acting_torque(tau, tau_delay: int) -> np.ndarray:
     return out
 
 
-def align_torque(time, theta, tau, stance, tau_delay: int, *, first_row: int | None = None):
+def align_torque(time, theta, tau, stance, tau_delay: int, *, first_row: int | None = None,
+                 stop_row: int | None = None):
     """The rows of a log at which the acting torque is known, with that torque.
 
     Parameters
@@ -84,11 +85,14 @@ def align_torque(time, theta, tau, stance, tau_delay: int, *, first_row: int | N
     first_row : int, optional
         First row kept (default ``max(tau_delay, 0)``, the first with a known torque); a larger
         value makes several delays see the same rows.
+    stop_row : int, optional
+        Row after the last kept (default ``n + min(tau_delay, 0)``, after the last with a known
+        torque); a smaller value, likewise.
 
     Returns
     -------
     time, theta, acting, stance : numpy.ndarray
-        Rows ``first_row .. n - 1 + min(tau_delay, 0)`` of ``time``, ``theta``, ``stance``, and
+        Rows ``first_row .. stop_row - 1`` of ``time``, ``theta``, ``stance``, and
         ``acting[i] = tau[row_i - tau_delay]``.
     """
     d = check_tau_delay(tau_delay)
@@ -97,9 +101,12 @@ def align_torque(time, theta, tau, stance, tau_delay: int, *, first_row: int | N
     start = max(d, 0) if first_row is None else int(first_row)
     if start < max(d, 0):
         raise ValueError(f"first_row must be >= tau_delay = {d} (the first row with a known torque), got {first_row!r}")
-    stop = n + min(d, 0)
-    rows = slice(start, max(stop, start))
-    return time[rows], theta[rows], tau[start - d:max(stop, start) - d], stance[rows]
+    stop = n + min(d, 0) if stop_row is None else int(stop_row)
+    if stop > n + min(d, 0):
+        raise ValueError(f"stop_row must be <= {n + min(d, 0)} (after the last row with a known torque at "
+                         f"tau_delay = {d}), got {stop_row!r}")
+    stop = max(stop, start)
+    return time[start:stop], theta[start:stop], tau[start - d:stop - d], stance[start:stop]
 
 
 class TorqueDelayLine:

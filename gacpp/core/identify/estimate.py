@@ -197,9 +197,9 @@ def _series(time, theta, tau, stance, opts: dict, Ts, source: str):
 
 
 def _fit(series, Ts: float, opts: dict, tau_delay: int, quantum, source: str, *, first_row=None,
-         trace=True):
+         stop_row=None, trace=True):
     """:func:`fit_steps` on the rows aligned with ``tau_delay``; returns the fit and the quantum."""
-    t, th, tq, st = align_torque(*series, tau_delay, first_row=first_row)
+    t, th, tq, st = align_torque(*series, tau_delay, first_row=first_row, stop_row=stop_row)
     if t.size < opts["min_rows"] + 3:
         raise ValueError(f"{source}: too few samples after tau_delay={tau_delay}: {t.size}")
     if quantum is None:
@@ -214,13 +214,15 @@ def _fit(series, Ts: float, opts: dict, tau_delay: int, quantum, source: str, *,
     return fit, quantum, t.size
 
 
-def _delay_evidence(series, Ts: float, opts: dict, quantum, source: str) -> DelayEstimate:
-    """Every delay 0 .. max_tau_delay fitted on the same rows, and the choice among them."""
-    top = opts["max_tau_delay"]
-    candidates = range(0, top + 1)
+def _delay_evidence(series, Ts: float, opts: dict, quantum, source: str, given: int | None = None) -> DelayEstimate:
+    """Every delay 0 .. max_tau_delay (and a ``given`` one) fitted on the same rows, and the
+    choice among them."""
+    candidates = sorted(set(range(0, opts["max_tau_delay"] + 1)) | ({given} if given is not None else set()))
+    first, stop = max(candidates[-1], 0), series[0].size + min(candidates[0], 0)
     fits, informative = [], set()
     for d in candidates:
-        (steps, _, _), _, _ = _fit(series, Ts, opts, d, quantum, source, first_row=top, trace=False)
+        (steps, _, _), _, _ = _fit(series, Ts, opts, d, quantum, source, first_row=first, stop_row=stop,
+                                   trace=False)
         fits.append(steps)
         informative |= {ph for ph in PHASE_NAMES if _phase_ok(ph, steps[ph], opts)}
     return choose_delay(candidates, fits, informative)
@@ -340,8 +342,8 @@ def identify(
     max_tau_delay : int, optional
         Largest delay tried by ``tau_delay="auto"`` and ``check_delay`` [samples] (default 5).
     check_delay : bool, optional
-        With a given ``tau_delay``, also compare the delays 0 to ``max_tau_delay`` on the data
-        and put that evidence in the result's ``delay`` (the given delay is the one used).
+        With a given ``tau_delay``, also compare it and the delays 0 to ``max_tau_delay`` on the
+        data and put that evidence in the result's ``delay`` (the given delay is the one used).
     min_valid_fraction : float, optional
         A phase is identifiable only when at least this fraction of its steps is valid (default
         0.5): when most steps of a phase fit no physical J, B, the model does not describe that
@@ -376,7 +378,7 @@ def identify(
     *series, Ts = _series(time, theta, tau, stance, opts, Ts, source)
     delay = None
     if tau_delay == "auto" or check_delay:
-        delay = _delay_evidence(series, Ts, opts, quantum, source)
+        delay = _delay_evidence(series, Ts, opts, quantum, source, None if tau_delay == "auto" else tau_delay)
     estimated = tau_delay == "auto"
     if estimated:
         tau_delay = delay.delay
