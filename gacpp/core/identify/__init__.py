@@ -139,9 +139,11 @@ definition (the torque acting at row k is the command of row k - d), for arrays
 (:func:`align_torque`) and sample by sample (:class:`TorqueDelayLine`, for an online estimator).
 ``tau_delay="auto"`` (the default of ``gacpp identify``) takes the delay from 0 to
 ``max_tau_delay`` whose per-step fits leave the smallest residual and says how sure that is
-(:mod:`gacpp.core.identify.delay`, :func:`estimate_tau_delay`); measured on 50 logs of the
-project's loops (PD, hybrid, GACPP; bus delays of 0 to 3 samples; several seeds): every choice
-reported "sure" right, and the default run's delay found. The project's ``result.csv`` has
+(:mod:`gacpp.core.identify.delay`, :func:`estimate_tau_delay`); measured on 51 logs of the
+project's loops (PD with and without dither, hybrid, GACPP; walkon and ideal plants; bus delays of
+0 to 3 samples; several seeds): 18 of 18 choices reported "sure" right, 16 of 18 "likely", 7 of
+15 "uncertain" (PD without dither on the compliant transmission, or no identifiable phase), and
+the default run's delay found ("likely"). The project's ``result.csv`` has
 both ``tau`` (the command: use it with the plant's delay) and ``tau_applied`` (the torque acting
 at the end of the previous interval: ``tau_delay=-1`` aligns it, exact without actuator lag; the
 estimate does not search negative delays). :func:`load_log` reads ``result.csv`` (units in
