@@ -283,7 +283,8 @@ def _at(result, phase, rj, rb):
 def test_analyze_report_is_the_report_and_the_map(rmap):
     text = analyze_report(robustness=rmap)
     assert text == report() + "\n\n" + format_robustness(rmap)
-    assert json.loads(analyze_report(robustness=rmap, as_json=True))["robustness"]["phases"].keys() == {"stance", "swing"}
+    data = json.loads(analyze_report(robustness=rmap, as_json=True))
+    assert data["robustness"]["phases"].keys() == {"stance", "swing"} and "loop" in data
 
 
 def test_the_map_is_the_loops_largest_pole_at_every_cell(rmap):
