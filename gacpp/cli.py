@@ -34,7 +34,7 @@ examples:
   gacpp build                                  every FMU (and SSP, container) into build/
   gacpp compare --scenario ideal               every controller variant, one table and figure
   gacpp check build/*.fmu                      compliance checks beyond fmpy validate
-  gacpp analyze --json                         sampling zeros, Ga zeros and |Zd/G| per phase
+  gacpp analyze --json                         sampling zeros, Ga zeros, |Zd/G|, loops, robustness map
   gacpp identify out/walk/result.csv           per-phase RLS estimates of J and B
   gacpp sweep examples/sweep_ci.toml           a robustness sweep on Dask
 """,
@@ -73,13 +73,16 @@ examples:
 """,
     "analyze": """\
 examples:
-  gacpp analyze                                poles, margins, noise gain, zeros, |Zd/G| per phase
+  gacpp analyze                                poles, margins, noise gain, zeros, |Zd/G|, robustness map per phase
   gacpp analyze --set controller.q_rel_degree=1 --set plant.resonance_hz=300
   gacpp analyze --plant nominal --set controller.Ts=0.0005 --json
+  gacpp analyze --figure out/robustness.png    ... and the robustness map over nominal/true J and B as a figure
+  gacpp analyze --guard factor_max=2 --guard rate_up=1.1   the adaptive guards' reach with other bounds
 """,
     "identify": """\
 examples:
-  gacpp identify out/walk/result.csv --tau-delay 1   per-phase RLS estimates of J and B from a run
+  gacpp identify out/walk/result.csv           per-phase estimates of J and B (+- SE), the torque delay estimated
+  gacpp identify out/walk/result.csv --tau-delay 1   ... with the delay given (and checked against the data)
   gacpp identify log.csv --json                a log with columns time, theta, tau, stance
 """,
     "sweep": """\
@@ -109,6 +112,15 @@ def _positive_float(text: str) -> float:
     if not v > 0 or v == float("inf"):
         raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
     return v
+
+
+def _tau_delay(text: str) -> int | str:
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer number of samples or 'auto', got {text!r}") from None
 
 
 def _positive_int(text: str) -> int:
@@ -224,8 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fail, not warn, on fmpy validate problems and on illegal calls answered OK")
     k.add_argument("--json", action="store_true", help="machine-readable output")
 
-    a = _command(sub, "analyze", "loop analysis per phase: poles, margins, noise gain, sampling zeros, |Zd/G|",
-                 common)
+    a = _command(sub, "analyze", "loop analysis per phase: poles, margins, noise gain, sampling zeros, |Zd/G|, "
+                 "robustness map", common)
     a.add_argument("--json", action="store_true", help="machine-readable output")
     a.add_argument("--plant", default="walkon", choices=("walkon", "nominal"),
                    help="linear plant model: walkon (two-mass transmission, torque lag, one sample of delay; "
@@ -233,18 +245,32 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--set", dest="sets", action="append", default=[], metavar="ROLE.NAME=VALUE",
                    help="override a controller parameter (controller.q_rel_degree=1) or a field of the plant model "
                         "(plant.resonance_hz=300)")
+    a.add_argument("--figure", metavar="FILE.png",
+                   help="write the robustness map (largest closed-loop pole modulus over nominal/true J and B "
+                        "ratios, per phase, with the adaptive guards' reach) to FILE")
+    a.add_argument("--robustness-vary", default="nominal", choices=("nominal", "plant"),
+                   help="what the robustness map scales: the controller's nominal J, B (default) or the plant's")
+    a.add_argument("--guard", dest="guards", action="append", default=[], metavar="NAME=VALUE",
+                   help="a bound of the adaptive nominal for the robustness map: factor_min, factor_max (of the "
+                        "initial value; default 0.2, 5), rate_up, rate_down (per update; 1.25, 2.5), update_rows (200)")
 
     i = _command(sub, "identify", "per-phase RLS identification of J and B from a log", common)
     i.add_argument("log", help="CSV with columns time, theta, tau (or tau_applied), stance (s, rad, N m, 1/0)")
     i.add_argument("--json", action="store_true", help="machine-readable output")
     for phase in ("stance", "swing"):
         m, l_ = TABLE2[phase]["m"], TABLE2[phase]["l"]
-        i.add_argument(f"--m-{phase}", type=_positive_float, default=m, help=f"{phase} gravity mass in kg (default {m})")
+        i.add_argument(f"--m-{phase}", type=_positive_float, default=m,
+                       help=f"{phase} gravity mass in kg (default {m})")
         i.add_argument(f"--l-{phase}", type=_positive_float, default=l_, help=f"{phase} lever arm in m (default {l_})")
     i.add_argument("--tau-column", default="tau", metavar="NAME",
                    help="the torque column (default tau: the command; tau_applied: what the plant applied)")
-    i.add_argument("--tau-delay", type=int, default=0, metavar="N",
-                   help="samples by which the torque acts late (the walkon plant's command: 1; may be negative)")
+    i.add_argument("--tau-delay", type=_tau_delay, default="auto", metavar="N|auto",
+                   help="samples by which the torque acts late: the torque over row k is the one logged at row "
+                        "k - N (the walkon plant's command: 1; tau_applied: -1, which auto does not search); default "
+                        "auto: the delay from 0 to --max-tau-delay that the data fit best, with a line saying how "
+                        "sure. A given N is checked against the data")
+    i.add_argument("--max-tau-delay", type=int, default=5, metavar="N",
+                   help="largest delay compared, in samples (default 5)")
     i.add_argument("--encoder-quantum", type=_positive_float, metavar="RAD",
                    help="the angle's quantum, when the log's own steps do not show it")
 
@@ -524,8 +550,24 @@ def _cmd_check(args) -> int:
     return 1 if failed else 0
 
 
+def _guard_values(texts: list[str]) -> dict:
+    """``--guard NAME=VALUE`` as ``{name: number}`` (the names are checked by robustness_map)."""
+    out: dict = {}
+    for text in texts:
+        name, sep, value = text.partition("=")
+        name = name.strip()
+        try:
+            out[name] = int(value) if name == "update_rows" else float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name:
+            raise CliError(f"--guard {text!r}: expected NAME=NUMBER, e.g. factor_max=3")
+    return out
+
+
 def _cmd_analyze(args) -> int:
-    from gacpp.core.analysis import plant_model, report
+    from gacpp.core.analysis import plant_model
+    from gacpp.core.robustness import analyze_report, robustness_map
     from gacpp.cosim.inprocess import apply_assignments
 
     sets: dict[str, dict] = {"controller": {}, "plant": {}}
@@ -538,7 +580,17 @@ def _cmd_analyze(args) -> int:
     cfg.validate()
     plant = apply_assignments(plant_model(args.plant), "plant", sets["plant"])
     plant.validate()
-    print(report(cfg, plant, as_json=args.json))
+    figure = Path(args.figure) if args.figure else None
+    if figure is not None and (figure.is_dir() or not figure.parent.is_dir()):
+        raise CliError(f"--figure {args.figure}: not a file in an existing folder")
+    robustness = robustness_map(cfg, plant, vary=args.robustness_vary, guards=_guard_values(args.guards))
+    print(analyze_report(cfg, plant, as_json=args.json, robustness=robustness))
+    if figure is not None:
+        from gacpp.study.figures import fig_robustness
+
+        fig_robustness(figure, robustness)
+        if not args.json:
+            print(f"wrote robustness map: {figure}")
     return 0
 
 
@@ -550,7 +602,7 @@ def _cmd_identify(args) -> int:
         raise CliError(f"log file not found: {path}")
     result = identify_log(path, m_stance=args.m_stance, l_stance=args.l_stance, m_swing=args.m_swing,
                           l_swing=args.l_swing, tau_column=args.tau_column, tau_delay=args.tau_delay,
-                          encoder_quantum=args.encoder_quantum)
+                          max_tau_delay=args.max_tau_delay, check_delay=True, encoder_quantum=args.encoder_quantum)
     print(json.dumps(result_to_dict(result), indent=2) if args.json else format_table(result))
     return 0
 
