@@ -3,13 +3,14 @@
 For each scenario (the plant's `ideal` and `walkon`), the knee angle of every tool is compared
 with the project's own loop (the master, Gauss-Seidel, `gacpp simulate`) on the same instants
 t_1 .. t_n (4 s at 1 ms). The tools: the container FMU under fmpy (`fmpy simulate
-build/GacppWalkOn.fmu`), the SSP under fmpy.ssp and under OSP libcosim, both built as `gacpp
-build` builds them (``PACKAGED_PARAMETERS``: the plant's one-sample delay off, because their
-Jacobi exchange is that delay), and the master's Jacobi scheme. Prints ``name: value`` lines:
-``max_abs_dtheta_rad[tool,scenario]`` and ``rms_error_deg[tool,scenario]``.
+build/GacppWalkOn.fmu`), the SSP under fmpy.ssp, under OSP libcosim and under Ecos (its command
+line with no option but the step and stop time), all written by `gacpp package` as `gacpp build`
+writes them (``PACKAGED_PARAMETERS``, baked into the packaged plant: its one-sample delay off,
+because their Jacobi exchange is that delay), and the master's Jacobi scheme. Prints
+``name: value`` lines: ``max_abs_dtheta_rad[tool,scenario]`` and ``rms_error_deg[tool,scenario]``.
 
-README's table "The packaged systems in other tools" quotes these figures; each difference has
-one cause, and `tests/test_packaging.py` reproduces each tool's scheme bit for bit.
+docs/packaging.md explains each difference; `tests/test_packaging.py` reproduces each tool's
+scheme.
 
     python benchmarks/packaged_systems.py [--build-dir DIR]
 """
@@ -42,8 +43,8 @@ def runs(fmus: dict, name: str, scenario: int, folder: Path) -> dict[str, tuple[
     params = {"plant": {**PACKAGED_PARAMETERS["plant"], "scenario": scenario}}
     n = int(round(packaging.STOP_TIME / H))
     roles = packaging.role_paths(fmus)
-    container = packaging.build_container(fmus, folder / f"c{scenario}", parameters=params)
-    ssp = packaging.build_ssp(fmus, folder / f"s{scenario}", parameters=params)
+    written = packaging.package_system(fmus, folder / f"p{scenario}", parameters=params)
+    container, ssp = written["container"], written["ssp"]
     out = {}
     res = simulate_fmu(str(container), output_interval=H)  # rows t_0 .. t_n
     out["container (fmpy)"] = (res["theta"][1:n + 1], res["theta_ref"][1:n + 1])
@@ -57,6 +58,9 @@ def runs(fmus: dict, name: str, scenario: int, folder: Path) -> dict[str, tuple[
         out["SSP under libcosim"] = (res["plant.theta"][:n], res["pattern.theta_ref"][:n])
     except ImportError:
         pass
+    if ssp_tools.ecos_binary() is not None:
+        res = ssp_tools.run_ssp_ecos(ssp, stop_time=n * H, step_size=H)  # row k: t_k, 6 decimals
+        out["SSP under ecos"] = (res["plant.theta"][1:n + 1], res["pattern.theta_ref"][1:n + 1])
     for scheme in ("gauss-seidel", "jacobi"):
         data = run_cosimulation(duration=packaging.STOP_TIME + H, fmus=roles, master=scheme, scenario=name).data
         out[f"master, {scheme}"] = (data["theta"][1:n + 1], data["theta_ref"][1:n + 1])
