@@ -434,3 +434,60 @@ def test_the_compiled_loops_and_the_python_loops_agree_bit_for_bit(built, sequen
     monkeypatch.setattr(model_exchange, "steps_library", lambda: None)
     python, _ = _me_run(built, sequence, **kw)
     assert np.array_equal(compiled, python)
+
+
+def test_both_knee_hosted_through_its_model_exchange_interface_equals_its_co_simulation(built, sequence):
+    """BothKnee has both interfaces in one binary; its co-simulation solver is RK4 at h / 20. The
+    host's RK4 at the same sub-step reproduces it (to rounding: the last sub-step of each
+    communication step is computed as t + h - t), an independent check of the host's RK4."""
+    torques, stances = sequence
+    rows = {}
+    for kind, host, kw in (("me", ModelExchangeFmu, {"fixed_step": H / 20}), ("cs", HostedFmu, {})):
+        md = read_model_description(str(built["BothKnee"]))
+        unzip = extract_fmu(built["BothKnee"])
+        h = host(md, unzip, kind, **kw)
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        f = h.fmu
+        try:
+            f.setupExperiment(startTime=0.0)
+            f.enterInitializationMode()
+            f.exitInitializationMode()
+            out = []
+            for k in range(N):
+                f.setReal([vr["torque.tau"]], [torques[k]])
+                f.setBoolean([vr["phase.stance"]], [stances[k]])
+                f.doStep(k * H, H)
+                out.append(f.getReal([vr["inertia.phi"], vr["inertia.w"], vr["inertia.a"]]))
+            rows[kind] = np.array(out)
+        finally:
+            h.free()
+            shutil.rmtree(unzip, ignore_errors=True)
+    # measured: 3e-14 rad, 6e-13 rad/s, 5e-10 rad/s2 (the acceleration reaches 1e4 rad/s2)
+    assert np.max(np.abs(rows["me"][:, 0] - rows["cs"][:, 0])) < 1e-12
+    assert np.max(np.abs(rows["me"][:, 1] - rows["cs"][:, 1])) < 1e-10
+    assert np.max(np.abs(rows["me"][:, 2] - rows["cs"][:, 2])) < 1e-7
+
+
+def test_a_discrete_input_waits_for_the_next_step_and_an_unchanged_one_makes_no_event(built):
+    """stance set while running is applied in event mode at the next step's start (MeKnee
+    refuses it in continuous-time mode); a get reads it back as set before that."""
+    r = Run(built["MeKnee"], fixed_step=1e-4).start()
+    try:
+        st, accel = r.vr["stance"], r.vr["der(omega)"]
+        r.f.setBoolean([st], [True])  # what the instance holds already
+        r.f.doStep(0.0, H)
+        assert r.host.events == 0
+        stance_accel = r.f.getReal([accel])[0]  # the body's weight flexes the knee: > 0
+        r.f.setBoolean([st], [False])
+        assert r.f.getBoolean([st]) == [False] and r.f.getReal([accel])[0] == stance_accel  # not applied yet
+        r.f.doStep(H, H)
+        assert r.host.events >= 1 and r.f.getBoolean([st]) == [False]
+        assert stance_accel > 0 > r.f.getReal([accel])[0]  # swing: the shank's weight extends it
+        r.f.doStep(2 * H, H)
+        assert r.host.events == 0  # the knee swings back without reversing in this step
+        r.f.setBoolean([st], [True])
+        r.f.setBoolean([st], [False])  # set back before the step: nothing to apply
+        r.f.doStep(3 * H, H)
+        assert r.host.events == 0
+    finally:
+        r.close()

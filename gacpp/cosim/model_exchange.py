@@ -459,7 +459,18 @@ class ModelExchangeFmu(HostedFmu):
             raise _Refused("a get before initialisation is not allowed")
         before = self._fmu_count
         st = self._get_reals(self._comp, vr, n, values)
-        return st if st <= _WARNING else self._refused("fmi2GetReal", st, before)
+        if st > _WARNING:
+            self._refused("fmi2GetReal", st, before)
+        if self._pending:
+            self._overlay("Real", vr, n, values)
+        return st
+
+    def _overlay(self, kind: str, vr, n, values) -> None:
+        """Discrete inputs set while running read back as set, before the step applies them."""
+        for i in range(n):
+            key = (kind, vr[i])
+            if key in self._pending:
+                values[i] = self._pending[key]
 
     def _refused(self, name: str, st: int, before: int):
         """_Refused for the FMU's status ``st`` of ``name``, with the reason it logged since
@@ -472,10 +483,7 @@ class ModelExchangeFmu(HostedFmu):
             raise _Refused("a get before initialisation is not allowed")
         st = self._call(name, vr, n, values)
         if self._pending:
-            for i in range(n):
-                key = (kind, vr[i])
-                if key in self._pending:
-                    values[i] = int(self._pending[key])
+            self._overlay(kind, vr, n, values)
         return st
 
     def _get_integer(self, vr, n, values) -> int:
