@@ -491,3 +491,22 @@ def test_a_discrete_input_waits_for_the_next_step_and_an_unchanged_one_makes_no_
         assert r.host.events == 0
     finally:
         r.close()
+
+
+@pytest.mark.parametrize("kw,latest", [({"fixed_step": 1e-4}, 0.0106), ({}, 0.011)])
+def test_a_step_event_is_taken_where_the_fmu_asks_for_it(built, kw, latest):
+    """MeKnee's fmi2CompletedIntegratorStep asks for one event at the first completed step at or
+    after t_step_event: after an RK4 sub-step (every 0.1 ms) or after CVode's return (the step's end)."""
+    r = Run(built["MeKnee"], **kw).start(t_step_event=0.0105)
+    try:
+        events, hold = [], 70.5 * 9.81 * 0.457 * math.sin(math.radians(5.0))
+        for k in range(15):
+            r.f.setReal([r.vr["tau"]], [hold])  # the knee stays near 5 deg: no friction switch
+            r.f.doStep(k * H, H)
+            events.append((r.host.events, r.f.getInteger([r.vr["step_events"]])[0]))
+        assert [n for _, n in events] == [0] * 10 + [1] * 5  # taken in the step (10 ms, 11 ms]
+        assert events[10][0] == 1 and events[12][0] == 1  # that one, and the sample at 12.5 ms
+        when = _event_times(r.log.texts, "step")
+        assert len(when) == 1 and 0.0105 - 1e-12 <= when[0] <= latest + 1e-12
+    finally:
+        r.close()
