@@ -348,11 +348,10 @@ def test_the_master_s_c_loop_steps_it_by_address(built, sequence):
 def test_gacpp_check_s_runtime_checks_pass_through_it(built, monkeypatch, capsys):
     """BothKnee's Model Exchange interface, hosted, passes the runtime checks of ``gacpp check``
     (check._RuntimeChecks drives ``fmu`` like an FMU2Slave)."""
-    monkeypatch.setattr(check, "HostedFmu", ModelExchangeFmu)
     md = read_model_description(str(built["BothKnee"]))
     unzip = extract_fmu(built["BothKnee"])
     try:
-        runtime = check._RuntimeChecks(md, unzip)
+        runtime = check._RuntimeChecks(md, unzip, {"interface": "me"})
         assert runtime.sequence()
         runtime.illegal_calls()
         runtime.finite_outputs()

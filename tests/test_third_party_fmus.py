@@ -325,8 +325,11 @@ def test_a_single_style_builds_alone(tmp_path):
 
 @pytest.mark.parametrize("style", ["ContractKnee", "FixedStepKnee", "LenientKnee"])
 def test_gacpp_check_runs_them_like_any_fmu(fmus, style):
-    """The runtime checks of ``gacpp check`` pass, but for the lenient plant's illegal calls."""
+    """The runtime checks of ``gacpp check`` pass; the lenient plant's illegal calls answered OK
+    are a warning, and a failure under --strict."""
     checks = {c.name: c for c in check_fmu(fmus[style])}
-    for name in ("model-description", "binary", "sequence", "finite-outputs"):
+    for name in ("model-description", "binary", "sequence", "finite-outputs", "illegal-calls"):
         assert checks[name].ok, checks[name].line()
-    assert checks["illegal-calls"].ok == (style != "LenientKnee"), checks["illegal-calls"].line()
+    assert checks["illegal-calls"].warning == (style == "LenientKnee"), checks["illegal-calls"].line()
+    strict = {c.name: c for c in check_fmu(fmus[style], strict=True)}
+    assert strict["illegal-calls"].ok == (style != "LenientKnee"), strict["illegal-calls"].line()

@@ -241,7 +241,8 @@ def _interface(md, role: str, options: Mapping, binding: Binding) -> None:
         binding.problems.append(Mismatch(role, "(model)", "a co-simulation interface (only a plant may be Model "
                                          "Exchange: the host integrates it)", "Model Exchange only"))
     elif binding.interface == "me" and me is not None:
-        solver = options.get("solver") or "cvode"
+        step = options.get("solver_step")
+        solver = f"rk4, step {float(step):g} s" if step is not None else (options.get("solver") or "cvode")
         binding.notes.append(f"Model Exchange: integrated by the host between communication points ({solver}), "
                              "the inputs held")
 
