@@ -1,6 +1,7 @@
-"""The C toolchain: compiler, FMI 2.0 headers, one compile helper (for the FMU builds and the C loop).
+"""The C toolchain: compilers (the machine's, MinGW-w64 for win64), FMI headers, one compile helper.
 
-The FMI headers are those of the installed fmpy (``fmpy/c-code``); none is copied into the
+The compile helper serves the FMU builds and the C loop. The FMI 2.0 and 3.0 headers are those
+of the installed fmpy (``fmpy/c-code``); none is copied into the
 repository or an FMU. ``compile_shared_library`` compiles in a fresh folder on relative names,
 so no path of this machine enters a binary. It serves the FMI shim and the C FMUs
 (``gacpp.fmu``) and the master's C loop (``gacpp.cosim.cloop``): a leaf module below both rooms,
@@ -21,12 +22,18 @@ from typing import Optional, Sequence
 
 from gacpp.errors import FmuBuildError
 
-__all__ = ["find_c_compiler", "fmi2_header_dir", "compile_shared_library", "build_platform"]
+__all__ = ["find_c_compiler", "find_mingw", "fmi2_header_dir", "fmi3_header_dir", "compile_shared_library",
+           "build_platform", "MINGW"]
 
 logger = logging.getLogger(__name__)
 
 
+MINGW = "x86_64-w64-mingw32-gcc"
+"""The cross compiler of the win64 binaries (Debian: gcc-mingw-w64-x86-64)."""
+
+
 def find_c_compiler() -> Optional[str]:
+    """The machine's C compiler (``cc``, else ``gcc``), or None."""
     for name in ("cc", "gcc"):
         found = shutil.which(name)
         if found:
@@ -34,16 +41,30 @@ def find_c_compiler() -> Optional[str]:
     return None
 
 
-def fmi2_header_dir() -> Optional[Path]:
-    """``fmpy/c-code`` of the installed fmpy (its FMI 2.0 headers), or None."""
+def find_mingw() -> Optional[str]:
+    """The MinGW-w64 cross compiler for win64 (:data:`MINGW`) on PATH, or None."""
+    return shutil.which(MINGW)
+
+
+def _header_dir(header: str) -> Optional[Path]:
     spec = importlib.util.find_spec("fmpy")
     if spec is None or not spec.submodule_search_locations:
         return None
     for location in spec.submodule_search_locations:
         headers = Path(location) / "c-code"
-        if (headers / "fmi2Functions.h").is_file():
+        if (headers / header).is_file():
             return headers
     return None
+
+
+def fmi2_header_dir() -> Optional[Path]:
+    """``fmpy/c-code`` of the installed fmpy (its FMI 2.0 headers), or None."""
+    return _header_dir("fmi2Functions.h")
+
+
+def fmi3_header_dir() -> Optional[Path]:
+    """``fmpy/c-code`` of the installed fmpy (its FMI 3.0 headers), or None."""
+    return _header_dir("fmi3Functions.h")
 
 
 def compile_shared_library(compiler: str, headers: Path, name: str, code: bytes, flags: Sequence[str],

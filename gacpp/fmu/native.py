@@ -1,9 +1,10 @@
-"""The project's C FMUs: one small FMI 2.0 co-simulation framework, one model file per FMU.
+"""The project's C FMUs: one small co-simulation framework, one model file per FMU, FMI 2.0 and 3.0.
 
-``fmu_src/native/`` holds the framework (``fmi2_cs.h``, ``fmi2_cs.c``: the FMI functions over
-one shared core) and a folder per model with its model file and readme (the Reference-FMUs
-layout; ``fmu_src/native/README.md``). :data:`NATIVE_FMUS` lists the models and
-:func:`build_native` builds any of them the same way:
+``fmu_src/native/`` holds the framework (``cs_core.h``, ``cs_core.c``: the model API and the
+shared core; ``fmi2_layer.*`` and ``fmi3_layer.*``: the FMI functions of each version over it)
+and a folder per model with its model file and readme (the Reference-FMUs layout;
+``fmu_src/native/README.md``). :data:`NATIVE_FMUS` lists the models and :func:`build_native`
+builds any of them the same way, as an FMI 2.0 or an FMI 3.0 co-simulation FMU:
 
 * the model description: the folder's ``modelDescription.xml`` template, or, for a model that
   takes the contract of a pythonfmu FMU (``mirrors``), that FMU's model description with its
@@ -12,13 +13,21 @@ layout; ``fmu_src/native/README.md``). :data:`NATIVE_FMUS` lists the models and
   ``VARIABLES``, ``STEP_SIZE_VR``), with the refusals the XML cannot say (validators, safe
   outputs, the step-size parameter) read from the slave script's syntax tree, never imported;
   the model file lists the variables it implements (``cs-variables:``) and a different table is
-  refused;
-* the framework, the generated header and the model file as one translation unit, compiled with
-  the machine's C compiler against the FMI 2.0 headers of the installed fmpy (``fmpy/c-code``,
-  never copied) and shipped as ``sources/<model file>``: a source FMU whose one file compiles by
-  itself;
-* a GUID derived from the description and the sources (UUID-5) replaces ``@GUID@`` in both, so
-  the binary refuses any other, and two builds of the same sources are byte-identical.
+  refused. The FMI 3.0 description is made from the FMI 2.0 one
+  (:mod:`gacpp.fmu.fmi3_description`);
+* ``cs_facts.h`` (:func:`facts_header`): the numbers whose one home is in Python, as C
+  constants: the step tolerances of ``fmu_src/base/slave.py`` (read from its syntax tree) and the
+  paper's Table 2, g and torque limit (:mod:`gacpp.core.paper`); a template's ``@CS_...@``
+  placeholders take the same values, so the XML start values and the C defaults agree;
+* the layer's header, ``cs_facts.h``, the core's header, the generated table, the model file,
+  the core and the layer as one translation unit, compiled against the FMI headers of the
+  installed fmpy (``fmpy/c-code``, never copied) and shipped as ``sources/<model file>``: a source
+  FMU whose one file compiles by itself. It is compiled for linux64 with the machine's C
+  compiler and, when ``x86_64-w64-mingw32-gcc`` is on PATH, for win64 (``binaries/win64`` in
+  FMI 2.0, ``binaries/x86_64-windows`` in FMI 3.0), the two compiles running side by side;
+* a GUID (FMI 3.0: instantiationToken) derived from the description and the sources (UUID-5)
+  replaces ``@GUID@`` in both, so the binary refuses any other, and two builds of the same
+  sources are byte-identical.
 
 Without a C compiler, fmpy's headers or Linux, the build logs why and returns None: the caller
 skips the FMU. A compile error or a description that ``fmpy validate`` rejects raises
@@ -26,7 +35,7 @@ skips the FMU. A compile error or a description that ``fmpy validate`` rejects r
 
     from gacpp.fmu.native import NATIVE_FMUS, build_native
     fmu = build_native(NATIVE_FMUS[0], "build")                       # build/ExoKneeIdealC.fmu
-    ctl = build_native(NATIVE_FMUS[1], "build", mirrored="build/GacppController.fmu")
+    ctl = build_native(NATIVE_FMUS[1], "build/fmi3", mirrored="build/GacppController.fmu", fmi_version=3)
 """
 
 from __future__ import annotations
@@ -40,20 +49,24 @@ import sys
 import uuid
 import xml.etree.ElementTree as ET
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from fmpy.validation import validate_fmu
-
+from gacpp.core import paper
 from gacpp.errors import FmuBuildError
 from gacpp.fmu.builder import write_archive
 from gacpp.fmu.description import readme_entries
+from gacpp.fmu.fmi3_description import (BUILD_DESCRIPTION_NAME, TYPE_FLAGS_NAME, build_description,
+                                        fmi3_description, type_flags_header)
 from gacpp.fmu.sources import fmu_src_file
-from gacpp.toolchain import compile_shared_library, find_c_compiler, fmi2_header_dir
+from gacpp.toolchain import compile_shared_library, find_c_compiler, find_mingw, fmi2_header_dir, fmi3_header_dir
 
-__all__ = ["NativeFmu", "NATIVE_FMUS", "FRAMEWORK", "build_native", "native_spec", "model_dir", "translation_unit",
-           "variables_header", "mirrored_description", "compile_flags", "guid_of", "find_c_compiler",
-           "MODEL_NAME", "FMU_NAME", "SOURCE_NAME", "TEMPLATE_NAME", "build_c_plant", "c_plant_dir"]
+__all__ = ["NativeFmu", "NATIVE_FMUS", "FRAMEWORK", "LAYERS", "FMI_VERSIONS", "PLATFORMS", "FACTS_NAME",
+           "build_native", "native_spec", "model_dir", "translation_unit", "variables_header", "mirrored_description",
+           "compile_flags", "windows_compile_flags", "guid_of", "find_c_compiler", "find_mingw", "facts",
+           "facts_header", "fill_facts", "MODEL_NAME", "FMU_NAME", "SOURCE_NAME", "TEMPLATE_NAME", "build_c_plant",
+           "c_plant_dir"]
 
 logger = logging.getLogger(__name__)
 
@@ -76,17 +89,28 @@ NATIVE_FMUS = (
     NativeFmu("GaitPatternC", "pattern", "gait_pattern.c", "GaitPattern", "gacpp_pattern_fmu.py", ("csv_path",)),
 )
 
-#: the framework's files in fmu_src/native/, in translation-unit order around the model
-FRAMEWORK = ("fmi2_cs.h", "fmi2_cs.c")
+#: the core's files in fmu_src/native/: its header before the model, its code after
+FRAMEWORK = ("cs_core.h", "cs_core.c")
+#: the layer of each FMI version: its header first in the translation unit, its functions last
+LAYERS = {2: ("fmi2_layer.h", "fmi2_layer.c"), 3: ("fmi3_layer.h", "fmi3_layer.c")}
+FMI_VERSIONS = (2, 3)
+#: the binaries' folders of each FMI version
+PLATFORMS = {2: {"linux": "linux64", "windows": "win64"}, 3: {"linux": "x86_64-linux", "windows": "x86_64-windows"}}
+FACTS_NAME = "cs_facts.h"
 TEMPLATE_NAME = "modelDescription.xml"
 README_NAME = "README.md"
 GUID_PLACEHOLDER = "@GUID@"
 
 # Portable C99; -ffp-contract=off keeps a*b+c from becoming an FMA on targets that have one, so
 # the numbers do not depend on the machine's instruction set (and equal the Python design's).
-# Hidden visibility: only the FMI functions (fmi2Functions.h declares them with default
+# Hidden visibility: only the FMI functions (the FMI headers declare them with default
 # visibility) and what a model marks FMI2_Export are exported.
 _CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-ffp-contract=off", "-Wall", "-Wextra")
+# The same for win64 with MinGW-w64: the FMI headers mark the exports dllexport; libgcc linked in
+# (the DLL needs only KERNEL32 and msvcrt); stripped (MinGW's static runtime brings a symbol table
+# three times the code); no link time stamp, so that builds are reproducible.
+_WIN_CFLAGS = ("-std=c99", "-O2", "-shared", "-ffp-contract=off", "-Wall", "-Wextra", "-static-libgcc", "-s",
+               "-Wl,--no-insert-timestamp")
 _LIBS = ("-lm",)
 _NAMESPACE = uuid.UUID("0b6f3c1e-9d2a-5c47-8e13-6a5d4b3c2f10")
 _C_VALIDATORS = {"positive": "cs_positive", "nonnegative": "cs_nonnegative"}
@@ -96,6 +120,8 @@ _CS_CO_SIMULATION = {  # what the framework provides, for a description taken fr
     "canRunAsynchronuously": "false", "canBeInstantiatedOnlyOncePerProcess": "false",
     "canNotUseMemoryManagementFunctions": "false", "canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true",
     "providesDirectionalDerivative": "false"}
+#: the step tolerances of the Python slave base, by their names in fmu_src/base/slave.py
+_SLAVE_TOLERANCES = {"COMM_POINT_RTOL": "CS_COMM_RTOL", "STEP_SIZE_RTOL": "CS_STEP_SIZE_RTOL"}
 
 # the plant's names, as before the framework (tests/test_c_plant.py uses them)
 MODEL_NAME = NATIVE_FMUS[0].model
@@ -126,6 +152,56 @@ def c_plant_dir() -> Path:
 def compile_flags() -> list[str]:
     """Flags of the compile command (``cc FLAGS -I<fmpy>/c-code <model>.c -o X.so -lm``)."""
     return list(_CFLAGS)
+
+
+def windows_compile_flags() -> list[str]:
+    """Flags of the win64 compile (``x86_64-w64-mingw32-gcc FLAGS -I<fmpy>/c-code <model>.c -o X.dll -lm``)."""
+    return list(_WIN_CFLAGS)
+
+
+def facts() -> dict[str, float]:
+    """The numbers of ``cs_facts.h``: ``{C name: value}`` (see the module docstring)."""
+    out: dict[str, float] = {}
+    tree = ast.parse(fmu_src_file("base", "slave.py").read_text(encoding="utf-8"))
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name) \
+                and node.targets[0].id in _SLAVE_TOLERANCES:
+            out[_SLAVE_TOLERANCES[node.targets[0].id]] = float(ast.literal_eval(node.value))
+    missing = sorted(set(_SLAVE_TOLERANCES.values()) - set(out))
+    if missing:
+        raise FmuBuildError(f"fmu_src/base/slave.py does not define {missing} as plain numbers (module level)")
+    for phase, row in paper.TABLE2.items():
+        for key in ("J", "B"):
+            for column, suffix in ((paper.MEAN, ""), (paper.MAX, "_MAX"), (paper.MIN, "_MIN")):
+                out[f"CS_TABLE2_{key}_{phase.upper()}{suffix}"] = float(row[key][column])
+        for key in ("m", "l"):
+            out[f"CS_TABLE2_{key.upper()}_{phase.upper()}"] = float(row[key])
+    out["CS_PAPER_G"] = float(paper.G)
+    out["CS_PAPER_TAU_MAX"] = float(paper.TAU_MAX)
+    return out
+
+
+def facts_header() -> str:
+    """``cs_facts.h``: :func:`facts` as C constants (each the shortest text of its double)."""
+    lines = [f"/* {FACTS_NAME}: numbers of the C FMUs whose one home is in Python, generated by gacpp/fmu/native.py",
+             " * at every build: the step tolerances of fmu_src/base/slave.py (COMM_POINT_RTOL, STEP_SIZE_RTOL)",
+             " * and the paper's numbers of gacpp/core/paper.py (Table 2: J and B as mean, _MAX, _MIN; m and l;",
+             " * g; the torque limit). Do not edit. */",
+             "#ifndef GACPP_CS_FACTS_H", "#define GACPP_CS_FACTS_H"]
+    lines += [f"#define {name} {_c_number(repr(value))}" for name, value in facts().items()]
+    return "\n".join([*lines, "#endif", ""])
+
+
+def fill_facts(text: str) -> str:
+    """``text`` with every ``@CS_...@`` placeholder of a fact replaced by its value; an unknown
+    placeholder raises FmuBuildError."""
+    values = facts()
+
+    def value(m: re.Match) -> str:
+        if m.group(1) not in values:
+            raise FmuBuildError(f"unknown placeholder @{m.group(1)}@ (known: {sorted(values)})")
+        return repr(values[m.group(1)])
+    return re.sub(r"@(CS_[A-Z0-9_]+)@", value, text)
 
 
 def guid_of(template: str, source: str) -> str:
@@ -279,85 +355,126 @@ def translation_unit(parts: list[tuple[str, str]]) -> str:
     return "".join(out)
 
 
-def _toolchain(fmu_name: str) -> tuple[str, Path] | None:
+def _toolchain(fmu_name: str, fmi_version: int) -> tuple[str, Path] | None:
     if not sys.platform.startswith("linux"):
-        logger.warning("%s not built: the C FMUs are built for linux64 only (this is %s)", fmu_name, sys.platform)
+        logger.warning("%s not built: the C FMUs are built on Linux only (this is %s)", fmu_name, sys.platform)
         return None
     compiler = find_c_compiler()
     if compiler is None:
         logger.warning("%s not built: no C compiler (neither `cc` nor `gcc` is on PATH); the C FMU is skipped", fmu_name)
         return None
-    headers = fmi2_header_dir()
+    headers = fmi2_header_dir() if fmi_version == 2 else fmi3_header_dir()
     if headers is None:
-        logger.warning("%s not built: the FMI 2.0 headers of fmpy (fmpy/c-code/fmi2Functions.h) were not found; "
-                       "install fmpy", fmu_name)
+        logger.warning("%s not built: the FMI %d.0 headers of fmpy (fmpy/c-code/fmi%dFunctions.h) were not found; "
+                       "install fmpy", fmu_name, fmi_version, fmi_version)
         return None
     return compiler, headers
 
 
-def build_native(spec: NativeFmu, out_dir: str | os.PathLike, *, mirrored: str | os.PathLike | None = None,
-                 source_dir: str | os.PathLike | None = None) -> Path | None:
-    """Build the C FMU ``spec`` into ``out_dir``; returns its path, or None (with a logged reason)
-    without a C compiler, fmpy's headers or Linux.
+@dataclass(frozen=True)
+class _Model:
+    """What the FMI 2.0 and FMI 3.0 builds of a model share."""
 
-    ``mirrored``: the built pythonfmu FMU ``spec.mirrors`` whose description the FMU takes
-    (required for such a model). ``source_dir``: the folder of the model file, template and
-    readme (default :func:`model_dir`)."""
-    fmu_name = f"{spec.model}.fmu"
-    tools = _toolchain(fmu_name)
-    if tools is None:
-        return None
-    compiler, headers = tools
-    src_dir = Path(source_dir) if source_dir is not None else model_dir(spec)
+    template: str                       # the FMI 2.0 model description, @GUID@ still in
+    parts: tuple[tuple[str, str], ...]  # the model's files of the translation unit (table, model file)
+    step_size: str | None               # the step-size parameter, or None
+    readme: str
+
+
+def _model(spec: NativeFmu, mirrored, src_dir: Path) -> _Model:
     source = (src_dir / spec.source).read_text(encoding="utf-8")
-    parts = [(name, fmu_src_file("native", name).read_text(encoding="utf-8")) for name in FRAMEWORK]
+    readme_path = src_dir / README_NAME
+    readme = readme_path.read_text(encoding="utf-8") if readme_path.is_file() else f"# {spec.model}\n"
     if spec.mirrors is None:
-        template = (src_dir / TEMPLATE_NAME).read_text(encoding="utf-8")
-        parts.insert(1, (spec.source, source))
+        template = fill_facts((src_dir / TEMPLATE_NAME).read_text(encoding="utf-8"))
+        parts, step_size = ((spec.source, source),), None
     else:
         if mirrored is None:
-            raise FmuBuildError(f"{fmu_name} takes the contract of {spec.mirrors}.fmu: give the built FMU (mirrored=)")
+            raise FmuBuildError(f"{spec.model}.fmu takes the contract of {spec.mirrors}.fmu: give the built FMU "
+                                "(mirrored=)")
         root = mirrored_description(spec, mirrored)
         template = ET.tostring(root, encoding="unicode", xml_declaration=True) + "\n"
-        header = variables_header(spec, root, fmu_src_file(spec.script))
+        script = fmu_src_file(spec.script)
         names = [sv.get("name") for sv in root.find("ModelVariables")]
         if _implemented(source) != names:
             raise FmuBuildError(f"fmu_src/native/{spec.model}/{spec.source} implements the variables "
                                 f"{_implemented(source)}, but {spec.mirrors} (less {list(spec.drop)}) has {names}: "
                                 "update the model file")
-        parts[1:1] = [(f"{Path(spec.source).stem}_vars.h", header), (spec.source, source)]
+        parts = ((f"{Path(spec.source).stem}_vars.h", variables_header(spec, root, script)), (spec.source, source))
+        step_size = _slave_facts(script)[2]
     for name, text in ((TEMPLATE_NAME, template), (spec.source, source)):
         if GUID_PLACEHOLDER not in text:
             raise FmuBuildError(f"{spec.model}: {name} has no {GUID_PLACEHOLDER} placeholder")
+    return _Model(template, parts, step_size, readme)
+
+
+def _sources(model: _Model, fmi_version: int) -> tuple[str, str]:
+    """``(model description, translation unit)`` of one FMI version, the GUID filled in."""
+    def native(name: str) -> str:
+        return fmu_src_file("native", name).read_text(encoding="utf-8")
+    layer_h, layer_c = LAYERS[fmi_version]
+    parts = [(layer_h, native(layer_h)), (FACTS_NAME, facts_header()), (FRAMEWORK[0], native(FRAMEWORK[0])),
+             *model.parts, (FRAMEWORK[1], native(FRAMEWORK[1])), (layer_c, native(layer_c))]
+    template = model.template
+    if fmi_version == 3:
+        root2 = ET.fromstring(model.template)
+        parts.insert(1, (TYPE_FLAGS_NAME, type_flags_header(root2)))
+        root = fmi3_description(root2, step_size_parameter=model.step_size, token=GUID_PLACEHOLDER,
+                                generation_tool="gacpp.fmu.native (fmu_src/native: C on the project's framework, "
+                                "FMI 3.0 layer)")
+        template = ET.tostring(root, encoding="unicode", xml_declaration=True) + "\n"
     unit = translation_unit(parts)
     guid = guid_of(template, unit)
-    xml = template.replace(GUID_PLACEHOLDER, guid)
-    csource = unit.replace(GUID_PLACEHOLDER, guid)
-    binary = compile_shared_library(compiler, headers, spec.source, csource.encode("utf-8"), _CFLAGS, _LIBS,
-                                    what=f"{spec.model} ({spec.source} on fmu_src/native)")
-    readme_path = src_dir / README_NAME
-    readme = readme_path.read_text(encoding="utf-8") if readme_path.is_file() else f"# {spec.model}\n"
-    entries = {
-        "modelDescription.xml": xml.encode("utf-8"),
-        f"binaries/linux64/{spec.model}.so": binary,
-        f"sources/{spec.source}": csource.encode("utf-8"),
-        **readme_entries(readme, spec.model),
-    }
+    return template.replace(GUID_PLACEHOLDER, guid), unit.replace(GUID_PLACEHOLDER, guid)
+
+
+def _compile(spec: NativeFmu, compiler: str, headers: Path, csource: str, fmi_version: int) -> dict[str, bytes]:
+    """``{archive name: binary}``: linux64 always, win64 when MinGW-w64 is on PATH (side by side)."""
+    code = csource.encode("utf-8")
+    what = f"{spec.model} (FMI {fmi_version}.0, {spec.source} on fmu_src/native)"
+    mingw = find_mingw()
+    jobs = {f"binaries/{PLATFORMS[fmi_version]['linux']}/{spec.model}.so": (compiler, _CFLAGS, "linux64")}
+    if mingw is not None:
+        jobs[f"binaries/{PLATFORMS[fmi_version]['windows']}/{spec.model}.dll"] = (mingw, _WIN_CFLAGS, "win64")
+    else:
+        logger.warning("%s.fmu (FMI %d.0): no win64 binary (x86_64-w64-mingw32-gcc is not on PATH; Debian: "
+                       "gcc-mingw-w64-x86-64); built for linux64 only", spec.model, fmi_version)
+    with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
+        futures = {name: pool.submit(compile_shared_library, cc, headers, spec.source, code, flags, _LIBS,
+                                     what=f"{what} for {platform}")
+                   for name, (cc, flags, platform) in jobs.items()}
+        return {name: future.result() for name, future in futures.items()}
+
+
+def build_native(spec: NativeFmu, out_dir: str | os.PathLike, *, mirrored: str | os.PathLike | None = None,
+                 source_dir: str | os.PathLike | None = None, fmi_version: int = 2) -> Path | None:
+    """Build the C FMU ``spec`` (FMI ``fmi_version``.0) into ``out_dir``; returns its path, or None
+    (with a logged reason) without a C compiler, fmpy's headers or Linux.
+
+    ``mirrored``: the built pythonfmu FMU ``spec.mirrors`` whose description the FMU takes
+    (required for such a model). ``source_dir``: the folder of the model file, template and
+    readme (default :func:`model_dir`)."""
+    if fmi_version not in FMI_VERSIONS:
+        raise FmuBuildError(f"fmi_version = {fmi_version!r} refused: the C FMUs are built for FMI {FMI_VERSIONS}")
+    fmu_name = f"{spec.model}.fmu"
+    tools = _toolchain(fmu_name, fmi_version)
+    if tools is None:
+        return None
+    compiler, headers = tools
+    model = _model(spec, mirrored, Path(source_dir) if source_dir is not None else model_dir(spec))
+    xml, csource = _sources(model, fmi_version)
+    entries = {"modelDescription.xml": xml.encode("utf-8"), **_compile(spec, compiler, headers, csource, fmi_version),
+               f"sources/{spec.source}": csource.encode("utf-8"), **readme_entries(model.readme, spec.model)}
+    if fmi_version == 3:
+        entries[f"sources/{BUILD_DESCRIPTION_NAME}"] = build_description(spec.model, spec.source)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    final = write_archive(out / fmu_name, entries)
-    problems = _validate(final)
-    if problems:
-        final.unlink()
-        raise FmuBuildError(f"{fmu_name}: fmpy validate found {len(problems)} problem(s): " + "; ".join(problems))
-    logger.info("built %s (C source FMU, compiled with %s)", final, compiler)
+    final = write_archive(out / fmu_name, entries)  # fmpy validate: FmuValidationError, no file, when it fails
+    logger.info("built %s (FMI %d.0 C source FMU, %s, compiled with %s)", final, fmi_version,
+                ", ".join(name.split("/")[1] for name in entries if name.startswith("binaries/")), compiler)
     return final
 
 
-def _validate(path: Path) -> list[str]:
-    return [str(p).strip() for p in validate_fmu(str(path))]
-
-
-def build_c_plant(out_dir: str | os.PathLike) -> Path | None:
+def build_c_plant(out_dir: str | os.PathLike, *, fmi_version: int = 2) -> Path | None:
     """``ExoKneeIdealC.fmu`` (see :func:`build_native`), from :func:`c_plant_dir`."""
-    return build_native(NATIVE_FMUS[0], out_dir, source_dir=c_plant_dir())
+    return build_native(NATIVE_FMUS[0], out_dir, source_dir=c_plant_dir(), fmi_version=fmi_version)

@@ -10,7 +10,8 @@
 * the C FMUs of :data:`gacpp.fmu.native.NATIVE_FMUS` (``ExoKneeIdealC.fmu``, the ``ideal``
   plant; ``GacppControllerC.fmu`` and ``GaitPatternC.fmu``, the contracts of GacppController and
   GaitPattern with no Python at run time), when a C compiler is found (each skipped with a
-  logged reason otherwise);
+  logged reason otherwise): FMI 2.0 in ``build/``, FMI 3.0 under the same names in
+  ``build/fmi3/`` (``built["fmi3/<model>"]``), each with a win64 binary when MinGW-w64 is found;
 * ``GacppWalkOn.fmu`` (the three role FMUs in fmpy's container) and ``GacppWalkOn.ssp`` (SSP
   1.0), see :mod:`gacpp.fmu.packaging`. Both couple the FMUs with a Jacobi scheme, so they are
   built with the plant's one-sample ``delay`` effect off: the coupling itself supplies that
@@ -38,10 +39,13 @@ from gacpp.fmu.packaging import build_container, build_ssp
 from gacpp.fmu.references import REF_DURATION, reference_signals, write_reference_files
 from gacpp.fmu.sources import fmu_src_file, sources_digest, sources_fingerprint
 
-__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "build_all", "build_python_fmu",
+__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "FMI3_DIR", "build_all", "build_python_fmu",
            "build_native_fmu", "is_current", "ensure_built"]
 
 logger = logging.getLogger(__name__)
+
+FMI3_DIR = "fmi3"
+"""The folder of ``build/`` that holds the FMI 3.0 builds of the C FMUs, under the same names."""
 
 
 def build_python_fmu(spec: PythonFmu, out_dir: str | Path, *, shim: bool | None = None) -> Path:
@@ -58,18 +62,19 @@ def build_python_fmu(spec: PythonFmu, out_dir: str | Path, *, shim: bool | None 
     return build_fmu(script, out_dir, readme=fmu_readme(script, md, spec.notes), **common)
 
 
-def build_native_fmu(model: str | NativeFmu, out_dir: str | Path, *, shim: bool | None = None) -> Path | None:
+def build_native_fmu(model: str | NativeFmu, out_dir: str | Path, *, shim: bool | None = None,
+                     fmi_version: int = 2) -> Path | None:
     """Build one C FMU of :data:`gacpp.fmu.native.NATIVE_FMUS` (None without a C compiler); the
     pythonfmu FMU whose contract it takes is built first, in a temporary folder."""
     spec = native_spec(model) if isinstance(model, str) else model
     if spec.mirrors is None:
-        return build_native(spec, out_dir)
+        return build_native(spec, out_dir, fmi_version=fmi_version)
     python = next(p for p in PYTHON_FMUS if p.model == spec.mirrors)
     with tempfile.TemporaryDirectory(prefix="gacpp-build-") as tmp:
         kw = {} if shim is None else {"shim": shim}
         mirrored = build_fmu(fmu_src_file(python.script), tmp, model_name=python.model, packages=python.packages,
                              requirements=python.requirements, **kw)
-        return build_native(spec, out_dir, mirrored=mirrored)
+        return build_native(spec, out_dir, mirrored=mirrored, fmi_version=fmi_version)
 
 
 def build_all(out_dir: str | Path = "build", *, references: bool = True, packages: bool = True,
@@ -88,10 +93,13 @@ def build_all(out_dir: str | Path = "build", *, references: bool = True, package
             continue
         built[spec.model] = build_python_fmu(spec, out, shim=shim)
         logger.info("built %s", built[spec.model])
-    for native in NATIVE_FMUS:  # the C FMUs, when a C compiler is present
+    for native in NATIVE_FMUS:  # the C FMUs, FMI 2.0 and 3.0, when a C compiler is present
         path = build_native(native, out, mirrored=built.get(native.mirrors))
         if path is not None:
             built[native.model] = path
+        path = build_native(native, out / FMI3_DIR, mirrored=built.get(native.mirrors), fmi_version=3)
+        if path is not None:
+            built[f"{FMI3_DIR}/{native.model}"] = path
     if packages:
         roles = {role: built[model] for role, model in DEFAULT_MODELS.items()}
         built["GacppWalkOn.fmu"] = build_container(roles, out, parameters=PACKAGED_PARAMETERS)

@@ -1,7 +1,7 @@
 /*
- * ExoKneeIdealC: the `ideal` scenario of the gacpp knee plant as an FMI 2.0 co-simulation FMU
- * written in C (no Python inside), for the plant role of shared/design/interface.md.  The FMI
- * side is the project's framework (fmu_src/native/fmi2_cs.h); this file is the model.
+ * ExoKneeIdealC: the `ideal` scenario of the gacpp knee plant as an FMI 2.0 and FMI 3.0
+ * co-simulation FMU written in C (no Python inside), for the plant role.  The FMI side is the
+ * project's framework (fmu_src/native/cs_core.h); this file is the model.
  *
  *     stance:  J_st theta'' + B_st theta' = u + m_st g l_st sin(theta)
  *     swing:   J_sw theta'' + B_sw theta' = u - m_sw g l_sw sin(theta)
@@ -21,14 +21,15 @@
  *
  * The build (gacpp/fmu/native.py) replaces the GUID placeholder below by the GUID of the model
  * description (modelDescription.xml beside this file, whose value references and start values
- * agree with the table below: tests/test_c_plant.py checks it through the binary).
+ * agree with the table below: the paper's numbers are the same @CS_...@ facts in both, and
+ * tests/test_c_plant.py checks it through the binary).
  */
 
 #include <math.h>
 #include <stdio.h>
 #include <string.h>
 
-#include "fmi2_cs.h"
+#include "cs_core.h"
 
 #ifndef EXOKNEE_GUID
 #define EXOKNEE_GUID "@GUID@"
@@ -52,18 +53,19 @@ static const char *nonnegative(double v) { return v >= 0.0 ? NULL : "it must be 
 
 #define PARAM(name, start, check) {#name, CS_REAL, CS_PARAMETER, CS_FIXED, offsetof(Vars, name), 1, start, 0, 0, 0, 0, check, 0, 0}
 
-/* Defaults: Table 2 means (the `ideal` scenario of plants.KneePlantConfig). */
+/* Defaults: Table 2 means, g and the torque limit of gacpp/core/paper.py (the `ideal` scenario of
+ * plants.KneePlantConfig), through the generated cs_facts.h. */
 static const cs_variable VARIABLES[] = {
-    PARAM(J_stance, 0.036548, positive),
-    PARAM(B_stance, 76.587, nonnegative),
-    PARAM(m_stance, 70.5, nonnegative),
-    PARAM(l_stance, 0.457, nonnegative),
-    PARAM(J_swing, 0.0049783, positive),
-    PARAM(B_swing, 4.91, nonnegative),
-    PARAM(m_swing, 11.0, nonnegative),
-    PARAM(l_swing, 0.237, nonnegative),
-    PARAM(g, 9.81, nonnegative),
-    PARAM(tau_max, 115.0, positive),
+    PARAM(J_stance, CS_TABLE2_J_STANCE, positive),
+    PARAM(B_stance, CS_TABLE2_B_STANCE, nonnegative),
+    PARAM(m_stance, CS_TABLE2_M_STANCE, nonnegative),
+    PARAM(l_stance, CS_TABLE2_L_STANCE, nonnegative),
+    PARAM(J_swing, CS_TABLE2_J_SWING, positive),
+    PARAM(B_swing, CS_TABLE2_B_SWING, nonnegative),
+    PARAM(m_swing, CS_TABLE2_M_SWING, nonnegative),
+    PARAM(l_swing, CS_TABLE2_L_SWING, nonnegative),
+    PARAM(g, CS_PAPER_G, nonnegative),
+    PARAM(tau_max, CS_PAPER_TAU_MAX, positive),
     PARAM(theta0, 0.08726646259971647, NULL), /* 5 deg */
     PARAM(omega0, 0.0, NULL),
     {"tau", CS_REAL, CS_INPUT, CS_CONTINUOUS, offsetof(Vars, tau), 1, 0.0, 0, 0, 0, 0, NULL, 0, 0},

@@ -1,7 +1,8 @@
 <?xml version="1.0" encoding="UTF-8"?>
-<!-- Template of the model description of ExoKneeIdealC (gacpp/fmu/native.py replaces @GUID@).
-     The value references and start values must agree with exoknee_ideal.c (tests/test_c_plant.py
-     checks it through the binary). -->
+<!-- Template of the model description of ExoKneeIdealC (gacpp/fmu/native.py replaces @GUID@
+     and each @CS_...@ by the number of gacpp/core/paper.py that exoknee_ideal.c takes from
+     cs_facts.h). The value references and other start values must agree with exoknee_ideal.c
+     (tests/test_c_plant.py checks it through the binary). -->
 <fmiModelDescription
   fmiVersion="2.0"
   modelName="ExoKneeIdealC"
@@ -65,36 +66,36 @@
   <ModelVariables>
     <!-- index 1 -->
     <ScalarVariable name="J_stance" valueReference="0" description="total joint inertia in stance (Table 2 mean), &gt; 0" causality="parameter" variability="fixed" initial="exact">
-      <Real start="0.036548" unit="kg.m2" min="0"/>
+      <Real start="@CS_TABLE2_J_STANCE@" unit="kg.m2" min="0"/>
     </ScalarVariable>
     <ScalarVariable name="B_stance" valueReference="1" description="viscous damping in stance (Table 2 mean)" causality="parameter" variability="fixed" initial="exact">
-      <Real start="76.587" unit="N.m.s/rad" min="0"/>
+      <Real start="@CS_TABLE2_B_STANCE@" unit="N.m.s/rad" min="0"/>
     </ScalarVariable>
     <ScalarVariable name="m_stance" valueReference="2" description="mass of the stance gravity term (body over the knee)" causality="parameter" variability="fixed" initial="exact">
-      <Real start="70.5" unit="kg" min="0"/>
+      <Real start="@CS_TABLE2_M_STANCE@" unit="kg" min="0"/>
     </ScalarVariable>
     <ScalarVariable name="l_stance" valueReference="3" description="lever arm of the stance gravity term" causality="parameter" variability="fixed" initial="exact">
-      <Real start="0.457" unit="m" min="0"/>
+      <Real start="@CS_TABLE2_L_STANCE@" unit="m" min="0"/>
     </ScalarVariable>
     <!-- index 5 -->
     <ScalarVariable name="J_swing" valueReference="4" description="total joint inertia in swing (Table 2 mean), &gt; 0" causality="parameter" variability="fixed" initial="exact">
-      <Real start="0.0049783" unit="kg.m2" min="0"/>
+      <Real start="@CS_TABLE2_J_SWING@" unit="kg.m2" min="0"/>
     </ScalarVariable>
     <ScalarVariable name="B_swing" valueReference="5" description="viscous damping in swing (Table 2 mean)" causality="parameter" variability="fixed" initial="exact">
-      <Real start="4.91" unit="N.m.s/rad" min="0"/>
+      <Real start="@CS_TABLE2_B_SWING@" unit="N.m.s/rad" min="0"/>
     </ScalarVariable>
     <ScalarVariable name="m_swing" valueReference="6" description="mass of the swing gravity term (shank and foot)" causality="parameter" variability="fixed" initial="exact">
-      <Real start="11.0" unit="kg" min="0"/>
+      <Real start="@CS_TABLE2_M_SWING@" unit="kg" min="0"/>
     </ScalarVariable>
     <ScalarVariable name="l_swing" valueReference="7" description="lever arm of the swing gravity term" causality="parameter" variability="fixed" initial="exact">
-      <Real start="0.237" unit="m" min="0"/>
+      <Real start="@CS_TABLE2_L_SWING@" unit="m" min="0"/>
     </ScalarVariable>
     <!-- index 9 -->
     <ScalarVariable name="g" valueReference="8" description="gravitational acceleration" causality="parameter" variability="fixed" initial="exact">
-      <Real start="9.81" unit="m/s2" min="0"/>
+      <Real start="@CS_PAPER_G@" unit="m/s2" min="0"/>
     </ScalarVariable>
     <ScalarVariable name="tau_max" valueReference="9" description="torque saturation of the actuator: tau is clipped to +-tau_max, &gt; 0" causality="parameter" variability="fixed" initial="exact">
-      <Real start="115.0" unit="N.m" min="0"/>
+      <Real start="@CS_PAPER_TAU_MAX@" unit="N.m" min="0"/>
     </ScalarVariable>
     <ScalarVariable name="theta0" valueReference="10" description="initial knee angle (5 deg, the gait pattern's initial reference)" causality="parameter" variability="fixed" initial="exact">
       <Real start="0.08726646259971647" unit="rad"/>

@@ -24,7 +24,7 @@
 #include <stdio.h>
 #include <string.h>
 
-#include "fmi2_cs.h"
+#include "cs_core.h"
 #include "gacpp_controller_vars.h"
 
 #ifndef GACPP_CONTROLLER_GUID

@@ -1,8 +1,8 @@
 /*
- * GaitPatternC: the analytic gait pattern (plants.GaitPattern) as an FMI 2.0 co-simulation FMU
- * in C, on the project's framework (fmu_src/native/fmi2_cs.h).  The contract of GaitPattern.fmu
- * without its csv_path parameter: the variable table comes from that FMU's model description,
- * generated at build time into gait_pattern_vars.h by gacpp/fmu/native.py.
+ * GaitPatternC: the analytic gait pattern (plants.GaitPattern) as an FMI 2.0 and FMI 3.0
+ * co-simulation FMU in C, on the project's framework (fmu_src/native/cs_core.h).  The contract
+ * of GaitPattern.fmu without its csv_path parameter: the variable table comes from that FMU's
+ * model description, generated at build time into gait_pattern_vars.h by gacpp/fmu/native.py.
  *
  *     theta_ref(t) = base_angle + bump * sin(pi s)^2,   s = (t - t_phase_start) / T_phase
  *
@@ -15,7 +15,7 @@
 #include <stdio.h>
 #include <string.h>
 
-#include "fmi2_cs.h"
+#include "cs_core.h"
 #include "gait_pattern_vars.h"
 
 #ifndef GAIT_PATTERN_GUID

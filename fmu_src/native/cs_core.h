@@ -1,33 +1,41 @@
 /*
- * fmi2_cs.h: the project's small FMI 2.0 co-simulation framework for FMUs written in C.
+ * cs_core.h: the model API of the project's small co-simulation framework for FMUs written in C,
+ * free of any FMI version.
  *
- * Layout as in the Modelica Association's Reference-FMUs: fmi2_cs.c is the thin layer of the
- * FMI 2.0 functions over one shared co-simulation core (state machine, variable table, get/set,
- * FMU state, logging); each model is one file of its own that defines
+ * Layout as in the Modelica Association's Reference-FMUs: one shared co-simulation core
+ * (cs_core.c: state machine, variable table, get/set, FMU state, logging, step checks) under a
+ * thin layer of FMI functions per FMI version (fmi2_layer.c over fmi2_layer.h, fmi3_layer.c over
+ * fmi3_layer.h); each model is one file of its own that defines
  *
  *     const cs_model CS_MODEL = { ... };
  *
- * with its declarative variable table and its hooks.  The values of the variables live in one
- * struct of the model (``vars_size`` bytes; a cs_variable gives the offset of each value: a
- * double for Real, an int for Integer and Boolean), the model's memory in another
- * (``memory_size`` bytes, plain data only); both, with the core's state machine, form the FMU
- * state.  ``derived_size`` bytes hold what ``setup`` computes from the parameters (a design,
- * caches): not part of the FMU state, rebuilt by ``setup`` when a state is restored.
+ * with its declarative variable table and its hooks, and is built unchanged into an FMI 2.0 and
+ * an FMI 3.0 FMU.  The values of the variables live in one struct of the model (``vars_size``
+ * bytes; a cs_variable gives the offset of each value: a double for Real, an int for Integer and
+ * Boolean), the model's memory in another (``memory_size`` bytes, plain data only); both, with
+ * the core's state machine, form the FMU state.  ``derived_size`` bytes hold what ``setup``
+ * computes from the parameters (a design, caches): not part of the FMU state, rebuilt by
+ * ``setup`` when a state is restored.
  *
  * The rules are those of the project's Python slave base (fmu_src/base/slave.py): an illegal
- * call or refused value returns fmi2Error with the reason logged and starts the error state,
- * which only fmi2Reset and fmi2SetFMUstate leave; a step that cannot be computed returns
- * fmi2Discard (fmi2Terminate stays legal); fmi2Fatal is never returned.  See README.md here.
+ * call or refused value returns an error status (fmi2Error, fmi3Error) with the reason logged and
+ * starts the error state, which only Reset and SetFMUState leave; a step that cannot be computed
+ * returns a discard (Terminate stays legal); a fatal status is never returned.  See README.md
+ * here.
  *
- * The build (gacpp/fmu/native.py) compiles the framework and one model as a single translation
- * unit, which is also what a source FMU ships (sources/<model>.c).
+ * The build (gacpp/fmu/native.py) compiles one layer, the core and one model as a single
+ * translation unit, which is also what a source FMU ships (sources/<model>.c): the layer's
+ * header, the generated cs_facts.h, this file, the model's generated table (if any), the model
+ * file, cs_core.c and the layer.  A model's own exported functions use the names FMI2_Export and
+ * fmi2Component, which fmi3_layer.h gives in an FMI 3.0 build too.
  */
-#ifndef GACPP_FMI2_CS_H
-#define GACPP_FMI2_CS_H
+#ifndef GACPP_CS_CORE_H
+#define GACPP_CS_CORE_H
 
 #include <stddef.h>
 
-#include "fmi2Functions.h"
+/* generated at build time: the step tolerances and the paper's numbers (gacpp/fmu/native.py) */
+#include "cs_facts.h"
 
 #define CS_REASON_SIZE 512  /* the first reason of the error state, kept in the FMU state */
 #define CS_MESSAGE_SIZE 1024
@@ -62,8 +70,8 @@ typedef struct cs_instance cs_instance;
 
 typedef enum {
     CS_OK = 0,  /* done */
-    CS_DISCARD, /* a step that could not be computed (fmi2Discard, FMI "stepFailed") */
-    CS_ERROR    /* refused (fmi2Error, the error state) */
+    CS_DISCARD, /* a step that could not be computed (fmi2Discard / fmi3Discard) */
+    CS_ERROR    /* refused (fmi2Error / fmi3Error, the error state) */
 } cs_result;
 
 typedef struct {
@@ -76,7 +84,7 @@ typedef struct {
     int step_size_vr;               /* a Real parameter every step size must equal (rel. 1e-6), or -1 */
     /* optional: outputs read in initialization mode (after a set since the last call) */
     void (*initial_outputs)(cs_instance *inst);
-    /* at fmi2ExitInitializationMode and when a state is restored: compute the derived data
+    /* at ExitInitializationMode and when a state is restored: compute the derived data
      * (and, at initialisation, memory and outputs) from the parameters; CS_ERROR with the
      * reason in `why` refuses the parameters */
     cs_result (*setup)(cs_instance *inst, char *why, size_t size);
