@@ -331,3 +331,55 @@ def test_win64_dll_under_wine_equals_linux64(model, version, windows_host, unzip
             print(f"WIN64 {model} FMI {version}.0 {params or 'defaults'} {name}: {differ} of {len(a)} values differ, "
                   f"max |win64 - linux64| / max |linux64| = {worst:.3g}")
             assert worst <= WIN64_RTOL, (name, differ, worst)
+
+
+# ------------------------------------------------------------------------------------------------
+# ecos (ecospy), when installed: not a dependency of the project
+# ------------------------------------------------------------------------------------------------
+
+ECOS_LOOP = '''
+import json, sys
+from ecospy import EcosSimulation, EcosSimulationStructure
+d, out = sys.argv[1], sys.argv[2]
+ss = EcosSimulationStructure()
+for name, model in (("pattern", "GaitPatternC"), ("controller", "GacppControllerC"), ("plant", "ExoKneeIdealC")):
+    ss.add_model(name, f"{d}/{model}.fmu")
+for src, dst in (("pattern::theta_ref", "controller::theta_ref"), ("controller::tau", "plant::tau"),
+                 ("pattern::theta_ref_preview", "controller::theta_ref_preview"), ("plant::theta", "controller::theta")):
+    ss.make_real_connection(src, dst)
+ss.make_bool_connection("pattern::stance", "controller::stance")
+ss.make_bool_connection("pattern::stance", "plant::stance")
+with EcosSimulation(structure=ss, step_size=1e-3) as sim:
+    sim.init()
+    rows = []
+    for k in range(3000):
+        sim.step()
+        rows.append([sim.get_real("plant::theta"), sim.get_real("controller::tau"), sim.get_real("controller::d_hat")])
+    sim.terminate()
+json.dump(rows, open(out, "w"))
+'''
+
+
+def test_ecos_runs_the_fmi3_loop_as_the_fmi2_loop(built, tmp_path):
+    """ecos (``pip install ecospy``; its library needs Debian's libtbb12) couples the three FMI 3.0
+    FMUs into the walking loop and gives the FMI 2.0 loop's numbers bit for bit, each run a
+    process that exits with 0. ecospy 0.7.2 skips the controller's Enumeration parameters ("of
+    unsupported type"), so there the mode can be chosen only in the FMI 2.0 FMU."""
+    import importlib.util
+    import json
+    import sys
+
+    if importlib.util.find_spec("ecospy") is None:
+        pytest.skip("ecospy is not installed (pip install ecospy): not a dependency of the project")
+    (tmp_path / "loop.py").write_text(ECOS_LOOP)
+    rows = {}
+    for version in (2, 3):
+        folder = built[version, "ExoKneeIdealC"].parent
+        out = tmp_path / f"fmi{version}.json"
+        proc = subprocess.run([sys.executable, str(tmp_path / "loop.py"), str(folder), str(out)], capture_output=True,
+                              text=True, timeout=600, cwd=tmp_path)
+        assert proc.returncode == 0, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
+        rows[version] = json.loads(out.read_text())
+    assert rows[3] == rows[2] and len(rows[2]) == 3000
+    theta = [r[0] for r in rows[2]]
+    assert max(theta) - min(theta) > 0.1  # it walked
