@@ -278,8 +278,9 @@ class Fuzzer:
         lib, rng = self.lib, self.rng
         r = rng.random()
         if r < 0.14:
+            start, stop = rng.choice([0.0, 0.0, 0.0, -1.0, math.nan]), rng.choice([10.0, 0.5, math.inf])
             self.call("fmi3EnterInitializationMode", lib.fmi3EnterInitializationMode, c, rng.random() < 0.5, 1e-6,
-                      rng.choice([0.0, 0.0, 0.0, -1.0, math.nan]), rng.random() < 0.3, rng.choice([10.0, 0.5, math.inf]))
+                      start, rng.random() < 0.3, stop)
             self.t = 0.0
         elif r < 0.26:
             self.call("fmi3ExitInitializationMode", lib.fmi3ExitInitializationMode, c)

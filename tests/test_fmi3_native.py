@@ -176,7 +176,8 @@ def test_fmi3_description_is_the_fmi2_description(model, built):
     assert not cs3.hasEventMode and cs3.maxOutputDerivativeOrder == 0
     assert cs3.canHandleVariableCommunicationStepSize == cs2.canHandleVariableCommunicationStepSize
     if model == "GacppControllerC":  # the controller declares its sample period
-        assert not cs3.canHandleVariableCommunicationStepSize and float(cs3.fixedInternalStepSize) == float(v3["Ts"].start)
+        assert not cs3.canHandleVariableCommunicationStepSize
+        assert float(cs3.fixedInternalStepSize) == float(v3["Ts"].start)
     else:
         assert cs3.fixedInternalStepSize is None
 
@@ -186,7 +187,6 @@ def test_facts_come_from_their_python_homes(built):
     torque limit, as C constants in every FMU's source; the C plant's XML start values and its
     binary's defaults are the same numbers."""
     from fmpy import read_model_description
-
     from gacpp.fmu_src.base.slave import COMM_POINT_RTOL, STEP_SIZE_RTOL
 
     facts = native.facts()

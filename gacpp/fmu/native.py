@@ -57,10 +57,21 @@ from gacpp.core import paper
 from gacpp.errors import FmuBuildError
 from gacpp.fmu.builder import write_archive
 from gacpp.fmu.description import readme_entries
-from gacpp.fmu.fmi3_description import (BUILD_DESCRIPTION_NAME, TYPE_FLAGS_NAME, build_description,
-                                        fmi3_description, type_flags_header)
+from gacpp.fmu.fmi3_description import (
+    BUILD_DESCRIPTION_NAME,
+    TYPE_FLAGS_NAME,
+    build_description,
+    fmi3_description,
+    type_flags_header,
+)
 from gacpp.fmu.sources import fmu_src_file
-from gacpp.toolchain import compile_shared_library, find_c_compiler, find_mingw, fmi2_header_dir, fmi3_header_dir
+from gacpp.toolchain import (
+    compile_shared_library,
+    find_c_compiler,
+    find_mingw,
+    fmi2_header_dir,
+    fmi3_header_dir,
+)
 
 __all__ = ["NativeFmu", "NATIVE_FMUS", "FRAMEWORK", "LAYERS", "FMI_VERSIONS", "PLATFORMS", "FACTS_NAME",
            "build_native", "native_spec", "model_dir", "translation_unit", "variables_header", "mirrored_description",
@@ -316,7 +327,8 @@ def variables_header(spec: NativeFmu, root: ET.Element, script: Path) -> str:
         check = _C_VALIDATORS[validators[name]] if name in validators else "NULL"
         fields.append(f"    {ctype} {name};")
         vrs.append(f"    VR_{name} = {vr},")
-        rows.append(f'    {{"{name}", {code}, CS_{causality.upper()}, CS_{variability.upper()}, offsetof(Vars, {name}), '
+        rows.append(f'    {{"{name}", {code}, CS_{causality.upper()}, CS_{variability.upper()}, '
+                    f"offsetof(Vars, {name}), "
                     f"{int(start is not None)}, {_c_number(start) if start is not None else '0'}, "
                     f"{bounds[0][0]}, {bounds[1][0]}, {bounds[0][1]}, {bounds[1][1]}, {check}, "
                     f"{int(name in safe)}, {repr(safe[name]) if name in safe else '0'}}},")
@@ -361,7 +373,8 @@ def _toolchain(fmu_name: str, fmi_version: int) -> tuple[str, Path] | None:
         return None
     compiler = find_c_compiler()
     if compiler is None:
-        logger.warning("%s not built: no C compiler (neither `cc` nor `gcc` is on PATH); the C FMU is skipped", fmu_name)
+        logger.warning("%s not built: no C compiler (neither `cc` nor `gcc` is on PATH); the C FMU is skipped",
+                       fmu_name)
         return None
     headers = fmi2_header_dir() if fmi_version == 2 else fmi3_header_dir()
     if headers is None:
