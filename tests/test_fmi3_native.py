@@ -491,3 +491,21 @@ def test_fmi3_random_call_sequences(model, wide, built):
     counts = dict(item.split(":") for item in last.split()[2:])
     assert int(counts.get("0", 0)) > 300 and int(counts.get("3", 0)) > 300, counts
     assert "4" not in counts
+
+
+def test_without_mingw_the_build_is_linux64_only_and_says_so(tmp_path, monkeypatch, caplog):
+    import logging
+
+    monkeypatch.setattr(native, "find_mingw", lambda: None)
+    with caplog.at_level(logging.WARNING, logger="gacpp.fmu.native"):
+        fmu = native.build_c_plant(tmp_path, fmi_version=3)
+    names = zipfile.ZipFile(fmu).namelist()
+    assert "binaries/x86_64-linux/ExoKneeIdealC.so" in names and not any("windows" in n for n in names)
+    assert any("no win64 binary" in r.getMessage() and "x86_64-w64-mingw32-gcc" in r.getMessage()
+               for r in caplog.records)
+
+
+def test_fmi3_build_is_reproducible(built, tmp_path):
+    """Two builds of the same sources are byte-identical, win64 DLLs included (no link time stamp)."""
+    again = native.build_c_plant(tmp_path, fmi_version=3)
+    assert again.read_bytes() == built[3, "ExoKneeIdealC"].read_bytes()

@@ -345,7 +345,8 @@ ss = EcosSimulationStructure()
 for name, model in (("pattern", "GaitPatternC"), ("controller", "GacppControllerC"), ("plant", "ExoKneeIdealC")):
     ss.add_model(name, f"{d}/{model}.fmu")
 for src, dst in (("pattern::theta_ref", "controller::theta_ref"), ("controller::tau", "plant::tau"),
-                 ("pattern::theta_ref_preview", "controller::theta_ref_preview"), ("plant::theta", "controller::theta")):
+                 ("pattern::theta_ref_preview", "controller::theta_ref_preview"),
+                 ("plant::theta", "controller::theta")):
     ss.make_real_connection(src, dst)
 ss.make_bool_connection("pattern::stance", "controller::stance")
 ss.make_bool_connection("pattern::stance", "plant::stance")
