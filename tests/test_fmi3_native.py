@@ -7,6 +7,7 @@ builds in tests/test_fmi_hosts.py; the generated constants (cs_facts.h) are chec
 from __future__ import annotations
 
 import ctypes
+import re
 import subprocess
 import sys
 import zipfile
@@ -27,9 +28,13 @@ ERROR = 3  # fmi3Error
 FUZZER = Path(__file__).with_name("fmi3_fuzz.py")
 
 
+_BUILT: dict = {}
+
+
 @pytest.fixture(scope="module")
 def built(project_fmus):
-    return {(v, m): project_fmus[m if v == 2 else f"fmi3/{m}"] for m in MODELS for v in (2, 3)}
+    _BUILT.update({(v, m): project_fmus[m if v == 2 else f"fmi3/{m}"] for m in MODELS for v in (2, 3)})
+    return dict(_BUILT)
 
 
 @pytest.fixture(scope="module")
@@ -162,9 +167,13 @@ def test_fmi3_description_is_the_fmi2_description(model, built):
             enums[v.name] = [(item.name, int(item.value)) for item in w.declaredType.items]
         else:
             assert w.type == types[v.type], v.name
-    assert set(enums) == {name for name in CHOICES if name in v3}  # the controller's choices, nothing else
-    for name, items in enums.items():
-        assert items == [(choice, i) for i, choice in enumerate(CHOICES[name])], name
+    listed = {v.name for v in d2.modelVariables if v.type == "Integer" and v.causality == "parameter"
+              and re.search(r"\(0 = \w+(, \d+ = \w+)+\)", v.description or "")}
+    assert set(enums) == listed  # the parameters whose description lists their choices, nothing else
+    if model == "GacppControllerC":  # the controller's choices, as gacpp.core.controller names them
+        assert set(enums) == set(CHOICES) & set(v3) and len(enums) == 5
+        for name, items in enums.items():
+            assert items == [(choice, i) for i, choice in enumerate(CHOICES[name])], name
     assert [(u.variable.name, sorted(d.name for d in u.dependencies)) for u in d3.outputs] == \
            [(u.variable.name, sorted(d.name for d in u.dependencies)) for u in d2.outputs]
     assert [(u.variable.name, sorted(d.name for d in u.dependencies)) for u in d3.initialUnknowns] == \
@@ -218,6 +227,12 @@ def _first_output(s):
     return next(v.name for v in s.md.modelVariables if v.causality == "output" and v.type == "Float64")
 
 
+def _variables(model):
+    from fmpy import read_model_description
+
+    return read_model_description(str(_BUILT[3, model])).modelVariables
+
+
 def _illegal_cases(model):
     """(what, prepare(s), the illegal call(s) -> status): the illegal-call probe of gacpp check in
     FMI 3.0 form, and the FMI 3.0 calls of features these FMUs do not have."""
@@ -267,8 +282,9 @@ def _illegal_cases(model):
         ("model exchange", inited, lambda s: s.dll.fmi3SetTime(s.c, 0.5)),
         ("an unknown log category", none, lambda s: s.dll.fmi3SetDebugLogging(
             s.c, True, 1, (ctypes.c_char_p * 1)(b"logNothing"))),
-        ("a Boolean that is neither 0 nor 1", none, lambda s: s.set_raw_boolean(2)),
     ]
+    if any(v.type == "Boolean" and v.causality != "output" for v in _variables(model)):
+        cases.append(("a Boolean that is neither 0 nor 1", none, lambda s: s.set_raw_boolean(2)))
     if model == "GacppControllerC":
         cases += [
             ("a step other than the sample period", inited, lambda s: s.step(0.0, 2 * H)),
@@ -296,11 +312,11 @@ def _with_helpers(s):
 
 
 @pytest.mark.parametrize("model", MODELS)
-def test_fmi3_illegal_calls_are_errors_with_the_reason(model, make):
+def test_fmi3_illegal_calls_are_errors_with_the_reason(model, make, built):
     """Each illegal call returns fmi3Error, logs why (logStatusError) and starts the error state,
     in which the next call that changes something is refused too; fmi3Reset leaves it."""
     cases = _illegal_cases(model)
-    assert len(cases) >= 26
+    assert len(cases) >= 25
     for what, prepare, call in cases:
         s = _with_helpers(make(model, name=what[:20]))
         prepare(s)

@@ -156,9 +156,9 @@ def recorded(unzipped) -> dict[str, tuple[list[list], list[list]]]:
     """The all-native FMI 2.0 loop through fmpy: ``{model: (input rows, output rows)}``."""
     ios = {m: Io(unzipped[2, m]) for m in MODELS}
     producers = {name: m for m in MODELS for name in ios[m].outputs}
-    for m in MODELS:
-        missing = [n for n in ios[m].inputs if n not in producers]
-        assert not missing, f"{m}: no FMU of the loop gives the inputs {missing}"
+    # an input no FMU of the loop gives keeps its start value
+    held = {(m, n): float(ios[m].var[n].start) if ios[m].var[n].type == "Real" else int(ios[m].var[n].start == "true")
+            for m in MODELS for n in ios[m].inputs if n not in producers}
     slaves = {m: _fmpy_slave(unzipped[2, m], 2, m) for m in MODELS}
     for m in MODELS:
         _init(slaves[m], 2, ios[m], {})
@@ -167,7 +167,7 @@ def recorded(unzipped) -> dict[str, tuple[list[list], list[list]]]:
     for k in range(N):
         value = {name: outs[m][ios[m].outputs.index(name)] for name, m in producers.items()}
         for m in MODELS:
-            row = [value[n] for n in ios[m].inputs]
+            row = [value[n] if n in value else held[m, n] for n in ios[m].inputs]
             for name, v in zip(ios[m].inputs, row):
                 _set(slaves[m], 2, ios[m].var[name], v)
             rec[m][0].append(row)
