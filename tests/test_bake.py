@@ -72,3 +72,37 @@ def test_a_bad_baked_file_is_refused_at_instantiation_with_the_reason(project_fm
     with pytest.raises(FmuError, match="instantiation failed"):
         run_cosimulation(duration=0.01, fmus={"plant": bad})
     assert "line 2: expected name = value, got 'not a line'" in caplog.text
+
+
+@pytest.mark.parametrize("model", ["GacppControllerC", "fmi3/GacppControllerC"])
+def test_a_baked_c_controller_runs_the_loop_of_the_same_parameters_set_by_the_host(project_fmus, tmp_path, model):
+    if model not in project_fmus:
+        pytest.skip("the C FMUs are not built here (no C compiler)")
+    baked = bake_start_values(project_fmus[model], {"Kp": 500.0, "mode": 2, "feedforward": False},
+                              tmp_path / "GacppControllerC.fmu")
+    a = run_cosimulation(mode=None, duration=1.0, fmus={"controller": baked}, build_dir=project_fmus["dir"])
+    b = run_cosimulation(mode=None, duration=1.0, fmus={"controller": project_fmus[model]},
+                         build_dir=project_fmus["dir"],
+                         sets=["controller.Kp=500", "controller.mode=hybrid", "controller.feedforward=false"])
+    for name in b.data:
+        np.testing.assert_array_equal(a.data[name], b.data[name], err_msg=name)
+
+
+@pytest.mark.parametrize("text, reason", [
+    (b"Kp = 2e6\n", "line 1: Kp = 2e6 refused: above the maximum 1000000"),
+    (b"# fine\nKd = 0.5\nnope = 1\n", "line 3: no parameter 'nope'"),
+    (b"q_order = 2.5\n", "line 1: q_order = 2.5 is not an integer"),
+    (b"Kp 600\n", "line 1: expected name = value"),
+])
+def test_a_bad_baked_file_refuses_the_c_fmus_instantiation_with_the_reason(project_fmus, tmp_path, text, reason):
+    from gacpp.errors import FmuError
+
+    if "GacppControllerC" not in project_fmus:
+        pytest.skip("the C FMUs are not built here (no C compiler)")
+    baked = bake_start_values(project_fmus["GacppControllerC"], {"Kp": 500.0}, tmp_path / "ok.fmu")
+    bad = tmp_path / "bad.fmu"
+    with zipfile.ZipFile(baked) as z, zipfile.ZipFile(bad, "w") as out:
+        for info in z.infolist():
+            out.writestr(info, text if info.filename.endswith(START_VALUES) else z.read(info))
+    with pytest.raises(FmuError, match="instantiation failed: .*" + reason.replace("(", r"\(")):
+        run_cosimulation(duration=0.01, fmus={"controller": bad}, build_dir=project_fmus["dir"])

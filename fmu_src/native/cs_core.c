@@ -85,6 +85,8 @@ struct cs_instance {
     void *derived;
     size_t n_real_outputs;
     size_t *real_outputs; /* value references of the Real outputs: checked after every step */
+    double *baked;        /* start values of resources/gacpp_start_values.txt, per variable */
+    unsigned char *is_baked;
 };
 
 /* defined by the layer */
@@ -235,6 +237,10 @@ static void set_defaults(cs_instance *inst)
     for (i = 0; i < M->n_variables; i++) {
         const cs_variable *v = &M->variables[i];
         double value = v->has_start ? v->start : (v->has_safe ? v->safe : 0.0);
+        if (inst->is_baked[i]) {
+            value = inst->baked[i];
+            inst->written[i] = 1; /* the system's choice, as if the host had set it */
+        }
         if (v->type == CS_REAL) *real_at(inst, i) = value;
         else *int_at(inst, i) = (int)value;
     }
@@ -260,11 +266,16 @@ static cs_instance *new_instance(const char *name, cs_allocate allocate, cs_rele
     inst->payload = (unsigned char *)allocate(1, inst->payload_size);
     inst->derived = allocate(1, M->derived_size ? M->derived_size : 1);
     inst->real_outputs = (size_t *)allocate(M->n_variables + 1, sizeof(size_t));
-    if (inst->name == NULL || inst->payload == NULL || inst->derived == NULL || inst->real_outputs == NULL) {
+    inst->baked = (double *)allocate(M->n_variables + 1, sizeof(double));
+    inst->is_baked = (unsigned char *)allocate(M->n_variables + 1, 1);
+    if (inst->name == NULL || inst->payload == NULL || inst->derived == NULL || inst->real_outputs == NULL
+        || inst->baked == NULL || inst->is_baked == NULL) {
         if (inst->name) release(inst->name);
         if (inst->payload) release(inst->payload);
         if (inst->derived) release(inst->derived);
         if (inst->real_outputs) release(inst->real_outputs);
+        if (inst->baked) release(inst->baked);
+        if (inst->is_baked) release(inst->is_baked);
         release(inst);
         return NULL;
     }
@@ -288,7 +299,150 @@ static void free_instance(cs_instance *inst)
     release(inst->payload);
     release(inst->derived);
     release(inst->real_outputs);
+    release(inst->baked);
+    release(inst->is_baked);
     release(inst);
+}
+
+/* ------------------------------------------------------------------- baked start values */
+
+/* gacpp package bakes a system's parameters into a copy of the FMU: resources/gacpp_start_values.txt,
+ * one "name = value" line each (a number, true or false; '#' starts a comment), replaces the start
+ * values of those parameters, at instantiation and at every reset, as if the host had set them
+ * (the pythonfmu FMUs read the same file: fmu_src/base/slave.py). No file: nothing changes. */
+#define CS_START_VALUES "gacpp_start_values.txt"
+#define CS_START_VALUES_MAX 65536
+
+static const char *value_problem(const cs_variable *v, double value, char *buf, size_t size);
+
+/* The folder of resources/ as a path: an FMI 2.0 file URI (file:///a/b, file:/a/b, %XX escapes)
+ * or an FMI 3.0 path. 0 if it does not fit. */
+static int resource_folder(const char *location, char *path, size_t size)
+{
+    size_t n = 0;
+    const char *p = location;
+    if (strncmp(p, "file://", 7) == 0) {
+        p += 7;
+        if (strncmp(p, "localhost/", 10) == 0) p += 9;
+    } else if (strncmp(p, "file:", 5) == 0) {
+        p += 5;
+    }
+#if defined(_WIN32)
+    if (p[0] == '/' && p[1] != '\0' && p[2] == ':') p++; /* file:///C:/... */
+#endif
+    for (; *p != '\0'; p++) {
+        char c = *p;
+        if (c == '%' && p[1] != '\0' && p[2] != '\0') {
+            char hex[3] = {p[1], p[2], '\0'};
+            char *end;
+            long code = strtol(hex, &end, 16);
+            if (*end == '\0' && code > 0) {
+                c = (char)code;
+                p += 2;
+            }
+        }
+        if (n + 1 >= size) return 0;
+        path[n++] = c;
+    }
+    while (n > 0 && (path[n - 1] == '/' || path[n - 1] == '\\')) n--;
+    path[n] = '\0';
+    return 1;
+}
+
+static int find_parameter(const char *name)
+{
+    size_t i;
+    for (i = 0; i < M->n_variables; i++)
+        if (M->variables[i].causality == CS_PARAMETER && strcmp(M->variables[i].name, name) == 0) return (int)i;
+    return -1;
+}
+
+/* Read one "name = value" line into the baked values; NULL, or the problem. */
+static const char *bake_line(cs_instance *inst, char *line, char *why, size_t size)
+{
+    char *eq, *name, *value, *end;
+    double x;
+    int vr;
+    char *hash = strchr(line, '#');
+    if (hash != NULL) *hash = '\0';
+    while (*line == ' ' || *line == '\t' || *line == '\r') line++;
+    if (*line == '\0') return NULL;
+    eq = strchr(line, '=');
+    if (eq == NULL) return "expected name = value";
+    *eq = '\0';
+    name = line;
+    value = eq + 1;
+    for (end = eq; end > name && (end[-1] == ' ' || end[-1] == '\t'); end--) end[-1] = '\0';
+    while (*value == ' ' || *value == '\t') value++;
+    for (end = value + strlen(value); end > value && (end[-1] == ' ' || end[-1] == '\t' || end[-1] == '\r'); end--)
+        end[-1] = '\0';
+    vr = find_parameter(name);
+    if (vr < 0) {
+        snprintf(why, size, "no parameter '%s'", name);
+        return why;
+    }
+    if (strcmp(value, "true") == 0) x = 1.0;
+    else if (strcmp(value, "false") == 0) x = 0.0;
+    else {
+        x = strtod(value, &end);
+        if (end == value || *end != '\0') {
+            snprintf(why, size, "%s = %s is not a number", name, value);
+            return why;
+        }
+    }
+    if (M->variables[vr].type != CS_REAL && x != floor(x)) {
+        snprintf(why, size, "%s = %s is not an integer", name, value);
+        return why;
+    }
+    {
+        char buf[160];
+        const char *problem = value_problem(&M->variables[vr], x, buf, sizeof buf);
+        if (problem != NULL) {
+            snprintf(why, size, "%s = %s refused: %s", name, value, problem);
+            return why;
+        }
+    }
+    inst->baked[vr] = x;
+    inst->is_baked[vr] = 1;
+    return NULL;
+}
+
+/* Load resources/gacpp_start_values.txt of `location` when there is one, then apply the
+ * defaults; 0 on success, else the reason in why. */
+static int load_start_values(cs_instance *inst, const char *location, char *why, size_t size)
+{
+    char path[4096], *text, *line, *next;
+    FILE *f;
+    size_t n;
+    int number = 0;
+    why[0] = '\0';
+    if (location == NULL || location[0] == '\0' || !resource_folder(location, path, sizeof path - 32)) return 0;
+    strcat(path, "/" CS_START_VALUES);
+    f = fopen(path, "rb");
+    if (f == NULL) return 0; /* nothing baked */
+    text = (char *)inst->allocate(CS_START_VALUES_MAX + 1, 1);
+    if (text == NULL) {
+        fclose(f);
+        snprintf(why, size, CS_START_VALUES ": out of memory");
+        return -1;
+    }
+    n = fread(text, 1, CS_START_VALUES_MAX + 1, f);
+    fclose(f);
+    if (n > CS_START_VALUES_MAX) snprintf(why, size, CS_START_VALUES ": larger than %d bytes", CS_START_VALUES_MAX);
+    text[n > CS_START_VALUES_MAX ? CS_START_VALUES_MAX : n] = '\0';
+    for (line = text; why[0] == '\0' && line != NULL; line = next) {
+        char problem[256];
+        const char *bad;
+        next = strchr(line, '\n');
+        if (next != NULL) *next++ = '\0';
+        number++;
+        bad = bake_line(inst, line, problem, sizeof problem);
+        if (bad != NULL) snprintf(why, size, "resources/" CS_START_VALUES ": line %d: %s", number, bad);
+    }
+    inst->release(text);
+    if (why[0] != '\0') return -1;
+    set_defaults(inst);
+    return 0;
 }
 
 /* --------------------------------------------------------------------------- mode calls */

@@ -48,7 +48,6 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     const char *name = instanceName != NULL ? instanceName : "(null)";
     char text[CS_MESSAGE_SIZE];
     cs_instance *inst;
-    (void)fmuResourceLocation; /* no resources */
     (void)visible;
     if (functions == NULL) return NULL; /* no way to report anything */
     text[0] = '\0';
@@ -62,6 +61,10 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                  fmuGUID != NULL ? fmuGUID : "(null)", M->guid);
     inst = text[0] == '\0' ? new_instance(instanceName, functions->allocateMemory, functions->freeMemory) : NULL;
     if (inst == NULL && text[0] == '\0') snprintf(text, sizeof text, "fmi2Instantiate: out of memory");
+    if (inst != NULL && load_start_values(inst, fmuResourceLocation, text, sizeof text) != 0) {
+        free_instance(inst);
+        inst = NULL;
+    }
     if (inst == NULL) {
         if (functions->logger != NULL && loggingOn) emit(functions->logger, functions->componentEnvironment, name,
                                                          fmi2Error, "logStatusError", text);

@@ -58,7 +58,6 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
 {
     char text[CS_MESSAGE_SIZE];
     cs_instance *inst;
-    (void)resourcePath; /* no resources */
     (void)visible;
     (void)earlyReturnAllowed;       /* a step always completes: it never returns early */
     (void)requiredIntermediateVariables;
@@ -81,6 +80,10 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                  "%lu variables (a build error)", (unsigned long)CS_N_TYPE_FLAGS, (unsigned long)M->n_variables);
     inst = text[0] == '\0' ? new_instance(instanceName, NULL, NULL) : NULL;
     if (inst == NULL && text[0] == '\0') snprintf(text, sizeof text, "fmi3InstantiateCoSimulation: out of memory");
+    if (inst != NULL && load_start_values(inst, resourcePath, text, sizeof text) != 0) {
+        free_instance(inst);
+        inst = NULL;
+    }
     if (inst == NULL) {
         log_refusal(logMessage, instanceEnvironment, loggingOn, text);
         return NULL;
