@@ -288,8 +288,13 @@ def _bind_port(md, role: str, cv: ContractVariable, name: str, mapped: bool, by_
                 found = candidates(md, cv)
                 what = ("the plant decides its phase itself" if (role, cv.name) == ("plant", "stance")
                         else "not connected")
-                hint = (f"; if one of {', '.join(found)} is it, map it (--map {role}.{cv.name}=NAME)"
-                        if found else "")
+                names = [f.split(" (")[0] for f in found]
+                hint = ""
+                if len(names) == 1:
+                    hint = f"; if {names[0]} is it, map it (--map {role}.{cv.name}={names[0]})"
+                    binding.suggested[cv.name] = names[0]
+                elif names:
+                    hint = f"; if one of {', '.join(names)} is it, map it (--map {role}.{cv.name}=NAME)"
                 binding.notes.append(f"no {cv.name} input: {what}{hint}")
             return
         found = candidates(md, cv)
@@ -348,7 +353,7 @@ def bind_role(md, role: str, mapping: Mapping[str, str] | None = None, *, step_s
     for cv in OPTIONAL_CONTRACT[role]:
         _bind_port(md, role, cv, mapping.get(cv.name, cv.name), cv.name in mapping, by_name, binding, False)
     _substeps(md, role, step_size, options, binding)
-    bound = {p.variable.name for p in binding.ports.values()}
+    bound = {p.variable.name for p in binding.ports.values()} | set(binding.suggested.values())
     for v in md.modelVariables:
         if v.causality == "input" and v.name not in bound:
             binding.notes.append(f"input '{v.name}' is not part of the {role} role: it keeps its start value "

@@ -110,8 +110,9 @@ def _model_description(path: Path, strict: bool) -> tuple[Check, object]:
 def _role(path: Path, binding) -> list[Check]:
     role = binding.role
     if binding.problems:
-        checks = [Check(str(path), "role", False, f"cannot fill the {role} role: " +
-                        "; ".join(str(p) for p in binding.problems))]
+        checks = [Check(str(path), "role", False, f"cannot fill the {role} role: {p.variable}: expected {p.expected}; "
+                        f"found {p.found}") for p in binding.problems]
+        checks += [Check(str(path), "role", True, note, warning=True) for note in binding.notes]
         if binding.suggested:
             maps = " ".join(f"--map {role}.{k}={v}" for k, v in binding.suggested.items())
             checks.append(Check(str(path), "role", True, f"to try: {maps}", warning=True))
