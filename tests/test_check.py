@@ -32,7 +32,12 @@ def _copy(src: Path, dst: Path, *, drop=(), xml=None):
 
 
 def _by_name(checks):
-    return {c.name: c for c in checks}
+    """The check of each name; of several (the role's reasons and notes), the first that failed."""
+    out = {}
+    for c in checks:
+        if c.name not in out or (out[c.name].ok and not c.ok):
+            out[c.name] = c
+    return out
 
 
 @pytest.mark.parametrize("model, role", [("GacppController", "controller"), ("ExoKneePlant", "plant"),
@@ -78,14 +83,14 @@ def test_unit_changed(project_fmus, tmp_path):
     bad = _copy(project_fmus["ExoKneePlant"], tmp_path / "deg.fmu",
                 xml=lambda t: _in_variable(t, "theta", 'unit="rad"', 'unit="deg"'))
     c = _by_name(check_fmu(bad, "plant"))
-    assert not c["role"].ok and "variable 'theta'" in c["role"].detail and "unit deg" in c["role"].detail
+    assert not c["role"].ok and "theta: expected" in c["role"].detail and "unit deg" in c["role"].detail
 
 
 def test_contract_variable_renamed(project_fmus, tmp_path):
     bad = _copy(project_fmus["GacppController"], tmp_path / "renamed.fmu",
                 xml=lambda t: t.replace('name="tau"', 'name="torque"'))
     c = _by_name(check_fmu(bad, "controller"))
-    assert not c["role"].ok and "'tau'" in c["role"].detail and "no such variable" in c["role"].detail
+    assert not c["role"].ok and "tau: expected" in c["role"].detail and "no such variable" in c["role"].detail
 
 
 def test_output_given_a_start_value(project_fmus, tmp_path):
