@@ -4,7 +4,7 @@ Same configuration (GACPP controller, walkon plant, default gait), measured side
 run, alternating the two engines so that machine noise hits both; prints ``name: value`` lines:
 the medians and their ratio (target: <= 1.3), and the ratio of the
 fastest runs of each engine (the least disturbed pair on a noisy machine). ``master_loop`` says
-whether the master's C loop ran (gacpp/cloop.py) or its Python fallback.
+whether the master's C loop ran (gacpp/cosim/cloop.py) or its Python fallback.
 
 Then what a doStep costs beyond the slave's own ``step()`` (the slaves run in this interpreter:
 fmpy loads pythonfmu FMUs in-process): ``base_overhead_us`` (target: <= 1.5) is the FMI shim's
@@ -30,9 +30,9 @@ import sys
 import time
 
 from gacpp.cosim.fmu_engine import run_cosimulation
-from gacpp.fmu.registry import ensure_built
-from gacpp.cosim.master import CoSimulation
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.cosim.master import CoSimulation
+from gacpp.fmu.registry import ensure_built
 
 
 def _to_step_mode(opened: dict) -> None:
@@ -113,7 +113,6 @@ def overhead_figures(roles: dict, n: int = 5000) -> dict[str, dict[str, float]]:
     with cs:
         opened = cs._open
         _to_step_mode(opened)
-        base = sys.modules["gacpp.fmu_src.base.slave"].FmuSlaveBase
         mode_step = sys.modules["gacpp.fmu_src.base.declarations"].Mode.STEP
 
         def nothing(self, t, h):
