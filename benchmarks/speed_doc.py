@@ -552,12 +552,13 @@ def main(argv: list[str] | None = None) -> int:
     def progress(text):
         print(text, file=sys.stderr, flush=True)
 
+    machine = _machine()  # the date and the source the runs start from
     try:
         results, loads = collect(benches, rounds, args.quick, args.build_dir, progress)
     except (RuntimeError, ValueError) as exc:
         print(f"speed_doc: {exc}", file=sys.stderr)
         return 1
-    atomic_write(out, render(results, rounds=rounds, machine=_machine(), loads=loads, quick=args.quick,
+    atomic_write(out, render(results, rounds=rounds, machine=machine, loads=loads, quick=args.quick,
                              skipped=skipped))
     print(f"wrote {out}", file=sys.stderr)
     return 0
