@@ -1,4 +1,4 @@
-"""The plant FMU that is not made with Python: ExoKneeIdealC (fmu_src/c_plant, gacpp/cplant.py).
+"""The plant FMU that is not made with Python: ExoKneeIdealC (fmu_src/native/ExoKneeIdealC/, gacpp/fmu/native.py).
 
 It is the ``ideal`` scenario of the knee plant written in C (ETDRK4 with the damping as the
 exact linear part, 16 sub-steps per ms).  These tests build it with the machine's C compiler, check it like any

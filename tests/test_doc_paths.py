@@ -6,7 +6,7 @@ top-level folders and a slash (``gacpp/cosim/master.py``, ``fmu_src/native/READM
 ``tests/``, ``docs/speed.md``), where the character before it is not part of a path (not a
 letter, digit, ``_ . / - ~ $``: so ``resources/gacpp/...`` inside an FMU, ``~/.cache/gacpp`` and
 URLs are not read as repository paths). It runs on over letters, digits, ``_ . - *`` and ``/``,
-and over brace groups without spaces (``fmu_src/native/fmi2_cs.{c,h}``); trailing dots are punctuation. A ``<``
+and over brace groups without spaces (``fmu_src/native/fmi{2,3}_layer.c``); trailing dots are punctuation. A ``<``
 ends it, so ``fmu_src/native/<model>/`` names ``fmu_src/native/``. Files that are output
 (``build/``, ``out/``) are not tracked, so not checked. The package's own folder names resolve
 through ``[tool.setuptools.package-dir]`` of pyproject.toml (``gacpp/fmu_src/base/`` is

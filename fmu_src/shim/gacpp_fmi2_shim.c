@@ -10,8 +10,8 @@
  * pythonfmu 0.7.0 maps a normal return of the Python slave to fmi2OK and a Python exception to
  * fmi2Fatal (after which its instance holds freed objects); only doStep can say fmi2Discard. So a
  * Python slave cannot answer an illegal call (set on an output, get before initialisation,
- * doStep with h <= 0, a NaN input, ...) with fmi2Error, which shared/design/interface.md
- * requires. The slave base (fmu_src/base/) already logs every such refusal with status
+ * doStep with h <= 0, a NaN input, ...) with fmi2Error, which the role contract
+ * (docs/interface.md) requires. The slave base (fmu_src/base/) already logs every such refusal with status
  * fmi2Error. The shim gives the pythonfmu instance its own logger callback, records the worst
  * status logged during each call and returns the worse of that and the inner status. A refusal
  * logged at fmi2Error therefore reaches the importer as fmi2Error, in the same call.

@@ -1,6 +1,6 @@
 """The model description and documentation of a pythonfmu FMU, completed for FMI 2.0.
 
-pythonfmu 0.7.0 leaves out what ``shared/design/interface.md`` requires and fmpy checks:
+pythonfmu 0.7.0 leaves out what the role contract (``docs/interface.md``) requires and fmpy checks:
 :func:`finalize_model_description` adds ``UnitDefinitions`` with SI base-unit exponents and a
 ``unit`` on every Real parameter, input and output, ``ModelStructure/InitialUnknowns``, a
 ``DefaultExperiment``, a new model name, GUID and generation date; it is idempotent.

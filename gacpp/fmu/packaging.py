@@ -7,7 +7,7 @@ container support (``fmpy.container_fmu``, fmpy >= 0.3.28); :func:`build_ssp` wr
 :mod:`gacpp.cosim.ssp` runs it in those tools with the step size and stop time of its
 DefaultExperiment.
 
-Both packages hold the connections of the role contract (``shared/design/interface.md``)::
+Both packages hold the connections of the role contract (``docs/interface.md``)::
 
     pattern.theta_ref -> controller.theta_ref
     pattern.stance    -> controller.stance, plant.stance

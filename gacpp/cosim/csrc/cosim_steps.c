@@ -1,7 +1,7 @@
 /*
  * cosim_steps.c -- the stepping loop of gacpp.cosim.master.CoSimulation, in C.
  *
- * The master (gacpp/master.py) loads and instantiates every FMU with fmpy, initialises them and
+ * The master (gacpp/cosim/master.py) loads and instantiates every FMU with fmpy, initialises them and
  * builds a "program": the FMI calls of one communication step in the order of its scheme
  * (Gauss-Seidel or Jacobi), each with the FMU's own function pointer, value references and
  * exchange buffers. This file runs that program for a range of steps. It makes exactly the FMI
@@ -10,7 +10,7 @@
  *
  * Why C: a call from Python through ctypes costs about 1 us, and the Python glue of a step
  * (copying outputs to inputs, recording a row) about as much as the nine FMI calls themselves;
- * with C FMUs that is most of the step. gacpp/cloop.py compiles this file once per source version
+ * with C FMUs that is most of the step. gacpp/cosim/cloop.py compiles this file once per source version
  * with the system C compiler; without one the master runs its Python loop (same results).
  *
  * Operations:
