@@ -16,20 +16,28 @@ output ``tau`` is 0 and the FMU reports the error.  The algorithm is ``gacpp.Gac
 """
 
 from gacpp.fmu_src.base import FmuSlaveBase, Var, positive
-from gacpp.core.controller import CHOICES, PRBS_MAX, ControllerConfig, GacppController
 from pythonfmu import DefaultExperiment
+
+from gacpp.core.controller import ControllerConfig, GacppController
+from gacpp.core.parameters import CHOICES, PARAMETERS, Parameter
 
 _D = ControllerConfig()
 
 
-def _codes(name: str) -> str:
-    return ", ".join(f"{i} = {v}" for i, v in enumerate(CHOICES[name]))
-
-
-def _choice(name: str, description: str) -> Var:
-    default = CHOICES[name].index(getattr(_D, name))
-    return Var.parameter(name, default, type="Integer", min=0, max=len(CHOICES[name]) - 1,
-                         description=f"{description} ({_codes(name)})")
+def _parameter(p: Parameter) -> Var:
+    """The FMU variable of a row of the controller's parameter table (gacpp.core.parameters)."""
+    if p.kind == "choice":
+        codes = ", ".join(f"{i} = {v}" for i, v in enumerate(p.choices))
+        lo, hi = p.code_bounds
+        return Var.parameter(p.name, p.choices.index(p.default), type="Integer", min=lo, max=hi,
+                             tunable=p.tunable, description=f"{p.description} ({codes})")
+    kw = {} if p.unit is None else {"unit": p.unit}
+    if p.min is not None and not p.min_open:
+        kw["min"] = p.min
+    if p.max is not None:
+        kw["max"] = p.max
+    return Var.parameter(p.name, p.default, type=p.fmi_type, tunable=p.tunable,
+                         validator=positive if p.min_open else None, description=p.description, **kw)
 
 
 class GacppControllerSlave(FmuSlaveBase):
@@ -41,36 +49,7 @@ class GacppControllerSlave(FmuSlaveBase):
     step_size_parameter = "Ts"
 
     variables = (
-        _choice("mode", "controller mode"),
-        Var.parameter("Ts", _D.Ts, unit="s", max=0.1, validator=positive, description="sampling period = communication step"),
-        Var.parameter("Kp", _D.Kp, unit="N.m/rad", min=0.0, max=1e6, description="proportional gain of the PD"),
-        Var.parameter("Kd", _D.Kd, unit="N.m.s/rad", min=0.0, max=1e4, description="derivative gain of the PD"),
-        Var.parameter("tau_max", _D.tau_max, unit="N.m", max=10000.0, validator=positive, description="torque saturation"),
-        Var.parameter("q_cutoff_hz", _D.q_cutoff_hz, unit="Hz", max=1e5, validator=positive,
-                      description="Q-filter cut-off, below the Nyquist frequency 1/(2 Ts)"),
-        Var.parameter("q_order", _D.q_order, type="Integer", min=1, max=8, description="Q-filter denominator order"),
-        Var.parameter("q_rel_degree", _D.q_rel_degree, type="Integer", min=0, max=8,
-                      description="Q-filter continuous relative degree (discrete relative degree must be >= 1)"),
-        _choice("q_discretization", "Q-filter discretisation"),
-        _choice("allowance", "allowance-filter form in gacpp mode"),
-        Var.parameter("alpha0", _D.alpha0, unit="1", min=-10.0, max=10.0, description="static gain of the paper's allowance filter"),
-        _choice("switching", "block switching of the hybrid modes"),
-        _choice("nominal", "fixed nominal model of the dob mode"),
-        Var.parameter("feedforward", _D.feedforward, type="Boolean", description="hybrid feedforward on (DOB modes)"),
-        Var.parameter("ff_extrapolation", _D.ff_extrapolation, type="Integer", min=-1, max=6,
-                      description="order of the reference extrapolation giving the feedforward its 2-sample preview (-1: none)"),
-        Var.parameter("J_stance", _D.J_stance, unit="kg.m2", max=100.0, validator=positive, description="nominal stance inertia"),
-        Var.parameter("B_stance", _D.B_stance, unit="N.m.s/rad", max=1e5, validator=positive, description="nominal stance damping"),
-        Var.parameter("J_swing", _D.J_swing, unit="kg.m2", max=100.0, validator=positive, description="nominal swing inertia"),
-        Var.parameter("B_swing", _D.B_swing, unit="N.m.s/rad", max=1e5, validator=positive, description="nominal swing damping"),
-        Var.parameter("ff_preview", _D.ff_preview, type="Boolean",
-                      description="use theta_ref_preview when the master sets it before the first step"),
-        Var.parameter("dither_amplitude", _D.dither_amplitude, unit="N.m", min=0.0, max=10000.0,
-                      description="pseudo-random binary torque added for identification (0: off)"),
-        Var.parameter("dither_hold", _D.dither_hold, type="Integer", min=1, max=1000000,
-                      description="samples each dither level is held"),
-        Var.parameter("dither_seed", _D.dither_seed, type="Integer", min=1, max=PRBS_MAX,
-                      description="start of the dither's 31-bit shift register"),
+        *(_parameter(p) for p in PARAMETERS),
         Var.input("theta_ref", 0.0, unit="rad", description="planned knee angle"),
         Var.input("theta_ref_preview", 0.0, unit="rad",
                   description="planned knee angle two samples ahead (optional: extrapolated when not connected)"),
@@ -92,9 +71,9 @@ class GacppControllerSlave(FmuSlaveBase):
 
     def _config(self) -> ControllerConfig:
         values = {}
-        for f in ControllerConfig.__dataclass_fields__:
-            v = getattr(self, f)
-            values[f] = CHOICES[f][v] if f in CHOICES else v
+        for p in PARAMETERS:
+            v = getattr(self, p.name)
+            values[p.name] = CHOICES[p.name][v] if p.kind == "choice" else v
         return ControllerConfig(**values)
 
     def setup(self):

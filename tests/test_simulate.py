@@ -118,7 +118,7 @@ def test_paper_ranking_on_the_ideal_plant():
         (["robot.Kp=1"], "role 'robot'"),
         (["controller.Kp"], "expected ROLE.NAME=VALUE"),
         (["plant.delay=maybe"], "expected a Boolean"),
-        (["controller.Ts=-1"], "Ts must be"),
+        (["controller.Ts=-1"], "parameter 'Ts' = -1.0 refused: must be > 0"),
     ],
 )
 def test_bad_set_messages(sets, match):

@@ -10,7 +10,7 @@ from typing import Any, Callable, Optional
 
 from pythonfmu.variables import Boolean, Integer, Real, String
 
-__all__ = ["Var", "Mode", "positive", "nonnegative", "in_range"]
+__all__ = ["Var", "Mode", "positive", "nonnegative", "in_range", "XML_CHECKS", "XML_TOOL"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -25,6 +25,13 @@ def positive(value: float) -> Optional[str]:
 def nonnegative(value: float) -> Optional[str]:
     """Validator: the value must be >= 0."""
     return None if value >= 0 else "must be >= 0"
+
+
+#: The validators a model description names (``<Annotations><Tool name="gacpp"><Refuse
+#: check="positive"/>``), by the name of their counterpart in the C framework's ``cs_positive``,
+#: ``cs_nonnegative`` (fmu_src/native/fmi2_cs.h): the C build of a mirrored FMU reads them there.
+XML_CHECKS = {positive: "positive", nonnegative: "nonnegative"}
+XML_TOOL = "gacpp"
 
 
 def in_range(lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False) -> Callable[[float], Optional[str]]:

@@ -42,12 +42,11 @@ from pathlib import Path
 from typing import Any, ClassVar, Mapping, Optional, Sequence
 from xml.etree.ElementTree import Element, SubElement
 
-from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
-from pythonfmu.fmi2slave import Fmi2Slave
-
-from gacpp.fmu_src.base.declarations import _STEP_MODE, _TYPES, Mode, Var, _coerce, _Slot
+from gacpp.fmu_src.base.declarations import _STEP_MODE, _TYPES, XML_CHECKS, XML_TOOL, Mode, Var, _coerce, _Slot
 from gacpp.fmu_src.base.mirror import _entry, _Mirror, _values_getter
 from gacpp.fmu_src.base.state import conform, decode_envelope, encode, plain
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
+from pythonfmu.fmi2slave import Fmi2Slave
 
 __all__ = ["FmuSlaveBase", "COMM_POINT_RTOL", "STEP_SIZE_RTOL"]
 
@@ -888,7 +887,9 @@ class FmuSlaveBase(Fmi2Slave):
 
     # ---------------------------------------------------------------- model description
     def to_xml(self, model_options: Mapping[str, str] = {}) -> Element:  # noqa: B006 - pythonfmu's signature
-        """pythonfmu's model description plus unit, min/max, exact Real starts and ModelStructure."""
+        """pythonfmu's model description plus unit, min/max, exact Real starts, ModelStructure, and
+        a variable's validator ``positive`` or ``nonnegative`` as the annotation
+        ``<Annotations><Tool name="gacpp"><Refuse check="positive"/></Tool></Annotations>``."""
         self._xml_export = True  # pythonfmu reads start values through get_xxx here
         try:
             root = super().to_xml(dict(model_options))
@@ -907,6 +908,10 @@ class FmuSlaveBase(Fmi2Slave):
                     el.set(key, repr(float(bound)) if s.pytype is float else str(int(bound)))
             if s.pytype is float and el.get("start") is not None:
                 el.set("start", repr(float(getattr(self, s.name))))
+            check = XML_CHECKS.get(s.validator)
+            if check is not None:  # the refusal min/max cannot say, for other tools (the C build reads it)
+                tool = SubElement(SubElement(sv, "Annotations"), "Tool", {"name": XML_TOOL})
+                SubElement(tool, "Refuse", {"check": check})
         old = root.find("ModelStructure")
         if old is not None:
             root.remove(old)

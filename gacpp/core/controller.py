@@ -46,28 +46,16 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import asdict, astuple, dataclass, fields
+from dataclasses import asdict, astuple, dataclass, field, fields, make_dataclass
 
-from gacpp.core import paper
-from gacpp.core.design import ALLOWANCE_FORMS, Q_METHODS, allowance_filter, dob_filters, feedforward, pd_filter, q_filter
-from gacpp.core.filters import SWITCHING, SwitchedFilter
-from gacpp.core.models import PHASES, TABLE2, check_sampling_period, phase_models
+from gacpp.core.design import MESSAGES, allowance_filter, check_model, dob_filters, feedforward, pd_filter, q_filter
+from gacpp.core.filters import SwitchedFilter
+from gacpp.core.models import phase_models
+from gacpp.core.parameters import CHOICES, KINDS, MODES, PARAMETERS, PRBS_MAX, check_value, config_docstring
 from gacpp.errors import ControllerError
 
 __all__ = ["MODES", "CHOICES", "PRESETS", "ControllerConfig", "ControllerDesign", "GacppController", "ControllerError",
            "controller_design", "prbs_step", "PRBS_MAX"]
-
-MODES = ("pd", "dob", "hybrid", "gacpp")
-
-#: The text-valued choices of :class:`ControllerConfig`, in the order of their integer codes
-#: (an FMU exposes them as Integer parameters: code ``i`` means ``CHOICES[name][i]``).
-CHOICES = {
-    "mode": MODES,
-    "q_discretization": Q_METHODS,
-    "allowance": ALLOWANCE_FORMS[1:],
-    "switching": SWITCHING,
-    "nominal": PHASES,
-}
 
 
 #: Named configurations: each a set of controller parameters applied over the defaults. The
@@ -79,8 +67,6 @@ PRESETS = {
     "paper": {"allowance": "paper", "alpha0": -1.0, "ff_preview": False},
 }
 
-#: The dither's shift register: x^31 + x^28 + 1, a maximal-length sequence of 2^31 - 1 bits.
-PRBS_MAX = 2 ** 31 - 1
 _PRBS_TAPS = 0x48000000
 
 
@@ -93,102 +79,20 @@ def prbs_step(register: int) -> tuple[int, int]:
     return register, bit
 
 
-@dataclass
-class ControllerConfig:
-    """Parameters of the controller (SI units).
-
-    Attributes
-    ----------
-    mode : {"pd", "dob", "hybrid", "gacpp"}
-    Ts : float
-        Sampling period [s].
-    Kp : float
-        Proportional gain [N m/rad].
-    Kd : float
-        Derivative gain [N m s/rad].
-    tau_max : float
-        Torque saturation [N m].
-    q_cutoff_hz : float
-        Q-filter cut-off [Hz] (paper: 45 Hz).
-    q_order, q_rel_degree : int
-        Q denominator order and continuous relative degree.
-    q_discretization : {"zoh", "tustin"}
-    allowance : {"paper", "dc"}
-        Allowance-filter form in ``gacpp`` mode.
-    alpha0 : float
-        Static gain of the paper's allowance filter (paper: -1).
-    switching : {"serial", "parallel"}
-        Block switching of the hybrid modes (paper: serial).
-    nominal : {"stance", "swing", "mean"}
-        Fixed nominal model of the ``dob`` mode.
-    feedforward : bool
-        Hybrid feedforward on (DOB modes).
-    ff_extrapolation : int
-        Order of the reference extrapolation giving the feedforward its two-sample preview
-        (-1: use the reference delayed by two samples), when no preview is given.
-    ff_preview : bool
-        Use the reference preview ``theta_ref_preview`` (the planned angle two samples ahead)
-        when it is given at the first step; otherwise, or when False, extrapolate.
-    J_stance, B_stance, J_swing, B_swing : float
-        Nominal phase models [kg m^2], [N m s/rad] (Table 2 means).
-    dither_amplitude : float
-        Amplitude [N m] of a pseudo-random binary torque added to the command for
-        identification (0: off). The DOB sees it as part of its input, not as a disturbance.
-    dither_hold : int
-        Samples each dither level is held (1: a white binary sequence up to the Nyquist rate).
-    dither_seed : int
-        Start of the dither's 31-bit shift register (1 ... 2^31 - 1).
-    """
-
-    mode: str = "gacpp"
-    Ts: float = 1e-3
-    Kp: float = paper.KP
-    Kd: float = paper.KD
-    tau_max: float = paper.TAU_MAX
-    q_cutoff_hz: float = paper.Q_CUTOFF_HZ
-    q_order: int = 3
-    q_rel_degree: int = 2
-    q_discretization: str = "zoh"
-    allowance: str = "dc"
-    alpha0: float = -1.0
-    switching: str = "serial"
-    nominal: str = "mean"
-    feedforward: bool = True
-    ff_extrapolation: int = 3
-    J_stance: float = TABLE2["stance"]["J"][0]
-    B_stance: float = TABLE2["stance"]["B"][0]
-    J_swing: float = TABLE2["swing"]["J"][0]
-    B_swing: float = TABLE2["swing"]["B"][0]
-    ff_preview: bool = True
-    dither_amplitude: float = 0.0
-    dither_hold: int = 1
-    dither_seed: int = 1
+class _ConfigMethods:
+    """The methods of :class:`ControllerConfig` (its fields come from the parameter table)."""
 
     def validate(self) -> None:
-        """Raise ValueError naming the first bad parameter, its value and what is expected."""
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        check_sampling_period(self.Ts)
-        for name in ("tau_max", "J_stance", "B_stance", "J_swing", "B_swing"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        if self.allowance not in ALLOWANCE_FORMS[1:]:
-            raise ValueError(f"allowance must be one of {ALLOWANCE_FORMS[1:]}, got {self.allowance!r}")
-        if self.switching not in SWITCHING:
-            raise ValueError(f"switching must be one of {SWITCHING}, got {self.switching!r}")
-        if self.nominal not in PHASES:
-            raise ValueError(f"nominal must be one of {PHASES}, got {self.nominal!r}")
-        if self.q_discretization not in Q_METHODS:
-            raise ValueError(f"q_discretization must be one of {Q_METHODS}, got {self.q_discretization!r}")
-        a = self.dither_amplitude
-        if not isinstance(a, (int, float)) or not math.isfinite(a) or not 0 <= a <= self.tau_max:
-            raise ValueError(f"dither_amplitude must be in [0, tau_max = {self.tau_max!r}] N m, got {a!r}")
-        if not isinstance(self.dither_hold, int) or not 1 <= self.dither_hold <= 1_000_000:
-            raise ValueError(f"dither_hold must be an integer from 1 to 1000000 samples, got {self.dither_hold!r}")
-        if not isinstance(self.dither_seed, int) or not 1 <= self.dither_seed <= PRBS_MAX:
-            raise ValueError(f"dither_seed must be an integer from 1 to {PRBS_MAX}, got {self.dither_seed!r}")
-        # the design functions validate the rest with messages naming the parameter
+        """Raise ValueError naming the first bad parameter, its value and what is expected.
+
+        Each value against its row of :data:`gacpp.core.parameters.PARAMETERS` (the FMUs' texts:
+        ``parameter 'Kp' = -1.0 refused: below the minimum 0.0``), then the combinations the
+        design judges (:data:`gacpp.core.design.MESSAGES`).
+        """
+        for p in PARAMETERS:
+            check_value(p.name, getattr(self, p.name))
+        if not self.dither_amplitude <= self.tau_max:
+            raise ValueError(MESSAGES["dither"] % (repr(float(self.tau_max)), repr(float(self.dither_amplitude))))
         pd_filter(self.Kp, self.Kd, self.Ts)
         controller_design(self)
 
@@ -202,6 +106,13 @@ class ControllerConfig:
         if unknown:
             raise ValueError(f"unknown controller parameter(s) {unknown}; known: {sorted(known)}")
         return cls(**data)
+
+
+#: The controller's parameters: one field per row of :data:`gacpp.core.parameters.PARAMETERS`,
+#: in its order, with its default (the docstring lists them).
+ControllerConfig = make_dataclass(
+    "ControllerConfig", [(p.name, KINDS[p.kind][1], field(default=p.default)) for p in PARAMETERS],
+    bases=(_ConfigMethods,), namespace={"__doc__": config_docstring(), "__module__": __name__})
 
 
 @dataclass(frozen=True)
@@ -229,8 +140,11 @@ def _design(key: tuple) -> ControllerDesign:
     cfg = ControllerConfig(*key)
     if cfg.mode == "pd":
         return ControllerDesign(phases=())
-    models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing, B_swing=cfg.B_swing)
+    models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing,
+                          B_swing=cfg.B_swing)
     phases = (cfg.nominal,) if cfg.mode == "dob" else ("stance", "swing")
+    for ph in phases:
+        check_model(models[ph], ph)
     form = cfg.allowance if cfg.mode == "gacpp" else None
     q = q_filter(cfg.q_cutoff_hz, cfg.Ts, cfg.q_order, cfg.q_rel_degree, cfg.q_discretization)
     ff, ffp, fth, fu, psi = [], [], [], [], []
@@ -366,7 +280,8 @@ class GacppController:
         if not math.isfinite(u):
             self.failed = True
             self.tau = 0.0
-            raise ControllerError(f"non-finite torque at sample {self.k} (u_c={u_c!r}, d_hat={d_hat!r}); output set to 0")
+            raise ControllerError(f"non-finite torque at sample {self.k} (u_c={u_c!r}, d_hat={d_hat!r}); "
+                                  "output set to 0")
         if self._dob:
             self._fu.xh[0] = tau
             self.theta_hat = theta + self._psi.step(tau, phase) if self._psi_on else theta

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import math
 from math import comb
+from types import MappingProxyType
 from typing import Sequence
 
 import numpy as np
@@ -58,7 +59,9 @@ import numpy as np
 from gacpp.core.models import DiscreteModel, check_sampling_period
 
 __all__ = [
+    "MESSAGES",
     "ALLOWANCE_FORMS",
+    "check_model",
     "Q_METHODS",
     "relative_degree",
     "q_filter",
@@ -72,12 +75,46 @@ __all__ = [
     "polymul",
 ]
 
+#: The refusals of parameter combinations that only the design can judge, as printf formats
+#: (``%s`` takes the ``repr`` of a number, as the C model's ``cs_num`` writes it): the design
+#: raises ``ValueError(MESSAGES[key] % args)``; the C controller has each as ``#define
+#: MSG_<KEY>`` word for word (fmu_src/native/GacppControllerC/gacpp_controller.c, compared by
+#: tests/test_c_controller.py). ``gacpp.core.parameters`` re-exports them.
+MESSAGES = MappingProxyType({
+    "dither": "dither_amplitude must be in [0, tau_max = %s] N m, got %s",
+    "gains": "Kp and Kd cannot both be 0",
+    "nyquist": "q_cutoff_hz must be > 0 and below the Nyquist frequency %g Hz (Ts = %g s), got %s",
+    "q_order": "q_order must be an integer from 1 to 8, got %s",
+    "q_rel_degree": "q_rel_degree must be an integer from 0 to q_order=%d, got %s",
+    "q_digits": "Q filter (q_order=%d, q_cutoff_hz=%s, Ts=%s) cannot be represented by coefficients in powers of "
+                "z^-1: they lose every digit of its DC gain (Ts / tau = %.3g is too small for this order)",
+    "q_degree": "Q filter (q_order=%d, q_rel_degree=%d, q_discretization='%s') has discrete relative degree %d; at "
+                "least 1 is needed so that Q Ga^-1 is proper and the u-path of the DOB is strictly proper (no "
+                "algebraic loop)",
+    "q_proper": "Q must have a discrete relative degree of at least 1 (its first numerator coefficient 0)",
+    "alpha0": "alpha0=%s puts the zero of Ga at %.4g, on or outside the unit circle: its inverse in the DOB would be "
+              "unstable",
+    "model": "the %s model (J=%s, B=%s) has no ZOH model at Ts=%s with finite b1 > 0, b0 >= 0 and 0 <= p < 1 "
+             "(got b1=%s, b0=%s, p=%s): B/J is out of the range double precision resolves at this Ts",
+})
+
 #: Allowance-filter forms: ``None`` (conventional DOB), the paper's eq. (5), DC-matched.
 ALLOWANCE_FORMS = (None, "paper", "dc")
 #: Discretisation methods offered for Q.
 Q_METHODS = ("zoh", "tustin")
 
 TF = tuple[tuple[float, ...], tuple[float, ...]]
+
+
+def check_model(model: DiscreteModel, name: str) -> DiscreteModel:
+    """``model`` itself, or ValueError (:data:`MESSAGES` ``model``) when its ZOH coefficients are
+    not those of a damped double integrator: finite, ``b1 > 0``, ``b0 >= 0``, ``0 <= p < 1``
+    (a B/J so small that ``exp(-B Ts / J)`` rounds to 1, or that B/J underflows, leaves none)."""
+    b1, b0, p = model.b1, model.b0, model.p
+    if not (math.isfinite(b1) and math.isfinite(b0) and b1 > 0.0 and b0 >= 0.0 and 0.0 <= p < 1.0):
+        raise ValueError(MESSAGES["model"] % (name, repr(model.J), repr(model.B), repr(model.Ts), repr(b1), repr(b0),
+                                              repr(p)))
+    return model
 
 
 def polymul(*polys: Sequence[float]) -> tuple[float, ...]:
@@ -150,14 +187,11 @@ def q_filter(
     cutoff_hz = float(cutoff_hz)
     nyquist = 0.5 / Ts
     if not math.isfinite(cutoff_hz) or cutoff_hz <= 0.0 or cutoff_hz >= nyquist:
-        raise ValueError(
-            f"q_cutoff_hz must be > 0 and below the Nyquist frequency {nyquist:g} Hz (Ts = {Ts:g} s), "
-            f"got {cutoff_hz!r}"
-        )
+        raise ValueError(MESSAGES["nyquist"] % (nyquist, Ts, repr(cutoff_hz)))
     if int(order) != order or order < 1 or order > 8:
-        raise ValueError(f"q_order must be an integer from 1 to 8, got {order!r}")
+        raise ValueError(MESSAGES["q_order"] % repr(order))
     if int(rel_degree) != rel_degree or rel_degree < 0 or rel_degree > order:
-        raise ValueError(f"q_rel_degree must be an integer from 0 to q_order={order}, got {rel_degree!r}")
+        raise ValueError(MESSAGES["q_rel_degree"] % (order, repr(rel_degree)))
     if method not in Q_METHODS:
         raise ValueError(f"q_discretization must be one of {Q_METHODS}, got {method!r}")
     order, rel_degree = int(order), int(rel_degree)
@@ -171,19 +205,11 @@ def q_filter(
     total = _sum(num)
     gain = _sum(den) / total if total != 0.0 else math.inf
     if not (math.isfinite(gain) and gain > 0.0):
-        raise ValueError(
-            f"Q filter (q_order={order}, q_cutoff_hz={cutoff_hz!r}, Ts={Ts!r}) cannot be represented by "
-            f"coefficients in powers of z^-1: they lose every digit of its DC gain (Ts / tau = {x:.3g} is too small "
-            "for this order)"
-        )
+        raise ValueError(MESSAGES["q_digits"] % (order, repr(cutoff_hz), repr(Ts), x))
     num = [v * gain for v in num]
     rd = relative_degree(num, den)
     if rd < 1:
-        raise ValueError(
-            f"Q filter (q_order={order}, q_rel_degree={rel_degree}, q_discretization={method!r}) has discrete "
-            f"relative degree {rd}; at least 1 is needed so that Q Ga^-1 is proper and the u-path of the DOB "
-            "is strictly proper (no algebraic loop)"
-        )
+        raise ValueError(MESSAGES["q_degree"] % (order, rel_degree, method, rd))
     a0 = den[0]
     return tuple(v / a0 for v in num), tuple(v / a0 for v in den)
 
@@ -299,10 +325,7 @@ def allowance_numerator(model: DiscreteModel, form: str | None, alpha0: float = 
         c1, c0 = b1 + b0, 0.0
     zero = -c0 / c1 if c0 else 0.0
     if abs(zero) >= 1.0:
-        raise ValueError(
-            f"alpha0={alpha0!r} puts the zero of Ga at {zero:.4g}, on or outside the unit circle: "
-            "its inverse in the DOB would be unstable"
-        )
+        raise ValueError(MESSAGES["alpha0"] % (repr(alpha0), zero))
     return c1, c0
 
 
@@ -328,7 +351,7 @@ def dob_filters(model: DiscreteModel, q: TF, form: str | None, alpha0: float = -
     """
     q_num, q_den = q
     if relative_degree(q_num, q_den) < 1 or q_num[0] != 0.0:
-        raise ValueError("Q must have a discrete relative degree of at least 1 (its first numerator coefficient 0)")
+        raise ValueError(MESSAGES["q_proper"])
     c1, c0 = allowance_numerator(model, form, alpha0)
     ba = _trim_trailing((c1, c0))
     # Q Ao / Ba: the z of Ga^-1 = z Ao(z^-1) / Ba(z^-1) is absorbed by Q's leading zero
@@ -347,7 +370,7 @@ def pd_filter(Kp: float, Kd: float, Ts: float) -> tuple[float, float]:
         if not math.isfinite(float(v)) or float(v) < 0.0:
             raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
     if Kp == 0.0 and Kd == 0.0:
-        raise ValueError("Kp and Kd cannot both be 0")
+        raise ValueError(MESSAGES["gains"])
     return float(Kp) + float(Kd) / Ts, -float(Kd) / Ts
 
 

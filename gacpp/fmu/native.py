@@ -9,8 +9,9 @@ layout; ``fmu_src/native/README.md``). :data:`NATIVE_FMUS` lists the models and
   takes the contract of a pythonfmu FMU (``mirrors``), that FMU's model description with its
   ``drop`` variables left out, so the two cannot drift. The C variable table is then generated
   from the same description into ``<source stem>_vars.h`` (struct ``Vars``, ``VR_<name>``,
-  ``VARIABLES``, ``STEP_SIZE_VR``), with the refusals the XML cannot say (validators, safe
-  outputs, the step-size parameter) read from the slave script's syntax tree, never imported;
+  ``VARIABLES``, ``STEP_SIZE_VR``), with the refusals min/max cannot say read from the
+  description's annotations (``<Refuse check="positive"/>``) and from the slave script's syntax
+  tree, never imported (validators, safe outputs, the step-size parameter);
   the model file lists the variables it implements (``cs-variables:``) and a different table is
   refused;
 * the framework, the generated header and the model file as one translation unit, compiled with
@@ -220,6 +221,10 @@ def _c_number(text: str) -> str:
 def variables_header(spec: NativeFmu, root: ET.Element, script: Path) -> str:
     """The C variable table of the description ``root`` (see the module docstring)."""
     validators, safe, step_size = _slave_facts(script)
+    for sv in root.find("ModelVariables"):  # a validator the description names (FmuSlaveBase.to_xml)
+        refuse = sv.find("Annotations/Tool[@name='gacpp']/Refuse")
+        if refuse is not None and refuse.get("check") in _C_VALIDATORS:
+            validators.setdefault(sv.get("name"), refuse.get("check"))
     names = [sv.get("name") for sv in root.find("ModelVariables")]
     for name in [*validators, *safe, *([step_size] if step_size else [])]:
         if name not in names and name not in spec.drop:

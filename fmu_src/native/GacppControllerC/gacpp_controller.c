@@ -36,6 +36,24 @@
  * switching nominal feedforward ff_extrapolation J_stance B_stance J_swing B_swing ff_preview dither_amplitude
  * dither_hold dither_seed theta_ref theta_ref_preview theta stance tau d_hat r theta_hat u_c dither */
 
+/* The refusals of parameter combinations: gacpp.core.design.MESSAGES, word for word
+ * (tests/test_c_controller.py compares them); each is logged after "ValueError: ". */
+#define MSG_DITHER "dither_amplitude must be in [0, tau_max = %s] N m, got %s"
+#define MSG_GAINS "Kp and Kd cannot both be 0"
+#define MSG_NYQUIST "q_cutoff_hz must be > 0 and below the Nyquist frequency %g Hz (Ts = %g s), got %s"
+#define MSG_Q_ORDER "q_order must be an integer from 1 to 8, got %s"
+#define MSG_Q_REL_DEGREE "q_rel_degree must be an integer from 0 to q_order=%d, got %s"
+#define MSG_Q_DIGITS "Q filter (q_order=%d, q_cutoff_hz=%s, Ts=%s) cannot be represented by coefficients " \
+    "in powers of z^-1: they lose every digit of its DC gain (Ts / tau = %.3g is too small for this order)"
+#define MSG_Q_DEGREE "Q filter (q_order=%d, q_rel_degree=%d, q_discretization='%s') has discrete relative " \
+    "degree %d; at least 1 is needed so that Q Ga^-1 is proper and the u-path of the DOB is strictly proper " \
+    "(no algebraic loop)"
+#define MSG_Q_PROPER "Q must have a discrete relative degree of at least 1 (its first numerator coefficient 0)"
+#define MSG_ALPHA0 "alpha0=%s puts the zero of Ga at %.4g, on or outside the unit circle: its inverse in the " \
+    "DOB would be unstable"
+#define MSG_MODEL "the %s model (J=%s, B=%s) has no ZOH model at Ts=%s with finite b1 > 0, b0 >= 0 and 0 <= p < 1 " \
+    "(got b1=%s, b0=%s, p=%s): B/J is out of the range double precision resolves at this Ts"
+
 #define MAXC 12        /* coefficients of one filter (feedforward with extrapolation 6: 11) */
 #define PRBS_TAPS 0x48000000u
 #define PI 3.141592653589793 /* math.pi */
@@ -220,16 +238,17 @@ static int q_filter(double fc, double Ts, int n, int r, int tustin, Tf *q, char 
     char a[CS_NUM_SIZE], b[CS_NUM_SIZE];
     int i, rd;
     if (!isfinite(fc) || fc <= 0.0 || fc >= nyquist) {
-        snprintf(why, size, "ValueError: q_cutoff_hz must be > 0 and below the Nyquist frequency %g Hz (Ts = %g s), "
-                 "got %s", nyquist, Ts, cs_num(fc, a));
+        snprintf(why, size, "ValueError: " MSG_NYQUIST, nyquist, Ts, cs_num(fc, a));
         return -1;
     }
     if (n < 1 || n > 8) {
-        snprintf(why, size, "ValueError: q_order must be an integer from 1 to 8, got %d", n);
+        snprintf(a, sizeof a, "%d", n);
+        snprintf(why, size, "ValueError: " MSG_Q_ORDER, a);
         return -1;
     }
     if (r < 0 || r > n) {
-        snprintf(why, size, "ValueError: q_rel_degree must be an integer from 0 to q_order=%d, got %d", n, r);
+        snprintf(a, sizeof a, "%d", r);
+        snprintf(why, size, "ValueError: " MSG_Q_REL_DEGREE, n, a);
         return -1;
     }
     tau = 1.0 / (2.0 * PI * fc);
@@ -242,17 +261,13 @@ static int q_filter(double fc, double Ts, int n, int r, int tustin, Tf *q, char 
     total = seq_sum(q->num, q->nn);
     gain = total != 0.0 ? seq_sum(q->den, q->nd) / total : INFINITY;
     if (!(isfinite(gain) && gain > 0.0)) {
-        snprintf(why, size, "ValueError: Q filter (q_order=%d, q_cutoff_hz=%s, Ts=%s) cannot be represented by "
-                 "coefficients in powers of z^-1: they lose every digit of its DC gain (Ts / tau = %.3g is too small "
-                 "for this order)", n, cs_num(fc, a), cs_num(Ts, b), x);
+        snprintf(why, size, "ValueError: " MSG_Q_DIGITS, n, cs_num(fc, a), cs_num(Ts, b), x);
         return -1;
     }
     for (i = 0; i < q->nn; i++) q->num[i] = q->num[i] * gain;
     rd = relative_degree(q);
     if (rd < 1) {
-        snprintf(why, size, "ValueError: Q filter (q_order=%d, q_rel_degree=%d, q_discretization='%s') has discrete "
-                 "relative degree %d; at least 1 is needed so that Q Ga^-1 is proper and the u-path of the DOB is "
-                 "strictly proper (no algebraic loop)", n, r, tustin ? "tustin" : "zoh", rd);
+        snprintf(why, size, "ValueError: " MSG_Q_DEGREE, n, r, tustin ? "tustin" : "zoh", rd);
         return -1;
     }
     a0 = q->den[0];
@@ -270,6 +285,19 @@ static Model discretize(double J, double B, double Ts)
     m.b1 = (Ts - one_minus_p / a) / B;
     m.b0 = (one_minus_p / a - Ts * m.p) / B;
     return m;
+}
+
+/* design.check_model: 0, or -1 with the ValueError's text (which = 0 stance, 1 swing, 2 mean) */
+static int check_model(const Model *m, int which, const Vars *v, char *why, size_t size)
+{
+    static const char *const NAMES[3] = {"stance", "swing", "mean"};
+    char a[CS_NUM_SIZE], b[CS_NUM_SIZE], c[CS_NUM_SIZE], e[CS_NUM_SIZE], f[CS_NUM_SIZE], t[CS_NUM_SIZE];
+    double J = which == 0 ? v->J_stance : which == 1 ? v->J_swing : 0.5 * (v->J_stance + v->J_swing);
+    double B = which == 0 ? v->B_stance : which == 1 ? v->B_swing : 0.5 * (v->B_stance + v->B_swing);
+    if (isfinite(m->b1) && isfinite(m->b0) && m->b1 > 0.0 && m->b0 >= 0.0 && m->p >= 0.0 && m->p < 1.0) return 0;
+    snprintf(why, size, "ValueError: " MSG_MODEL, NAMES[which], cs_num(J, a), cs_num(B, b), cs_num(v->Ts, t),
+             cs_num(m->b1, c), cs_num(m->b0, e), cs_num(m->p, f));
+    return -1;
 }
 
 /* design.feedforward, with extrapolation order e (-1: none) */
@@ -311,8 +339,7 @@ static int allowance(const Model *m, int form, double alpha0, double *c1, double
     else { *c1 = m->b1 + m->b0; *c0 = 0.0; }
     zero = *c0 != 0.0 ? -*c0 / *c1 : 0.0;
     if (fabs(zero) >= 1.0) {
-        snprintf(why, size, "ValueError: alpha0=%s puts the zero of Ga at %.4g, on or outside the unit circle: its "
-                 "inverse in the DOB would be unstable", cs_num(alpha0, a), zero);
+        snprintf(why, size, "ValueError: " MSG_ALPHA0, cs_num(alpha0, a), zero);
         return -1;
     }
     return 0;
@@ -332,8 +359,7 @@ static int dob(const Model *m, const Tf *q, int form, double alpha0, Tf *fth, Tf
     double c1, c0, ba[2], ao[3] = {1.0, -(1.0 + m->p), m->p}, bo[2] = {m->b1, m->b0};
     int nba;
     if (relative_degree(q) < 1 || q->num[0] != 0.0) {
-        snprintf(why, size, "ValueError: Q must have a discrete relative degree of at least 1 (its first numerator "
-                 "coefficient 0)");
+        snprintf(why, size, "ValueError: " MSG_Q_PROPER);
         return -1;
     }
     if (allowance(m, form, alpha0, &c1, &c0, why, size) != 0) return -1;
@@ -392,12 +418,11 @@ static int design(const Vars *v, Design *d, char *why, size_t size)
     int phases[2], ph, form, copies;
     memset(d, 0, sizeof *d);
     if (!(v->dither_amplitude >= 0.0 && v->dither_amplitude <= v->tau_max)) {
-        snprintf(why, size, "ValueError: dither_amplitude must be in [0, tau_max = %s] N m, got %s",
-                 cs_num(v->tau_max, a), cs_num(v->dither_amplitude, b));
+        snprintf(why, size, "ValueError: " MSG_DITHER, cs_num(v->tau_max, a), cs_num(v->dither_amplitude, b));
         return -1;
     }
     if (v->Kp == 0.0 && v->Kd == 0.0) {
-        snprintf(why, size, "ValueError: Kp and Kd cannot both be 0");
+        snprintf(why, size, "ValueError: " MSG_GAINS);
         return -1;
     }
     d->k0 = v->Kp + v->Kd / v->Ts;
@@ -418,6 +443,8 @@ static int design(const Vars *v, Design *d, char *why, size_t size)
         phases[0] = 0;
         phases[1] = 1;
     }
+    for (ph = 0; ph < d->n_phases; ph++)
+        if (check_model(&d->model[phases[ph]], phases[ph], v, why, size) != 0) return -1;
     form = v->mode == MODE_GACPP ? v->allowance : FORM_NONE;
     if (q_filter(v->q_cutoff_hz, v->Ts, v->q_order, v->q_rel_degree, v->q_discretization == 1, &d->q, why, size))
         return -1;
