@@ -112,7 +112,7 @@ class Slave:
         fn.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.POINTER(ctypes.c_double),
                        ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)]
         fn.restype = ctypes.c_int
-        num, den = (ctypes.c_double * 16)(), (ctypes.c_double * 16)()
+        num, den = (ctypes.c_double * 16)(), (ctypes.c_double * 16)()  # MAXC
         nn, nd = ctypes.c_int(), ctypes.c_int()
         n = fn(self.c, which, phase, num, byref(nn), den, byref(nd))
         return n, tuple(num[:nn.value]), tuple(den[:nd.value])

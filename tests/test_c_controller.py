@@ -128,6 +128,8 @@ def _grid():
         out.append(dict(mode=mode, allowance=allowance, nominal=nominal))
     for e in range(-1, 7):
         out.append(dict(ff_extrapolation=e))
+    for d, mode, allowance in itertools.product(range(1, 6), CHOICES["mode"], CHOICES["allowance"]):
+        out.append(dict(loop_delay=d, mode=mode, allowance=allowance, ff_extrapolation=(d + 2) % 8 - 1))
     rng = np.random.default_rng(17)
     for _ in range(150):
         n = int(rng.integers(1, 9))
@@ -139,7 +141,7 @@ def _grid():
             ff_extrapolation=int(rng.integers(-1, 7)), Kp=float(rng.uniform(50.0, 2000.0)),
             Kd=float(rng.uniform(0.0, 3.0)), J_stance=D.J_stance * float(rng.uniform(0.3, 3.0)),
             B_stance=D.B_stance * float(rng.uniform(0.3, 3.0)), J_swing=D.J_swing * float(rng.uniform(0.3, 3.0)),
-            B_swing=D.B_swing * float(rng.uniform(0.3, 3.0))))
+            B_swing=D.B_swing * float(rng.uniform(0.3, 3.0)), loop_delay=int(rng.integers(0, 6))))
     return out
 
 
@@ -209,6 +211,10 @@ CASES = {
     "preview not connected": dict(),
     "dither": dict(dither_amplitude=4.0, dither_hold=7, dither_seed=12345),
     "Q order 5, rel 3, 60 Hz": dict(q_order=5, q_rel_degree=3, q_cutoff_hz=60.0),
+    "loop delay 1": dict(loop_delay=1),
+    "loop delay 2, paper, parallel, no preview": dict(loop_delay=2, allowance="paper", switching="parallel",
+                                                      ff_preview=False),
+    "loop delay 5, hybrid, extrapolation 6": dict(loop_delay=5, mode="hybrid", ff_extrapolation=6),
 }
 
 @pytest.mark.parametrize("case", list(CASES))

@@ -2,7 +2,7 @@
 
 pythonfmu 0.7.0 accepts any calling sequence and turns every Python exception into
 fmi2Fatal (after which the instance is freed and the host may crash). This base makes a slave
-behave as ``shared/design/interface.md`` requires:
+behave as the project's role contract (``gacpp.cosim.roles``, ``fmu_src/README.md``) requires:
 
 * a compact, declarative variable table (:class:`Var`), with units, min/max and validators;
 * the FMI 2.0 co-simulation state machine, enforced: an illegal call is logged with status

@@ -55,7 +55,7 @@ from gacpp.core.parameters import CHOICES, KINDS, MODES, PARAMETERS, PRBS_MAX, c
 from gacpp.errors import ControllerError
 
 __all__ = ["MODES", "CHOICES", "PRESETS", "ControllerConfig", "ControllerDesign", "GacppController", "ControllerError",
-           "controller_design", "prbs_step", "PRBS_MAX"]
+           "controller_design", "feedback_filters", "prbs_step", "PRBS_MAX"]
 
 
 #: Named configurations: each a set of controller parameters applied over the defaults. The
@@ -150,13 +150,26 @@ def _design(key: tuple) -> ControllerDesign:
     ff, ffp, fth, fu, psi = [], [], [], [], []
     for ph in phases:
         m = models[ph]
-        ff.append(feedforward(m, cfg.Kp, cfg.Kd, cfg.ff_extrapolation))
-        ffp.append(feedforward(m, cfg.Kp, cfg.Kd, -1))
-        f_theta, f_u = dob_filters(m, q, form, cfg.alpha0)
+        d = cfg.loop_delay
+        ff.append(feedforward(m, cfg.Kp, cfg.Kd, cfg.ff_extrapolation, d))
+        ffp.append(feedforward(m, cfg.Kp, cfg.Kd, cfg.ff_extrapolation, d, preview=True))
+        f_theta, f_u = dob_filters(m, q, form, cfg.alpha0, d)
         fth.append(f_theta)
         fu.append(f_u)
-        psi.append(allowance_filter(m, form, cfg.alpha0))
+        psi.append(allowance_filter(m, form, cfg.alpha0, d))
     return ControllerDesign(phases, q, tuple(ff), tuple(ffp), tuple(fth), tuple(fu), tuple(psi))
+
+
+def feedback_filters(cfg: ControllerConfig, phase: str) -> tuple:
+    """``(F_theta, F_u)`` of ``cfg``'s design in ``phase`` (``stance`` or ``swing``; the dob mode's
+    one model in either), as ``(num, den)`` in powers of ``z^-1``: with the PD, the feedback part
+    ``K = (Cfb + F_theta) / (1 - F_u)`` of the loop frozen in that phase (``loop_delay`` included).
+    ValueError in the pd mode (no DOB)."""
+    d = controller_design(cfg)
+    if not d.phases:
+        raise ValueError("the pd mode has no DOB filters")
+    i = 0 if len(d.phases) == 1 else ("stance", "swing").index(phase)
+    return d.f_theta[i], d.f_u[i]
 
 
 def _switched(tfs, switching: str) -> SwitchedFilter:

@@ -31,7 +31,7 @@ Feedforward (``G*`` choice)
 ``Ff = G* Gclosed^-1`` with ``Gclosed = G Cfb / (1 + G Cfb)``.  ``Gclosed^-1`` is improper and has
 poles at the sampling zero and at the PD zero.  We choose the zero-phase-error tracking target::
 
-    G*(z) = Bo(z) Bo(1/z) z / (b1 + b0)^2        (real, positive frequency response, G*(1) = 1)
+    G*(z) = Bo(z) Bo(1/z) / (b1 + b0)^2        (real, positive frequency response, G*(1) = 1)
 
 which replaces the inverse of the sampling-zero factor by its reversed polynomial (Tomizuka's
 ZPETC).  In powers of ``z^-1``, with ``Gn = z^-1 (b1 + b0 z^-1) / Ao`` and ``Cfb = k0 + k1 z^-1``::
@@ -45,6 +45,32 @@ reference (the role contract has no preview signal), so the two-sample preview i
 polynomial extrapolation of the past references (order 3 by default: error ``O(Ts^4 theta''''``),
 about 1e-9 rad on the default gait).  ``ff_extrapolation = -1`` uses the reference delayed by two
 samples instead (exactly causal, two samples of lag).
+
+A known transport delay (``loop_delay``)
+----------------------------------------
+A master that steps the plant on the torque of the previous communication step (Jacobi: fmpy's
+container, libcosim, ecos), or a bus cycle the design should know of, puts ``z^-d`` between the
+command and the knee: the loop's plant is ``z^-d G``. With ``delay = d`` the design takes it as
+part of the nominal model, ``Gd = z^-d Gn``:
+
+* DOB: ``d_hat = Q Ga^-1 (theta - z^-d Gn u)``, i.e. ``F_theta = Q Ao / Ba`` as before and
+  ``F_u = z^-d Q Bo / Ba``: the torque's path is delayed by d samples. On the nominal delayed
+  plant, ``theta = Gn (z^-d u + dist)``, the estimate is ``d_hat = Q (Bo / Ba) dist`` as
+  without delay, whatever ``u``: the observer's loop through ``u`` opens, as in a Smith
+  predictor. (With ``d = 0`` on a delayed
+  plant, ``1 - F_u`` has ``1 - Q (1 - z^-1)`` in it: within Q's band the DOB inverts the
+  delay, which tracks well at low frequencies but leaves little margin: on the walkon plant,
+  which has one sample of delay already, one more makes the loop unstable.)
+* Feedforward: ``Gclosed = z^-d Gn Cfb / (1 + z^-d Gn Cfb)`` and the same ``G*``::
+
+      Ff = z^(2+d) (b0 + b1 z^-1) (Ao + z^-(1+d) (b1 + b0 z^-1) Cfb) / ((b1 + b0)^2 Cfb)
+
+  which needs the reference ``2 + d`` samples ahead: from the present reference extrapolated
+  ``2 + d`` samples, or from the preview (two samples ahead) extrapolated ``d`` samples further
+  (same order, ``ff_extrapolation``). The tracking target stays ``G*``, without d samples of
+  lag. The PD is unchanged.
+
+``d = 0`` is the design above, coefficient for coefficient.
 """
 
 from __future__ import annotations
@@ -53,8 +79,6 @@ import math
 from math import comb
 from types import MappingProxyType
 from typing import Sequence
-
-import numpy as np
 
 from gacpp.core.models import DiscreteModel, check_sampling_period
 
@@ -73,6 +97,8 @@ __all__ = [
     "pd_filter",
     "pd_zero",
     "polymul",
+    "convolve",
+    "delayed",
 ]
 
 #: The refusals of parameter combinations that only the design can judge, as printf formats
@@ -117,12 +143,28 @@ def check_model(model: DiscreteModel, name: str) -> DiscreteModel:
     return model
 
 
+def convolve(a: Sequence[float], v: Sequence[float]) -> list[float]:
+    """``numpy.convolve(a, v)`` in plain floats, in its order of operations: the longer operand
+    first, each output a sum ascending from 0.0 (the C controller repeats it)."""
+    if len(v) > len(a):
+        a, v = v, a
+    na, nv = len(a), len(v)
+    out = []
+    for k in range(na + nv - 1):
+        acc = 0.0
+        for i in range(max(0, k - nv + 1), min(k, na - 1) + 1):
+            acc += a[i] * v[k - i]
+        out.append(acc)
+    return out
+
+
 def polymul(*polys: Sequence[float]) -> tuple[float, ...]:
-    """Product of polynomials given in ascending powers of ``z^-1``."""
-    out = np.array([1.0])
+    """Product of polynomials given in ascending powers of ``z^-1`` (plain floats: a design of
+    one phase costs tens of microseconds, so the nominal models can change between samples)."""
+    out = [1.0]
     for p in polys:
-        out = np.convolve(out, np.asarray(p, dtype=float))
-    return tuple(float(v) for v in out)
+        out = convolve(out, [float(c) for c in p])
+    return tuple(out)
 
 
 def _trim_trailing(p: Sequence[float]) -> tuple[float, ...]:
@@ -329,8 +371,17 @@ def allowance_numerator(model: DiscreteModel, form: str | None, alpha0: float = 
     return c1, c0
 
 
-def allowance_filter(model: DiscreteModel, form: str | None, alpha0: float = -1.0) -> TF:
-    """The allowance filter ``Psi`` itself (used for analysis and the ``theta_hat`` diagnostic).
+def delayed(tf: TF, delay: int) -> TF:
+    """``z^-delay tf``: the numerator behind ``delay`` zeros (``tf`` itself for 0)."""
+    if delay == 0:
+        return tf
+    num, den = tf
+    return (0.0,) * delay + tuple(num), tuple(den)
+
+
+def allowance_filter(model: DiscreteModel, form: str | None, alpha0: float = -1.0, delay: int = 0) -> TF:
+    """The allowance filter ``Psi`` itself (used for analysis and the ``theta_hat`` diagnostic),
+    on the torque delayed by ``delay`` samples (``z^-delay Psi``, see :func:`dob_filters`).
 
     ``paper``: ``alpha0 b0 / Ao`` (contains the integrator of ``Ao``); ``dc``: ``b0 / (z - p)``;
     ``None``: zero.
@@ -339,15 +390,18 @@ def allowance_filter(model: DiscreteModel, form: str | None, alpha0: float = -1.
     if form is None:
         return (0.0,), (1.0,)
     if form == "paper":
-        return (0.0, 0.0, float(alpha0) * model.b0), model.Ao
-    return (0.0, model.b0), (1.0, -model.p)
+        return delayed(((0.0, 0.0, float(alpha0) * model.b0), model.Ao), delay)
+    return delayed(((0.0, model.b0), (1.0, -model.p)), delay)
 
 
-def dob_filters(model: DiscreteModel, q: TF, form: str | None, alpha0: float = -1.0) -> tuple[TF, TF]:
+def dob_filters(model: DiscreteModel, q: TF, form: str | None, alpha0: float = -1.0,
+                delay: int = 0) -> tuple[TF, TF]:
     """The two filters of the cancelled DOB: ``(F_theta, F_u)`` with ``d_hat = F_theta theta - F_u u``.
 
-    ``F_theta = Q Ao / Ba`` (proper, needs relative degree of Q >= 1) and ``F_u = Q Bo / Ba``
-    (strictly proper); for the conventional DOB ``Bo / Ba = 1`` exactly, so ``F_u = Q``.
+    ``F_theta = Q Ao / Ba`` (proper, needs relative degree of Q >= 1) and ``F_u = z^-delay Q Bo /
+    Ba`` (strictly proper); for the conventional DOB ``Bo / Ba = 1`` exactly, so ``F_u = z^-delay
+    Q``. ``delay`` is the loop's transport delay in samples: the nominal model is ``z^-delay Gn``
+    (see the module docstring).
     """
     q_num, q_den = q
     if relative_degree(q_num, q_den) < 1 or q_num[0] != 0.0:
@@ -360,7 +414,7 @@ def dob_filters(model: DiscreteModel, q: TF, form: str | None, alpha0: float = -
         f_u = (tuple(q_num), tuple(q_den))
     else:
         f_u = (polymul(q_num, model.Bo), polymul(q_den, ba))
-    return f_theta, f_u
+    return f_theta, delayed(f_u, delay)
 
 
 def pd_filter(Kp: float, Kd: float, Ts: float) -> tuple[float, float]:
@@ -402,16 +456,26 @@ def extrapolation_coefficients(order: int, ahead: int = 2) -> tuple[float, ...]:
     return tuple(coeffs)
 
 
-def feedforward(model: DiscreteModel, Kp: float, Kd: float, extrapolation: int = 3) -> TF:
-    """Hybrid feedforward block ``Ff = G* Gclosed^-1`` of one phase (see module docstring).
+def feedforward(model: DiscreteModel, Kp: float, Kd: float, extrapolation: int = 3, delay: int = 0, *,
+                preview: bool = False) -> TF:
+    """Hybrid feedforward block ``Ff = G* Gclosed^-1`` of one phase (see module docstring), for a
+    loop with ``delay`` samples of transport delay.
 
-    Returns the causal filter applied to the present reference: two-sample preview by
-    extrapolation of order ``extrapolation`` (or a two-sample delay when it is -1).
+    It needs the reference ``2 + delay`` samples ahead. ``preview=False``: the filter applied to
+    the present reference, that preview extrapolated (order ``extrapolation``; -1: none, so the
+    reference acts ``2 + delay`` samples late). ``preview=True``: the filter applied to the
+    reference two samples ahead (the pattern's ``theta_ref_preview``), the last ``delay``
+    samples extrapolated from it likewise.
     """
     k0, k1 = pd_filter(Kp, Kd, model.Ts)
     b1, b0 = model.b1, model.b0
-    closed = np.add(model.Ao + (0.0,), polymul((0.0, b1, b0), (k0, k1)))  # Ao + Bo Cfb (in z^-1)
+    loop = polymul((0.0,) * (1 + delay) + (b1, b0), (k0, k1))  # z^-delay Bo Cfb (in z^-1)
+    closed = [a + c for a, c in zip(model.Ao + (0.0,) * (len(loop) - 3), loop)]  # Ao + z^-delay Bo Cfb
     num = polymul((b0, b1), closed)
     den = tuple((b1 + b0) ** 2 * c for c in (k0, k1))
-    num = polymul(extrapolation_coefficients(extrapolation), num)
+    if preview:
+        ext = extrapolation_coefficients(extrapolation, delay) if delay else (1.0,)
+    else:
+        ext = extrapolation_coefficients(extrapolation, 2 + delay)
+    num = polymul(ext, num)
     return num, den

@@ -45,7 +45,7 @@ from gacpp.core.design import ALLOWANCE_FORMS, MESSAGES, Q_METHODS
 from gacpp.core.filters import SWITCHING
 from gacpp.core.models import PHASES, TABLE2
 
-__all__ = ["Parameter", "PARAMETERS", "BY_NAME", "CHOICES", "MODES", "PRBS_MAX", "MESSAGES", "KINDS",
+__all__ = ["Parameter", "PARAMETERS", "BY_NAME", "CHOICES", "MODES", "PRBS_MAX", "MAX_LOOP_DELAY", "MESSAGES", "KINDS",
            "refusal", "check_value", "format_value", "config_docstring", "markdown_table"]
 
 #: Controller modes, in the order of their integer codes.
@@ -53,6 +53,9 @@ MODES = ("pd", "dob", "hybrid", "gacpp")
 
 #: The dither's shift register: x^31 + x^28 + 1, a maximal-length sequence of 2^31 - 1 bits.
 PRBS_MAX = 2 ** 31 - 1
+
+#: The largest loop delay the design takes [samples] (the C model's filters hold 11 + 5 coefficients).
+MAX_LOOP_DELAY = 5
 
 #: Kinds of parameter: their FMI type (a choice is an FMI Integer, its code) and Python type.
 KINDS = MappingProxyType({"Real": ("Real", float), "Integer": ("Integer", int), "Boolean": ("Boolean", bool),
@@ -192,6 +195,9 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("dither_hold", "Integer", 1, min=1, max=1_000_000, description="samples each dither level is held"),
     Parameter("dither_seed", "Integer", 1, min=1, max=PRBS_MAX,
               description="start of the dither's 31-bit shift register"),
+    Parameter("loop_delay", "Integer", 0, min=0, max=MAX_LOOP_DELAY,
+              description="transport delay of the loop in samples, designed for: the DOB's nominal model is "
+                          "z^-d Gn and the feedforward previews d samples further (1: a Jacobi master)"),
 )
 
 #: The rows by name.

@@ -34,7 +34,7 @@
 /* The variables this file implements; the build refuses a generated table that differs.
  * cs-variables: mode Ts Kp Kd tau_max q_cutoff_hz q_order q_rel_degree q_discretization allowance alpha0
  * switching nominal feedforward ff_extrapolation J_stance B_stance J_swing B_swing ff_preview dither_amplitude
- * dither_hold dither_seed theta_ref theta_ref_preview theta stance tau d_hat r theta_hat u_c dither */
+ * dither_hold dither_seed loop_delay theta_ref theta_ref_preview theta stance tau d_hat r theta_hat u_c dither */
 
 /* The refusals of parameter combinations: gacpp.core.design.MESSAGES, word for word
  * (tests/test_c_controller.py compares them); each is logged after "ValueError: ". */
@@ -54,7 +54,8 @@
 #define MSG_MODEL "the %s model (J=%s, B=%s) has no ZOH model at Ts=%s with finite b1 > 0, b0 >= 0 and 0 <= p < 1 " \
     "(got b1=%s, b0=%s, p=%s): B/J is out of the range double precision resolves at this Ts"
 
-#define MAXC 12        /* coefficients of one filter (feedforward with extrapolation 6: 11) */
+#define MAX_DELAY 5    /* gacpp.core.parameters.MAX_LOOP_DELAY */
+#define MAXC 16        /* coefficients of one filter (feedforward with extrapolation 6: 11, + the loop delay) */
 #define PRBS_TAPS 0x48000000u
 #define PI 3.141592653589793 /* math.pi */
 
@@ -300,33 +301,53 @@ static int check_model(const Model *m, int which, const Vars *v, char *why, size
     return -1;
 }
 
-/* design.feedforward, with extrapolation order e (-1: none) */
-static void feedforward(const Model *m, double k0, double k1, int e, Tf *out)
+/* design.extrapolation_coefficients: Lagrange weights of x[k - i] for x[k + ahead]; their number */
+static int extrapolation(int e, int ahead, double *ext)
 {
-    double bo[3] = {0.0, m->b1, m->b0}, pd[2] = {k0, k1}, conv[4], closed[4], bo_rev[2] = {m->b0, m->b1};
-    double num[MAXC], ext[8], s;
-    int i, j, nn, ne;
-    double ao[4] = {1.0, -(1.0 + m->p), m->p, 0.0};
-    polymul(bo, 3, pd, 2, conv);
-    for (i = 0; i < 4; i++) closed[i] = ao[i] + conv[i];
-    nn = polymul(bo_rev, 2, closed, 4, num);
+    int i, j;
     if (e == -1) {
         ext[0] = 1.0;
-        ne = 1;
-    } else { /* extrapolation_coefficients: Lagrange weights of x[k - i] for x[k + 2] */
-        for (i = 0; i <= e; i++) {
-            double w = 1.0;
-            for (j = 0; j <= e; j++)
-                if (j != i) w *= (double)(2 + j) / (double)(j - i);
-            ext[i] = w;
-        }
-        ne = e + 1;
+        return 1;
     }
+    for (i = 0; i <= e; i++) {
+        double w = 1.0;
+        for (j = 0; j <= e; j++)
+            if (j != i) w *= (double)(ahead + j) / (double)(j - i);
+        ext[i] = w;
+    }
+    return e + 1;
+}
+
+/* design.feedforward, with extrapolation order e (-1: none), for a loop delay of `delay` samples,
+ * fed with the reference (preview 0) or with its preview two samples ahead (preview 1) */
+static void feedforward(const Model *m, double k0, double k1, int e, int delay, int preview, Tf *out)
+{
+    double bo[3 + MAX_DELAY], pd[2] = {k0, k1}, conv[4 + MAX_DELAY], closed[4 + MAX_DELAY];
+    double bo_rev[2] = {m->b0, m->b1}, num[MAXC], ext[8], s;
+    int i, nn, ne, nl;
+    for (i = 0; i < 1 + delay; i++) bo[i] = 0.0;
+    bo[1 + delay] = m->b1;
+    bo[2 + delay] = m->b0;
+    nl = polymul(bo, 3 + delay, pd, 2, conv);
+    for (i = 0; i < nl; i++) closed[i] = (i == 0 ? 1.0 : i == 1 ? -(1.0 + m->p) : i == 2 ? m->p : 0.0) + conv[i];
+    nn = polymul(bo_rev, 2, closed, nl, num);
+    if (preview) ne = delay ? extrapolation(e, delay, ext) : extrapolation(-1, 0, ext);
+    else ne = extrapolation(e, 2 + delay, ext);
     out->nn = polymul(ext, ne, num, nn, out->num);
     s = pow(m->b1 + m->b0, 2.0);
     out->den[0] = s * k0;
     out->den[1] = s * k1;
     out->nd = 2;
+}
+
+/* design.delayed: z^-delay t */
+static void delay_tf(Tf *t, int delay)
+{
+    int i;
+    if (delay == 0) return;
+    for (i = t->nn - 1; i >= 0; i--) t->num[i + delay] = t->num[i];
+    for (i = 0; i < delay; i++) t->num[i] = 0.0;
+    t->nn += delay;
 }
 
 /* design.allowance_numerator: 0, or -1 with the ValueError's text */
@@ -354,7 +375,8 @@ static void normalise(Tf *t) /* filters.normalize */
 }
 
 /* design.dob_filters and design.allowance_filter of one phase */
-static int dob(const Model *m, const Tf *q, int form, double alpha0, Tf *fth, Tf *fu, Tf *psi, char *why, size_t size)
+static int dob(const Model *m, const Tf *q, int form, double alpha0, int delay, Tf *fth, Tf *fu, Tf *psi, char *why,
+               size_t size)
 {
     double c1, c0, ba[2], ao[3] = {1.0, -(1.0 + m->p), m->p}, bo[2] = {m->b1, m->b0};
     int nba;
@@ -385,6 +407,8 @@ static int dob(const Model *m, const Tf *q, int form, double alpha0, Tf *fth, Tf
         psi->den[0] = 1.0; psi->den[1] = -m->p;
         psi->nn = psi->nd = 2;
     }
+    delay_tf(fu, delay);
+    if (form != FORM_NONE) delay_tf(psi, delay);
     normalise(fth);
     normalise(fu);
     normalise(psi);
@@ -450,11 +474,12 @@ static int design(const Vars *v, Design *d, char *why, size_t size)
         return -1;
     for (ph = 0; ph < d->n_phases; ph++) {
         const Model *m = &d->model[phases[ph]];
-        feedforward(m, d->k0, d->k1, v->ff_extrapolation, &d->ff[ph]);
-        feedforward(m, d->k0, d->k1, -1, &d->ffp[ph]);
+        feedforward(m, d->k0, d->k1, v->ff_extrapolation, v->loop_delay, 0, &d->ff[ph]);
+        feedforward(m, d->k0, d->k1, v->ff_extrapolation, v->loop_delay, 1, &d->ffp[ph]);
         normalise(&d->ff[ph]);
         normalise(&d->ffp[ph]);
-        if (dob(m, &d->q, form, v->alpha0, &d->fth[ph], &d->fu[ph], &d->psi[ph], why, size)) return -1;
+        if (dob(m, &d->q, form, v->alpha0, v->loop_delay, &d->fth[ph], &d->fu[ph], &d->psi[ph], why, size))
+            return -1;
     }
     copies = (d->n_phases > 1 && v->switching == 1) ? d->n_phases : 1;
     switched(d->ff, d->n_phases, copies, &d->c_ff);
