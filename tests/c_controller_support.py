@@ -14,8 +14,8 @@ import numpy as np
 
 from gacpp.core.controller import CHOICES, ControllerConfig, GacppController
 
-__all__ = ["H", "D", "FILTERS", "OUTPUTS", "Slave", "checked_fmus", "unzip_fmus", "slave_factory", "walking_loops",
-           "run_inputs"]
+__all__ = ["H", "D", "FILTERS", "OUTPUTS", "HATS", "Slave", "checked_fmus", "unzip_fmus", "slave_factory",
+           "walking_loops", "run_inputs", "lockstep"]
 
 H = 1e-3
 D = ControllerConfig()
@@ -193,3 +193,50 @@ def run_inputs(s, k0, n):
         rows.append(tuple(s.get(*OUTPUTS)[1]))
     return rows
 
+
+
+HATS = ("J_stance_hat", "B_stance_hat", "J_swing_hat", "B_swing_hat")
+
+
+def lockstep(s, params, n, plant, *, outputs=OUTPUTS + HATS, sets=None):
+    """n steps of the walking loop on two copies of the plant configuration ``plant``, one under
+    the FMU ``s`` (initialised with ``params``), one under a GacppController of the same
+    parameters. ``sets``: ``{k: {name: value}}`` of the nominal-model parameters set on the FMU
+    before step k; the library's controller gets :meth:`GacppController.set_nominal` of the
+    phase's parameter pair (as the FMUs apply it). Returns the rows (theta, *outputs) of both
+    and the library controller."""
+    from gacpp.plants import GaitPattern, KneePlant
+
+    cfg = ControllerConfig(**{**D.to_dict(), **params})
+    ctl = GacppController(cfg)
+    assert s.init(**params) == [0] * (len(params) + 3), s.errors()
+    params = dict(params)
+    plants = KneePlant(plant), KneePlant(plant)
+    pattern = GaitPattern()
+    vr_in = (ctypes.c_uint * 3)(*[s.var[n].valueReference for n in ("theta_ref", "theta_ref_preview", "theta")])
+    vr_st = (ctypes.c_uint * 1)(s.var["stance"].valueReference)
+    vr_out = (ctypes.c_uint * len(outputs))(*[s.var[n].valueReference for n in outputs])
+    vals, out, st = (ctypes.c_double * 3)(), (ctypes.c_double * len(outputs))(), (ctypes.c_int * 1)()
+    rows_c, rows_p = [], []
+    for k in range(n):
+        for name, value in (sets or {}).get(k, {}).items():
+            assert s.set(name, value) == 0, s.errors()
+            params[name] = value
+        for phase in {name.split("_", 1)[1] for name in (sets or {}).get(k, {})}:
+            ctl.set_nominal(phase, params.get(f"J_{phase}", getattr(cfg, f"J_{phase}")),
+                            params.get(f"B_{phase}", getattr(cfg, f"B_{phase}")))
+        t = k * H
+        theta_ref, stance = pattern.reference(t)
+        ahead = pattern.reference(t + 2 * H)[0]
+        vals[0], vals[1], vals[2] = theta_ref, ahead, plants[0].theta
+        st[0] = int(stance)
+        assert s.dll.fmi2SetReal(s.c, vr_in, 3, vals) == 0
+        assert s.dll.fmi2SetBoolean(s.c, vr_st, 1, st) == 0
+        assert s.do_step(t) == 0, s.errors()
+        assert s.dll.fmi2GetReal(s.c, vr_out, len(outputs), out) == 0
+        plants[0].step(out[0], stance, H)
+        rows_c.append((plants[0].theta, *out))
+        tau = ctl.step(theta_ref, plants[1].theta, stance, ahead)
+        plants[1].step(tau, stance, H)
+        rows_p.append((plants[1].theta, *(getattr(ctl, name) for name in outputs)))
+    return np.array(rows_c), np.array(rows_p), ctl

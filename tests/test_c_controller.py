@@ -100,7 +100,7 @@ def test_a_model_file_that_does_not_implement_the_table_is_refused(fmus, tmp_pat
     spec = native.native_spec("GacppControllerC")
     src = tmp_path / "src"
     shutil.copytree(native.model_dir(spec), src)
-    text = (src / spec.source).read_text().replace(" u_c dither */", " u_c */")
+    text = (src / spec.source).read_text().replace(" B_swing_hat */", " */")
     (src / spec.source).write_text(text)
     with pytest.raises(FmuBuildError, match="implements the variables"):
         native.build_native(spec, tmp_path / "out", mirrored=fmus["GacppController"], source_dir=src)

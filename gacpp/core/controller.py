@@ -46,9 +46,18 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import asdict, astuple, dataclass, field, fields, make_dataclass
+from dataclasses import asdict, dataclass, field, fields, make_dataclass
 
-from gacpp.core.design import MESSAGES, allowance_filter, check_model, dob_filters, feedforward, pd_filter, q_filter
+from gacpp.core.adapt import PHASE_INDEX, Adaptation
+from gacpp.core.design import (
+    MESSAGES,
+    allowance_filter,
+    check_model,
+    dob_filters,
+    feedforward_pair,
+    pd_filter,
+    q_filter,
+)
 from gacpp.core.filters import SwitchedFilter
 from gacpp.core.models import phase_models
 from gacpp.core.parameters import CHOICES, KINDS, MODES, PARAMETERS, PRBS_MAX, check_value, config_docstring
@@ -129,15 +138,37 @@ class ControllerDesign:
     psi: tuple = ()
 
 
+#: The filters of a design phase, in the order :func:`_phase_design` returns them.
+_FILTERS = ("ff", "ff_preview", "f_theta", "f_u", "psi")
+
+#: The parameters the design does not depend on (left out of its cache key).
+_NOT_DESIGN = tuple(p.name for p in PARAMETERS if p.name.startswith("adapt") or p.name.startswith("dither"))
+
+
 def controller_design(cfg: ControllerConfig) -> ControllerDesign:
     """The design of a configuration, computed once per configuration in a process: validating
     a configuration and building its controller use the same design."""
-    return _design(astuple(cfg))
+    return _design(tuple(getattr(cfg, p.name) for p in PARAMETERS if p.name not in _NOT_DESIGN))
+
+
+def _form(cfg: ControllerConfig):
+    return cfg.allowance if cfg.mode == "gacpp" else None
+
+
+def _phase_design(cfg: ControllerConfig, model, q, name: str) -> tuple:
+    """The filters of one design phase on ``model`` (the nominal model called ``name``):
+    ``(ff, ff_preview, f_theta, f_u, psi)``. What depends on J and B, in plain floats."""
+    check_model(model, name)
+    d, form = cfg.loop_delay, _form(cfg)
+    f_theta, f_u = dob_filters(model, q, form, cfg.alpha0, d)
+    ff, ffp = feedforward_pair(model, cfg.Kp, cfg.Kd, cfg.ff_extrapolation, d)
+    return ff, ffp, f_theta, f_u, allowance_filter(model, form, cfg.alpha0, d)
 
 
 @functools.lru_cache(maxsize=64)
 def _design(key: tuple) -> ControllerDesign:
-    cfg = ControllerConfig(*key)
+    names = [p.name for p in PARAMETERS if p.name not in _NOT_DESIGN]
+    cfg = ControllerConfig(**dict(zip(names, key)))
     if cfg.mode == "pd":
         return ControllerDesign(phases=())
     models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing,
@@ -145,19 +176,9 @@ def _design(key: tuple) -> ControllerDesign:
     phases = (cfg.nominal,) if cfg.mode == "dob" else ("stance", "swing")
     for ph in phases:
         check_model(models[ph], ph)
-    form = cfg.allowance if cfg.mode == "gacpp" else None
     q = q_filter(cfg.q_cutoff_hz, cfg.Ts, cfg.q_order, cfg.q_rel_degree, cfg.q_discretization)
-    ff, ffp, fth, fu, psi = [], [], [], [], []
-    for ph in phases:
-        m = models[ph]
-        d = cfg.loop_delay
-        ff.append(feedforward(m, cfg.Kp, cfg.Kd, cfg.ff_extrapolation, d))
-        ffp.append(feedforward(m, cfg.Kp, cfg.Kd, cfg.ff_extrapolation, d, preview=True))
-        f_theta, f_u = dob_filters(m, q, form, cfg.alpha0, d)
-        fth.append(f_theta)
-        fu.append(f_u)
-        psi.append(allowance_filter(m, form, cfg.alpha0, d))
-    return ControllerDesign(phases, q, tuple(ff), tuple(ffp), tuple(fth), tuple(fu), tuple(psi))
+    per_phase = [_phase_design(cfg, models[ph], q, ph) for ph in phases]
+    return ControllerDesign(phases, q, *(tuple(f[i] for f in per_phase) for i in range(len(_FILTERS))))
 
 
 def feedback_filters(cfg: ControllerConfig, phase: str) -> tuple:
@@ -176,6 +197,15 @@ def _switched(tfs, switching: str) -> SwitchedFilter:
     return SwitchedFilter([n for n, _ in tfs], [d for _, d in tfs], switching)
 
 
+def _model_pairs(cfg: ControllerConfig) -> dict[str, tuple[float, float]]:
+    return {"stance": (float(cfg.J_stance), float(cfg.B_stance)), "swing": (float(cfg.J_swing), float(cfg.B_swing))}
+
+
+#: The parameters a controller's state need not share with the controller it is restored into:
+#: the tunable nominal models (the state carries the ones in use).
+_TUNABLE = tuple(p.name for p in PARAMETERS if p.tunable)
+
+
 class GacppController:
     """Per-sample controller.  ``step(theta_ref, theta, stance[, theta_ref_preview]) -> tau``
     [rad, rad, bool, rad -> N m].
@@ -183,6 +213,12 @@ class GacppController:
     ``theta_ref_preview`` is the planned angle two samples ahead. Given at the first step (and
     ``ff_preview`` on), the feedforward uses it at every step; otherwise it extrapolates the
     reference (``ff_extrapolation``) for the whole run.
+
+    The nominal phase models in use (``nominal``; the attributes ``J_stance_hat``,
+    ``B_stance_hat``, ``J_swing_hat``, ``B_swing_hat``) start as the configuration's and change
+    with :meth:`set_nominal` and, with ``adapt`` on (modes hybrid and gacpp), with the
+    adaptation (:mod:`gacpp.core.adapt`); a change takes effect at the next step, the filters
+    keeping their memory.
 
     Diagnostics after each step: ``r`` (filtered reference, rad), ``u_c`` (tracking torque, N m),
     ``d_hat`` (estimated input disturbance, N m), ``theta_hat`` (adjusted output
@@ -198,6 +234,7 @@ class GacppController:
         cfg.validate()
         self.config = cfg
         d = controller_design(cfg)
+        self._design = d
         self._n_phases = len(d.phases)
         self._dob = cfg.mode != "pd"
         self._use_ff = self._dob and cfg.feedforward
@@ -213,7 +250,63 @@ class GacppController:
         self._k0, self._k1 = k0, k1
         self._tau_max = float(cfg.tau_max)
         self._dither_on = cfg.dither_amplitude > 0.0
+        self.nominal = _model_pairs(cfg)
+        adapting = cfg.adapt and cfg.mode in ("hybrid", "gacpp")
+        self.adaptation = Adaptation(cfg, self.nominal) if adapting else None
         self.reset()
+
+    # -- the nominal models ----------------------------------------------------------------------
+    @property
+    def J_stance_hat(self) -> float:
+        """Nominal stance inertia in use [kg m^2]."""
+        return self.nominal["stance"][0]
+
+    @property
+    def B_stance_hat(self) -> float:
+        """Nominal stance damping in use [N m s/rad]."""
+        return self.nominal["stance"][1]
+
+    @property
+    def J_swing_hat(self) -> float:
+        """Nominal swing inertia in use [kg m^2]."""
+        return self.nominal["swing"][0]
+
+    @property
+    def B_swing_hat(self) -> float:
+        """Nominal swing damping in use [N m s/rad]."""
+        return self.nominal["swing"][1]
+
+    def set_nominal(self, phase: str, J: float, B: float) -> None:
+        """Use ``J`` [kg m^2] and ``B`` [N m s/rad] as ``phase``'s nominal model from the next step
+        on (``phase``: "stance" or "swing"); with the adaptation on they also become the anchors of
+        its bounds. ValueError (the parameter table's texts, or the design's) leaves the
+        controller unchanged."""
+        if phase not in PHASE_INDEX:
+            raise ValueError(f"phase must be one of {PHASE_INDEX}, got {phase!r}")
+        check_value(f"J_{phase}", J)
+        check_value(f"B_{phase}", B)
+        self._use_model(phase, float(J), float(B))
+        if self.adaptation is not None:
+            self.adaptation.set_anchor(phase, J, B)
+
+    def _use_model(self, phase: str, J: float, B: float) -> None:
+        """Redesign what depends on ``phase``'s model and swap it into the filters (their memory
+        kept); the models in use are unchanged when the design refuses the model (ValueError)."""
+        nominal = dict(self.nominal)
+        nominal[phase] = (J, B)
+        if self._dob:
+            cfg = self.config
+            (Js, Bs), (Jw, Bw) = nominal["stance"], nominal["swing"]
+            models = phase_models(cfg.Ts, J_stance=Js, B_stance=Bs, J_swing=Jw, B_swing=Bw)
+            if self._n_phases == 1:
+                changed = [(0, cfg.nominal)] if cfg.nominal in (phase, "mean") else []
+            else:
+                changed = [(PHASE_INDEX.index(phase), phase)]
+            designs = [(i, _phase_design(cfg, models[name], self._design.q, name)) for i, name in changed]
+            for i, tfs in designs:
+                for f, (num, den) in zip(self._filters(), tfs):
+                    f.set_phase(i, num, den)
+        self.nominal = nominal
 
     # -- runtime ---------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -230,9 +323,27 @@ class GacppController:
         self.saturated = False
         self._e_prev = 0.0
         self._prbs = int(self.config.dither_seed)
+        if self.nominal != _model_pairs(self.config):
+            self._install(_model_pairs(self.config))
+        if self.adaptation is not None:
+            self.adaptation.reset()
         if self._dob:
             for f in self._filters():
                 f.fill(0.0, 0.0)
+
+    def _install(self, nominal: dict[str, tuple[float, float]]) -> None:
+        """Use the nominal models ``nominal``: the configuration's design when they are its own."""
+        if nominal == _model_pairs(self.config):
+            if self._dob:
+                d = self._design
+                for i in range(self._n_phases):
+                    for f, tfs in zip(self._filters(), (d.ff, d.ff_preview, d.f_theta, d.f_u, d.psi)):
+                        f.set_phase(i, *tfs[i])
+            self.nominal = dict(nominal)
+            return
+        for phase in PHASE_INDEX:
+            if nominal[phase] != self.nominal[phase]:
+                self._use_model(phase, *nominal[phase])
 
     def _filters(self):
         return (self._ff, self._ffp, self._fth, self._fu, self._psi)
@@ -255,12 +366,11 @@ class GacppController:
             raise ControllerError("controller failed earlier (non-finite torque); call reset()")
         if self.k == 0:
             self.uses_preview = self._use_ff and self.config.ff_preview and theta_ref_preview is not None
-        if self.uses_preview and (theta_ref_preview is None or not math.isfinite(theta_ref_preview)):
-            raise ValueError(f"theta_ref_preview must be finite at every step once it was given, got "
-                             f"{theta_ref_preview!r}")
-        phase = 0 if (stance or self._n_phases == 1) else 1
-        if self.k == 0:
+            self._check_preview(theta_ref_preview)
             self._warm_start(theta_ref, theta, theta_ref_preview)
+        elif self.uses_preview:
+            self._check_preview(theta_ref_preview)
+        phase = 0 if (stance or self._n_phases == 1) else 1
         if not self._use_ff:
             r = theta_ref
         elif self.uses_preview:
@@ -302,7 +412,25 @@ class GacppController:
             self.theta_hat = theta
         self.r, self.u_c, self.d_hat, self.tau, self.saturated = r, u_c, d_hat, tau, sat
         self.k += 1
+        if self.adaptation is not None:
+            self._adapt(theta, stance, tau)
         return tau
+
+    def _adapt(self, theta: float, stance: bool, tau: float) -> None:
+        """The adaptation's step; an update it calls for that the design refuses is left out
+        (counted)."""
+        update = self.adaptation.step(theta, stance, tau, self.nominal)
+        if update is not None:
+            phase, J, B = update
+            try:
+                self._use_model(phase, J, B)
+            except ValueError:
+                self.adaptation.refused[phase] += 1
+
+    def _check_preview(self, theta_ref_preview: float | None) -> None:
+        if self.uses_preview and (theta_ref_preview is None or not math.isfinite(theta_ref_preview)):
+            raise ValueError(f"theta_ref_preview must be finite at every step once it was given, got "
+                             f"{theta_ref_preview!r}")
 
     def _warm_start(self, theta_ref: float, theta: float, theta_ref_preview: float | None) -> None:
         self._e_prev = theta_ref - theta
@@ -318,22 +446,29 @@ class GacppController:
     def get_state(self) -> dict:
         """Complete memory as plain data (JSON- and pickle-safe)."""
         st = {
-            "config": self.config.to_dict(),
+            "config": _fixed_part(self.config.to_dict()),
             "k": self.k,
             "failed": self.failed,
             "uses_preview": self.uses_preview,
             "e_prev": self._e_prev,
             "prbs": self._prbs,
             "outputs": [self.r, self.u_c, self.d_hat, self.theta_hat, self.dither, self.tau, self.saturated],
+            "nominal": [list(self.nominal[ph]) for ph in PHASE_INDEX],
         }
         if self._dob:
             st["filters"] = {name: getattr(self, name).get_state() for name in ("_ff", "_ffp", "_fth", "_fu", "_psi")}
+        if self.adaptation is not None:
+            st["adaptation"] = self.adaptation.get_state()
         return st
 
     def set_state(self, state: dict) -> None:
-        """Restore a state from :meth:`get_state` of a controller with the same configuration."""
-        if state.get("config") != self.config.to_dict():
+        """Restore a state from :meth:`get_state` of a controller with the same configuration
+        (the tunable nominal models may differ: the state's are used)."""
+        if state.get("config") != _fixed_part(self.config.to_dict()):
             raise ValueError("controller state was saved with a different configuration")
+        nominal = {ph: (float(state["nominal"][i][0]), float(state["nominal"][i][1]))
+                   for i, ph in enumerate(PHASE_INDEX)}
+        self._install(nominal)
         self.k = int(state["k"])
         self.failed = bool(state["failed"])
         self.uses_preview = bool(state["uses_preview"])
@@ -346,3 +481,10 @@ class GacppController:
         if self._dob:
             for name, fs in state["filters"].items():
                 getattr(self, name).set_state(fs)
+        if self.adaptation is not None:
+            self.adaptation.set_state(state["adaptation"])
+
+
+def _fixed_part(config: dict) -> dict:
+    """A configuration less its tunable parameters."""
+    return {k: v for k, v in config.items() if k not in _TUNABLE}

@@ -99,6 +99,7 @@ __all__ = [
     "polymul",
     "convolve",
     "delayed",
+    "feedforward_pair",
 ]
 
 #: The refusals of parameter combinations that only the design can judge, as printf formats
@@ -152,17 +153,18 @@ def convolve(a: Sequence[float], v: Sequence[float]) -> list[float]:
     out = []
     for k in range(na + nv - 1):
         acc = 0.0
-        for i in range(max(0, k - nv + 1), min(k, na - 1) + 1):
+        j = k - nv + 1 if k >= nv else 0
+        for i in range(j, k + 1 if k < na else na):
             acc += a[i] * v[k - i]
         out.append(acc)
     return out
 
 
 def polymul(*polys: Sequence[float]) -> tuple[float, ...]:
-    """Product of polynomials given in ascending powers of ``z^-1`` (plain floats: a design of
-    one phase costs tens of microseconds, so the nominal models can change between samples)."""
-    out = [1.0]
-    for p in polys:
+    """Product of polynomials given in ascending powers of ``z^-1`` (plain floats, so that the
+    nominal models can change between samples: :meth:`GacppController.set_nominal`)."""
+    out = [0.0 + float(c) for c in polys[0]] if polys else [1.0]  # numpy.convolve([1.0], p)
+    for p in polys[1:]:
         out = convolve(out, [float(c) for c in p])
     return tuple(out)
 
@@ -467,15 +469,31 @@ def feedforward(model: DiscreteModel, Kp: float, Kd: float, extrapolation: int =
     reference two samples ahead (the pattern's ``theta_ref_preview``), the last ``delay``
     samples extrapolated from it likewise.
     """
+    num, den = _feedforward_core(model, Kp, Kd, delay)
+    return polymul(_feedforward_extrapolation(extrapolation, delay, preview), num), den
+
+
+def feedforward_pair(model: DiscreteModel, Kp: float, Kd: float, extrapolation: int = 3,
+                     delay: int = 0) -> tuple[TF, TF]:
+    """``(feedforward(..., preview=False), feedforward(..., preview=True))``, their common part
+    computed once."""
+    num, den = _feedforward_core(model, Kp, Kd, delay)
+    return tuple((polymul(_feedforward_extrapolation(extrapolation, delay, preview), num), den)
+                 for preview in (False, True))
+
+
+def _feedforward_core(model: DiscreteModel, Kp: float, Kd: float, delay: int) -> TF:
+    """``Ff`` without its preview: ``(b0 + b1 z^-1)(Ao + z^-(1+d) Bo Cfb) / ((b1 + b0)^2 Cfb)``."""
     k0, k1 = pd_filter(Kp, Kd, model.Ts)
     b1, b0 = model.b1, model.b0
     loop = polymul((0.0,) * (1 + delay) + (b1, b0), (k0, k1))  # z^-delay Bo Cfb (in z^-1)
     closed = [a + c for a, c in zip(model.Ao + (0.0,) * (len(loop) - 3), loop)]  # Ao + z^-delay Bo Cfb
     num = polymul((b0, b1), closed)
     den = tuple((b1 + b0) ** 2 * c for c in (k0, k1))
-    if preview:
-        ext = extrapolation_coefficients(extrapolation, delay) if delay else (1.0,)
-    else:
-        ext = extrapolation_coefficients(extrapolation, 2 + delay)
-    num = polymul(ext, num)
     return num, den
+
+
+def _feedforward_extrapolation(extrapolation: int, delay: int, preview: bool) -> tuple[float, ...]:
+    if preview:
+        return extrapolation_coefficients(extrapolation, delay) if delay else (1.0,)
+    return extrapolation_coefficients(extrapolation, 2 + delay)

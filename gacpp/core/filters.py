@@ -179,6 +179,19 @@ class SwitchedFilter:
             y -= at[i] * yh[i]
         return y
 
+    def set_phase(self, phase: int, num: Sequence[float], den: Sequence[float]) -> None:
+        """New coefficients of phase ``phase`` (0-based), the memory kept: serial switching's rule
+        (past outputs are taken as the new model's). ValueError when they are longer than the
+        filter's orders or not finite."""
+        b, a = normalize(num, den)
+        nb, na = len(self.bt[phase]) + 1, len(self.at[phase]) + 1
+        if len(b) > nb or len(a) > na:
+            raise ValueError(f"phase {phase}: {len(b)} and {len(a)} coefficients do not fit a filter of "
+                             f"{nb} and {na}")
+        self.b0 = self.b0[:phase] + (b[0],) + self.b0[phase + 1:]
+        self.bt = self.bt[:phase] + (_pad(b, nb)[1:],) + self.bt[phase + 1:]
+        self.at = self.at[:phase] + (_pad(a, na)[1:],) + self.at[phase + 1:]
+
     def fill(self, x: float, y: float) -> None:
         """Set every past input to ``x`` and every past output (of every copy) to ``y``."""
         self.xh[:] = [float(x)] * len(self.xh)

@@ -45,6 +45,10 @@ UNITS = {
     "d_human": "N.m",
     "J": "kg.m2",
     "B": "N.m.s/rad",
+    "J_stance_hat": "kg.m2",
+    "B_stance_hat": "N.m.s/rad",
+    "J_swing_hat": "kg.m2",
+    "B_swing_hat": "N.m.s/rad",
 }
 
 
@@ -113,17 +117,32 @@ def make_setup(
     return Setup(controller=ctrl, plant=plant, gait=gait, duration=float(duration), scenario=scenario_name)
 
 
-def simulate_inprocess(setup: Setup, *, progress=None) -> Result:
+def simulate_inprocess(setup: Setup, *, progress=None, controller: GacppController | None = None,
+                       plant: KneePlant | None = None) -> Result:
     """Run the closed loop of controller, plant and pattern objects in this process.
 
     ``progress``, when given, is called as ``progress(k, n)`` every few hundred steps.
+    ``controller``, when given, is the controller that runs instead of one made from
+    ``setup.controller``, from its present state (e.g. with nominal models set by
+    :meth:`GacppController.set_nominal`); its ``Ts`` must be the setup's. The result's
+    configuration is then the controller's, and its summary says ``controller_given``.
+
+    ``plant``, likewise, is a plant object that runs instead of one made from ``setup.plant``
+    (e.g. a subclass whose parameters change during the run).
+
+    The rows record the nominal models the controller used for each row's torque
+    (``J_stance_hat`` ... ``B_swing_hat``); with the adaptation on, the summary has its checks,
+    updates and refused updates per phase (``adaptation``).
     """
-    ctrl = GacppController(setup.controller)
-    plant = KneePlant(setup.plant)
+    if controller is not None and controller.config.Ts != setup.Ts:
+        raise ValueError(f"the controller's Ts = {controller.config.Ts!r} s is not the setup's {setup.Ts!r} s")
+    ctrl = controller if controller is not None else GacppController(setup.controller)
+    plant = plant if plant is not None else KneePlant(setup.plant)
     pattern = GaitPattern(setup.gait)
     Ts, n = setup.Ts, setup.n_steps
     names = ["time", "theta_ref", "stance", "theta", "omega", "theta_true", "tau", "tau_applied",
-             "d_hat", "r", "theta_hat", "u_c", "d_human", "J", "B", "theta_ref_preview", "dither"]
+             "d_hat", "r", "theta_hat", "u_c", "d_human", "J", "B", "theta_ref_preview", "dither",
+             "J_stance_hat", "B_stance_hat", "J_swing_hat", "B_swing_hat"]
     rows = np.empty((n, len(names)))
     error = None
     t0 = time.perf_counter()
@@ -131,6 +150,7 @@ def simulate_inprocess(setup: Setup, *, progress=None) -> Result:
     ahead = 2 * Ts  # the pattern FMU's theta_ref_preview: two samples ahead (its preview_s)
     step_c = ctrl.step
     step_p = plant.step
+    nominal = ctrl.nominal
     for k in range(n):
         t = k * Ts
         theta_ref, stance = reference(t)
@@ -142,28 +162,38 @@ def simulate_inprocess(setup: Setup, *, progress=None) -> Result:
             error = str(exc)
             rows = rows[:k]
             break
+        (Js, Bs), (Jw, Bw) = nominal["stance"], nominal["swing"]  # in use for this step's torque
         rows[k] = (t, theta_ref, stance, theta, plant.omega, plant.theta_true, tau, plant.tau_applied,
-                   ctrl.d_hat, ctrl.r, ctrl.theta_hat, ctrl.u_c, plant.d_human, plant.J, plant.B, preview, ctrl.dither)
+                   ctrl.d_hat, ctrl.r, ctrl.theta_hat, ctrl.u_c, plant.d_human, plant.J, plant.B, preview, ctrl.dither,
+                   Js, Bs, Jw, Bw)
+        nominal = ctrl.nominal
         step_p(tau, stance, Ts)
         if progress is not None and k % 500 == 0:
             progress(k, n)
     wall = time.perf_counter() - t0
     data = {name: rows[:, i] for i, name in enumerate(names)}
     if len(rows):
-        summary = summarize(data, Ts, setup.controller.tau_max)
+        summary = summarize(data, Ts, ctrl.config.tau_max)
     else:
         summary = {"stable": False}
     if error:
         summary["stable"] = False
         summary["error"] = error
+    if ctrl.adaptation is not None:
+        a = ctrl.adaptation
+        summary["adaptation"] = {ph: {"checks": a.checks[ph], "updates": a.updates[ph], "refused": a.refused[ph]}
+                                 for ph in a.checks}
     summary.update({
         "engine": "inprocess",
-        "mode": setup.controller.mode,
+        "controller_given": controller is not None,
+        "mode": ctrl.config.mode,
         "scenario": setup.scenario,
         "duration_s": setup.duration,
         "Ts": Ts,
-        "tau_max": setup.controller.tau_max,
+        "tau_max": ctrl.config.tau_max,
         "wall_s": wall,
         "realtime_factor": (len(rows) * Ts / wall) if wall > 0 else math.inf,
     })
-    return Result(data=data, units={k: UNITS[k] for k in names}, summary=summary, config=setup.to_dict())
+    config = setup.to_dict()
+    config["controller"] = ctrl.config.to_dict()
+    return Result(data=data, units={k: UNITS[k] for k in names}, summary=summary, config=config)

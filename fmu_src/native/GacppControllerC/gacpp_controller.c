@@ -34,7 +34,10 @@
 /* The variables this file implements; the build refuses a generated table that differs.
  * cs-variables: mode Ts Kp Kd tau_max q_cutoff_hz q_order q_rel_degree q_discretization allowance alpha0
  * switching nominal feedforward ff_extrapolation J_stance B_stance J_swing B_swing ff_preview dither_amplitude
- * dither_hold dither_seed loop_delay theta_ref theta_ref_preview theta stance tau d_hat r theta_hat u_c dither */
+ * dither_hold dither_seed loop_delay adapt adapt_delay adapt_interval adapt_min_rows adapt_min_excitation
+ * adapt_max_rel_se adapt_min_factor adapt_max_factor adapt_rate_up adapt_rate_down adapt_b_margin adapt_J
+ * adapt_forgetting adapt_mgl_stance adapt_mgl_swing theta_ref theta_ref_preview theta stance tau d_hat r theta_hat
+ * u_c dither J_stance_hat B_stance_hat J_swing_hat B_swing_hat */
 
 /* The refusals of parameter combinations: gacpp.core.design.MESSAGES, word for word
  * (tests/test_c_controller.py compares them); each is logged after "ValueError: ". */
@@ -63,7 +66,7 @@ enum { MODE_PD = 0, MODE_DOB, MODE_HYBRID, MODE_GACPP };
 enum { FORM_NONE = -1, FORM_PAPER = 0, FORM_DC = 1 };   /* allowance codes: 0 = paper, 1 = dc */
 enum { F_Q = 0, F_FF, F_FFP, F_FTHETA, F_FU, F_PSI, F_MODEL, F_PD };
 
-typedef struct { double b1, b0, p; } Model;                   /* ZOH of 1 / (J s^2 + B s) */
+typedef struct { double b1, b0, p, J, B; } Model;             /* ZOH of 1 / (J s^2 + B s) */
 typedef struct { int nn, nd; double num[MAXC], den[MAXC]; } Tf; /* ascending powers of z^-1 */
 
 /* A switched filter's coefficients, normalised and padded (filters.SwitchedFilter) */
@@ -71,19 +74,39 @@ typedef struct { int nx, ny, copies; double b0[2], bt[2][MAXC], at[2][MAXC]; } C
 /* its memory: past inputs, past outputs of each copy */
 typedef struct { double xh[MAXC], yh[2][MAXC]; } Hist;
 
-typedef struct { /* derived: the design (not in the FMU state) */
-    int n_phases, dob, use_ff, psi_on, dither_on;
+typedef struct { /* derived: the design (not in the FMU state; redone from the memory's models) */
+    int n_phases, dob, use_ff, psi_on, dither_on, adapting;
+    int which[2];                              /* the model of each design phase: 0 stance, 1 swing, 2 mean */
     double k0, k1;
-    Model model[3];                            /* stance, swing, mean */
+    double designed[2][2];                     /* J, B each design phase's filters were made from */
+    Model model[3];                            /* stance, swing, mean of the parameters */
     Tf q, ff[2], ffp[2], fth[2], fu[2], psi[2]; /* normalised, per phase of the design */
     Coef c_ff, c_ffp, c_fth, c_fu, c_psi;
 } Design;
+
+/* One phase's estimator: identify.arx.PhaseRLS's state (every number a double; flags 0/1) */
+typedef struct {
+    double th_ls[3], th_iv[3], P_ls[6], P_iv[9], Sxx[6], Sxy[3], Szz[6];
+    double Syy, neff, rows_reset, nseg, rows_seg, closed;
+    double th1, th2, tau1, g1, T2, vhat;
+} Rls;
+
+/* adapt.Adaptation's state (doubles first; counts as doubles) */
+typedef struct {
+    Rls rls[2];
+    double anchor[2][2], checks[2], updates[2], refused[2], restarts[2], taus[MAX_DELAY + 1], rows[2];
+    double ntaus, skip;
+    int phase, open;
+} Adapt;
 
 typedef struct { /* memory: part of the FMU state */
     Hist ff, ffp, fth, fu, psi;
     double e_prev;
     double dither;       /* the dither level held */
     double k;            /* samples done (an integer) */
+    double nominal[2][2]; /* J, B in use per phase */
+    double seen[2][2];   /* the parameters J_stance ... B_swing applied last */
+    Adapt ad;
     unsigned int prbs;   /* the dither's shift register */
     int uses_preview;
 } Memory;
@@ -282,6 +305,8 @@ static Model discretize(double J, double B, double Ts)
 {
     Model m;
     double a = B / J, one_minus_p = -expm1(-a * Ts);
+    m.J = J;
+    m.B = B;
     m.p = 1.0 - one_minus_p;
     m.b1 = (Ts - one_minus_p / a) / B;
     m.b0 = (one_minus_p / a - Ts * m.p) / B;
@@ -289,14 +314,12 @@ static Model discretize(double J, double B, double Ts)
 }
 
 /* design.check_model: 0, or -1 with the ValueError's text (which = 0 stance, 1 swing, 2 mean) */
-static int check_model(const Model *m, int which, const Vars *v, char *why, size_t size)
+static int check_model(const Model *m, int which, double Ts, char *why, size_t size)
 {
     static const char *const NAMES[3] = {"stance", "swing", "mean"};
     char a[CS_NUM_SIZE], b[CS_NUM_SIZE], c[CS_NUM_SIZE], e[CS_NUM_SIZE], f[CS_NUM_SIZE], t[CS_NUM_SIZE];
-    double J = which == 0 ? v->J_stance : which == 1 ? v->J_swing : 0.5 * (v->J_stance + v->J_swing);
-    double B = which == 0 ? v->B_stance : which == 1 ? v->B_swing : 0.5 * (v->B_stance + v->B_swing);
     if (isfinite(m->b1) && isfinite(m->b0) && m->b1 > 0.0 && m->b0 >= 0.0 && m->p >= 0.0 && m->p < 1.0) return 0;
-    snprintf(why, size, "ValueError: " MSG_MODEL, NAMES[which], cs_num(J, a), cs_num(B, b), cs_num(v->Ts, t),
+    snprintf(why, size, "ValueError: " MSG_MODEL, NAMES[which], cs_num(m->J, a), cs_num(m->B, b), cs_num(Ts, t),
              cs_num(m->b1, c), cs_num(m->b0, e), cs_num(m->p, f));
     return -1;
 }
@@ -434,12 +457,25 @@ static void switched(const Tf *tf, int n_phases, int copies, Coef *c)
     }
 }
 
+/* controller._phase_design: the filters of design phase i on model m (which: its name) */
+static int design_phase(const Vars *v, Design *d, int i, const Model *m, int which, char *why, size_t size)
+{
+    int form = v->mode == MODE_GACPP ? v->allowance : FORM_NONE;
+    if (check_model(m, which, v->Ts, why, size) != 0) return -1;
+    if (dob(m, &d->q, form, v->alpha0, v->loop_delay, &d->fth[i], &d->fu[i], &d->psi[i], why, size)) return -1;
+    feedforward(m, d->k0, d->k1, v->ff_extrapolation, v->loop_delay, 0, &d->ff[i]);
+    feedforward(m, d->k0, d->k1, v->ff_extrapolation, v->loop_delay, 1, &d->ffp[i]);
+    normalise(&d->ff[i]);
+    normalise(&d->ffp[i]);
+    return 0;
+}
+
 /* ControllerConfig.validate and controller_design, in their order: 0, or -1 with the reason */
 static int design(const Vars *v, Design *d, char *why, size_t size)
 {
     static const int NOMINAL[3] = {0, 1, 2};
     char a[CS_NUM_SIZE], b[CS_NUM_SIZE];
-    int phases[2], ph, form, copies;
+    int ph, copies;
     memset(d, 0, sizeof *d);
     if (!(v->dither_amplitude >= 0.0 && v->dither_amplitude <= v->tau_max)) {
         snprintf(why, size, "ValueError: " MSG_DITHER, cs_num(v->tau_max, a), cs_num(v->dither_amplitude, b));
@@ -455,31 +491,28 @@ static int design(const Vars *v, Design *d, char *why, size_t size)
     d->use_ff = d->dob && v->feedforward;
     d->psi_on = v->mode == MODE_GACPP;
     d->dither_on = v->dither_amplitude > 0.0;
+    d->adapting = v->adapt && (v->mode == MODE_HYBRID || v->mode == MODE_GACPP);
     if (!d->dob) return 0;
     d->model[0] = discretize(v->J_stance, v->B_stance, v->Ts);
     d->model[1] = discretize(v->J_swing, v->B_swing, v->Ts);
     d->model[2] = discretize(0.5 * (v->J_stance + v->J_swing), 0.5 * (v->B_stance + v->B_swing), v->Ts);
     if (v->mode == MODE_DOB) {
         d->n_phases = 1;
-        phases[0] = NOMINAL[v->nominal];
+        d->which[0] = NOMINAL[v->nominal];
     } else {
         d->n_phases = 2;
-        phases[0] = 0;
-        phases[1] = 1;
+        d->which[0] = 0;
+        d->which[1] = 1;
     }
     for (ph = 0; ph < d->n_phases; ph++)
-        if (check_model(&d->model[phases[ph]], phases[ph], v, why, size) != 0) return -1;
-    form = v->mode == MODE_GACPP ? v->allowance : FORM_NONE;
+        if (check_model(&d->model[d->which[ph]], d->which[ph], v->Ts, why, size) != 0) return -1;
     if (q_filter(v->q_cutoff_hz, v->Ts, v->q_order, v->q_rel_degree, v->q_discretization == 1, &d->q, why, size))
         return -1;
     for (ph = 0; ph < d->n_phases; ph++) {
-        const Model *m = &d->model[phases[ph]];
-        feedforward(m, d->k0, d->k1, v->ff_extrapolation, v->loop_delay, 0, &d->ff[ph]);
-        feedforward(m, d->k0, d->k1, v->ff_extrapolation, v->loop_delay, 1, &d->ffp[ph]);
-        normalise(&d->ff[ph]);
-        normalise(&d->ffp[ph]);
-        if (dob(m, &d->q, form, v->alpha0, v->loop_delay, &d->fth[ph], &d->fu[ph], &d->psi[ph], why, size))
-            return -1;
+        const Model *m = &d->model[d->which[ph]];
+        if (design_phase(v, d, ph, m, d->which[ph], why, size) != 0) return -1;
+        d->designed[ph][0] = m->J;
+        d->designed[ph][1] = m->B;
     }
     copies = (d->n_phases > 1 && v->switching == 1) ? d->n_phases : 1;
     switched(d->ff, d->n_phases, copies, &d->c_ff);
@@ -534,7 +567,391 @@ static void filter_fill(const Coef *c, Hist *h, double x, double y)
         for (i = 0; i < c->ny; i++) h->yh[k][i] = y;
 }
 
+/* ------------------------------------------- the nominal models in use (controller.py) */
+
+/* models.phase_models of the nominal models nominal[phase] = {J, B}: stance, swing, mean */
+static void models_of(const double nominal[2][2], double Ts, Model out[3])
+{
+    out[0] = discretize(nominal[0][0], nominal[0][1], Ts);
+    out[1] = discretize(nominal[1][0], nominal[1][1], Ts);
+    out[2] = discretize(0.5 * (nominal[0][0] + nominal[1][0]), 0.5 * (nominal[0][1] + nominal[1][1]), Ts);
+}
+
+/* GacppController._use_model: the design phases whose model differs from the one their filters
+ * were made from are redesigned (their filters' memory kept); on a refusal (-1 with the
+ * ValueError's text) nothing changes */
+static int redesign(const Vars *v, Design *d, const double nominal[2][2], char *why, size_t size)
+{
+    Design next;
+    Model models[3];
+    int i, changed = 0, copies;
+    if (!d->dob) return 0;
+    models_of(nominal, v->Ts, models);
+    next = *d;
+    for (i = 0; i < d->n_phases; i++) {
+        const Model *m = &models[d->which[i]];
+        if (m->J == d->designed[i][0] && m->B == d->designed[i][1]) continue;
+        if (design_phase(v, &next, i, m, d->which[i], why, size) != 0) return -1;
+        next.designed[i][0] = m->J;
+        next.designed[i][1] = m->B;
+        changed = 1;
+    }
+    if (!changed) return 0;
+    copies = next.c_ff.copies;
+    switched(next.ff, next.n_phases, copies, &next.c_ff);
+    switched(next.ffp, next.n_phases, copies, &next.c_ffp);
+    switched(next.fth, next.n_phases, copies, &next.c_fth);
+    switched(next.fu, next.n_phases, copies, &next.c_fu);
+    switched(next.psi, next.n_phases, copies, &next.c_psi);
+    *d = next;
+    return 0;
+}
+
+/* ---------------------------------------------- the estimator (identify/arx.py PhaseRLS) */
+
+#define RLS_P0 1e6    /* PhaseRLS's defaults: p0, n_boot; method iv, gravity_hold trapezoid */
+#define RLS_NBOOT 50.0
+#define GUARD 2       /* gacpp.core.adapt.GUARD */
+#define B_SETTLED 1.05 /* gacpp.core.adapt.B_SETTLED */
+
+static double py_max(double a, double b) { return b > a ? b : a; } /* Python's max(a, b) */
+static double py_min(double a, double b) { return b < a ? b : a; }
+
+/* PhaseRLS(Ts, initial=(J, B)): reset() and start_segment() */
+static void rls_init(Rls *r, double J, double B, double Ts)
+{
+    Model m = discretize(J, B, Ts);
+    memset(r, 0, sizeof *r);
+    r->th_ls[0] = r->th_iv[0] = m.p;
+    r->th_ls[1] = r->th_iv[1] = m.b1 / Ts;
+    r->th_ls[2] = r->th_iv[2] = m.b0 / Ts;
+    r->P_ls[0] = r->P_ls[3] = r->P_ls[5] = RLS_P0;
+    r->P_iv[0] = r->P_iv[4] = r->P_iv[8] = RLS_P0;
+}
+
+static void rls_start_segment(Rls *r)
+{
+    r->nseg = r->rows_seg = r->closed = 0.0;
+    r->th1 = r->th2 = r->tau1 = r->g1 = r->T2 = r->vhat = 0.0;
+}
+
+/* PhaseRLS._row: least squares and auxiliary-model instrumental variables, one row */
+static void rls_row(Rls *r, double x0, double x1, double x2, double y, double lam)
+{
+    double *P = r->P_ls, *th = r->th_ls, *Q = r->P_iv, *tv = r->th_iv, *S = r->Sxx, *Sy = r->Sxy, *Z = r->Szz;
+    double a0, a1, a2, den, e, k, il, rr, z0, q0, q1, q2, w0, w1, w2, pa;
+    const double *aux;
+    a0 = P[0] * x0 + P[1] * x1 + P[2] * x2;
+    a1 = P[1] * x0 + P[3] * x1 + P[4] * x2;
+    a2 = P[2] * x0 + P[4] * x1 + P[5] * x2;
+    den = lam + x0 * a0 + x1 * a1 + x2 * a2;
+    e = y - (th[0] * x0 + th[1] * x1 + th[2] * x2);
+    k = e / den;
+    th[0] += a0 * k;
+    th[1] += a1 * k;
+    th[2] += a2 * k;
+    il = P[0] + P[3] + P[5] < 3.0 * RLS_P0 ? 1.0 / lam : 1.0;
+    rr = 1.0 / den;
+    P[0] = (P[0] - a0 * a0 * rr) * il;
+    P[1] = (P[1] - a0 * a1 * rr) * il;
+    P[2] = (P[2] - a0 * a2 * rr) * il;
+    P[3] = (P[3] - a1 * a1 * rr) * il;
+    P[4] = (P[4] - a1 * a2 * rr) * il;
+    P[5] = (P[5] - a2 * a2 * rr) * il;
+    if (r->rows_seg == 0.0) r->vhat = x0;
+    z0 = r->vhat;
+    q0 = Q[0] * z0 + Q[1] * x1 + Q[2] * x2;
+    q1 = Q[3] * z0 + Q[4] * x1 + Q[5] * x2;
+    q2 = Q[6] * z0 + Q[7] * x1 + Q[8] * x2;
+    w0 = x0 * Q[0] + x1 * Q[3] + x2 * Q[6];
+    w1 = x0 * Q[1] + x1 * Q[4] + x2 * Q[7];
+    w2 = x0 * Q[2] + x1 * Q[5] + x2 * Q[8];
+    den = lam + x0 * q0 + x1 * q1 + x2 * q2;
+    e = y - (tv[0] * x0 + tv[1] * x1 + tv[2] * x2);
+    k = e / den;
+    tv[0] += q0 * k;
+    tv[1] += q1 * k;
+    tv[2] += q2 * k;
+    rr = 1.0 / den;
+    il = fabs(Q[0]) + fabs(Q[4]) + fabs(Q[8]) < 3.0 * RLS_P0 ? 1.0 / lam : 1.0;
+    Q[0] = (Q[0] - q0 * w0 * rr) * il;
+    Q[1] = (Q[1] - q0 * w1 * rr) * il;
+    Q[2] = (Q[2] - q0 * w2 * rr) * il;
+    Q[3] = (Q[3] - q1 * w0 * rr) * il;
+    Q[4] = (Q[4] - q1 * w1 * rr) * il;
+    Q[5] = (Q[5] - q1 * w2 * rr) * il;
+    Q[6] = (Q[6] - q2 * w0 * rr) * il;
+    Q[7] = (Q[7] - q2 * w1 * rr) * il;
+    Q[8] = (Q[8] - q2 * w2 * rr) * il;
+    aux = r->rows_reset >= RLS_NBOOT ? tv : th;
+    pa = aux[0];
+    if (!(-0.999 < pa && pa < 0.999)) { /* keep the auxiliary model stable */
+        aux = th;
+        pa = py_min(py_max(th[0], 0.0), 0.999);
+    }
+    r->vhat = pa * z0 + aux[1] * x1 + aux[2] * x2;
+    S[0] = lam * S[0] + x0 * x0;
+    S[1] = lam * S[1] + x0 * x1;
+    S[2] = lam * S[2] + x0 * x2;
+    S[3] = lam * S[3] + x1 * x1;
+    S[4] = lam * S[4] + x1 * x2;
+    S[5] = lam * S[5] + x2 * x2;
+    Sy[0] = lam * Sy[0] + x0 * y;
+    Sy[1] = lam * Sy[1] + x1 * y;
+    Sy[2] = lam * Sy[2] + x2 * y;
+    r->Syy = lam * r->Syy + y * y;
+    Z[0] = lam * Z[0] + z0 * z0;
+    Z[1] = lam * Z[1] + z0 * x1;
+    Z[2] = lam * Z[2] + z0 * x2;
+    Z[3] = lam * Z[3] + x1 * x1;
+    Z[4] = lam * Z[4] + x1 * x2;
+    Z[5] = lam * Z[5] + x2 * x2;
+    r->neff = lam * r->neff + 1.0;
+    r->rows_reset += 1.0;
+    r->rows_seg += 1.0;
+}
+
+/* PhaseRLS.update(theta, tau) (has_tau 0: tau None, the segment closes); 1 if a row was made */
+static int rls_update(Rls *r, double theta, int has_tau, double tau, double gain, double Ts, double lam)
+{
+    double g = gain * sin(theta), n = r->nseg;
+    int row = 0;
+    if (n >= 1.0) {
+        double T1 = r->tau1 + 0.5 * (r->g1 + g);
+        if (n >= 2.0) {
+            double inv = 1.0 / Ts;
+            rls_row(r, (r->th1 - r->th2) * inv, T1, r->T2, (theta - r->th1) * inv, lam);
+            row = 1;
+        }
+        r->T2 = T1;
+    }
+    r->th2 = r->th1;
+    r->th1 = theta;
+    r->g1 = g;
+    r->nseg = n + 1.0;
+    if (has_tau) r->tau1 = tau;
+    else r->closed = 1.0;
+    return row;
+}
+
+/* adapt._finite: the sum of the state, in Python's order, is finite */
+static int rls_finite(const Rls *r)
+{
+    const double *lists[7] = {r->th_ls, r->th_iv, r->P_ls, r->P_iv, r->Sxx, r->Sxy, r->Szz};
+    static const int LENGTHS[7] = {3, 3, 6, 9, 6, 3, 6};
+    double total = r->Syy + r->neff + r->th1 + r->th2 + r->tau1 + r->g1 + r->T2 + r->vhat;
+    int i, j;
+    for (i = 0; i < 7; i++)
+        for (j = 0; j < LENGTHS[i]; j++) total += lists[i][j];
+    return isfinite(total);
+}
+
+/* adapt._covariance (instrumental variables): var * Q Szz Q^T */
+static void rls_covariance(const Rls *r, double var, double C[3][3])
+{
+    const double *Q = r->P_iv, *Z = r->Szz;
+    double zz[3][3], qz[3][3];
+    int i, j, k;
+    zz[0][0] = Z[0]; zz[0][1] = Z[1]; zz[0][2] = Z[2];
+    zz[1][0] = Z[1]; zz[1][1] = Z[3]; zz[1][2] = Z[4];
+    zz[2][0] = Z[2]; zz[2][1] = Z[4]; zz[2][2] = Z[5];
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++) {
+            double acc = 0.0;
+            for (k = 0; k < 3; k++) acc += Q[3 * i + k] * zz[k][j];
+            qz[i][j] = acc;
+        }
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++) {
+            double acc = 0.0;
+            for (k = 0; k < 3; k++) acc += qz[i][k] * Q[3 * j + k];
+            C[i][j] = var * acc;
+        }
+}
+
+static double quadratic(double C[3][3], const double g[3])
+{
+    double acc = 0.0;
+    int i, j;
+    for (i = 0; i < 3; i++) {
+        double row = 0.0;
+        for (j = 0; j < 3; j++) row += C[i][j] * g[j];
+        acc += g[i] * row;
+    }
+    return acc > 0.0 ? acc : 0.0;
+}
+
+/* adapt.quality: excitation, J, B, se_J, se_B (NaN where Python has NaN) */
+static void rls_quality(const Rls *r, double Ts, double q[5])
+{
+    const double *S = r->Sxx, *Sy = r->Sxy, *th = r->th_iv;
+    double d0 = S[0], d1 = S[3], d2 = S[5], exc, p, c1, c0, s, B, lnp, J, dof, rss, var, C[3][3], dB[3], dJ[3];
+    double sym[3][3];
+    int i, j;
+    if (d0 > 0.0 && d1 > 0.0 && d2 > 0.0) {
+        double c01 = S[1] / sqrt(d0 * d1), c02 = S[2] / sqrt(d0 * d2), c12 = S[4] / sqrt(d1 * d2);
+        exc = 1.0 + 2.0 * c01 * c02 * c12 - c01 * c01 - c02 * c02 - c12 * c12;
+        exc = exc > 0.0 ? exc : 0.0;
+    } else {
+        exc = 0.0;
+    }
+    q[0] = exc;
+    q[1] = q[2] = q[3] = q[4] = NAN;
+    p = th[0];
+    c1 = th[1];
+    c0 = th[2];
+    s = c1 + c0;
+    if (!(0.0 < p && p < 1.0) || !(s > 0.0)) return;
+    B = (1.0 - p) / s;
+    lnp = log(p);
+    J = -B * Ts / lnp;
+    q[1] = J;
+    q[2] = B;
+    dof = r->neff - 3.0;
+    if (dof <= 0.0) return;
+    sym[0][0] = S[0]; sym[0][1] = S[1]; sym[0][2] = S[2];
+    sym[1][0] = S[1]; sym[1][1] = S[3]; sym[1][2] = S[4];
+    sym[2][0] = S[2]; sym[2][1] = S[4]; sym[2][2] = S[5];
+    rss = r->Syy - 2.0 * (th[0] * Sy[0] + th[1] * Sy[1] + th[2] * Sy[2]);
+    for (i = 0; i < 3; i++) {
+        double acc = 0.0;
+        for (j = 0; j < 3; j++) acc += sym[i][j] * th[j];
+        rss += th[i] * acc;
+    }
+    var = (rss > 0.0 ? rss : 0.0) / dof;
+    rls_covariance(r, var, C);
+    dB[0] = -1.0 / s;
+    dB[1] = -B / s;
+    dB[2] = -B / s;
+    dJ[0] = -Ts * dB[0] / lnp + Ts * B / (p * lnp * lnp);
+    dJ[1] = -Ts * dB[1] / lnp;
+    dJ[2] = -Ts * dB[2] / lnp;
+    q[3] = sqrt(quadratic(C, dJ));
+    q[4] = sqrt(quadratic(C, dB));
+}
+
+/* ------------------------------------------------------------- the adaptation (adapt.py) */
+
+static double gravity_gain(const Vars *v, int ph) { return ph == 0 ? v->adapt_mgl_stance : -v->adapt_mgl_swing; }
+
+/* Adaptation.reset, from the nominal models nominal */
+static void adapt_reset(Adapt *a, const double nominal[2][2], double Ts)
+{
+    int ph;
+    memset(a, 0, sizeof *a);
+    for (ph = 0; ph < 2; ph++) {
+        rls_init(&a->rls[ph], nominal[ph][0], nominal[ph][1], Ts);
+        a->anchor[ph][0] = nominal[ph][0];
+        a->anchor[ph][1] = nominal[ph][1];
+    }
+    a->phase = -1;
+}
+
+/* adapt._limited */
+static double limited(const Vars *v, double target, double current, double anchor)
+{
+    double lo = v->adapt_min_factor * anchor, hi = v->adapt_max_factor * anchor, value, up, down;
+    value = target < lo ? lo : target > hi ? hi : target;
+    up = current * v->adapt_rate_up;
+    down = current / v->adapt_rate_down;
+    return value > up ? up : value < down ? down : value;
+}
+
+/* Adaptation._check of phase ph: 1 with the update in JB, or 0 */
+static int adapt_check(const Vars *v, Adapt *a, int ph, const double current[2], double JB[2])
+{
+    double q[5], J0 = current[0], B0 = current[1], B1, J1;
+    a->checks[ph] += 1.0;
+    if (a->rls[ph].rows_reset < (double)v->adapt_min_rows) return 0;
+    rls_quality(&a->rls[ph], v->Ts, q);
+    if (!(q[0] >= v->adapt_min_excitation && isfinite(q[1]) && q[4] <= v->adapt_max_rel_se * q[2])) return 0;
+    B1 = limited(v, v->adapt_b_margin * q[2], B0, a->anchor[ph][1]);
+    J1 = J0;
+    if (v->adapt_J && B0 / B_SETTLED <= B1 && B1 <= B0 * B_SETTLED && q[3] <= v->adapt_max_rel_se * q[1])
+        J1 = limited(v, q[1], J0, a->anchor[ph][0]);
+    if (J1 == J0 && B1 == B0) return 0;
+    a->updates[ph] += 1.0;
+    JB[0] = J1;
+    JB[1] = B1;
+    return 1;
+}
+
+/* Adaptation.step: 1 when sample k calls for an update of phase *which, in JB */
+static int adapt_step(const Vars *v, Adapt *a, double theta, int stance, double tau, const double nominal[2][2],
+                      int *which, double JB[2])
+{
+    int ph = stance ? 0 : 1, row, n = v->adapt_delay + 1, i;
+    Rls *r;
+    if ((int)a->ntaus < n) {
+        a->taus[(int)a->ntaus] = tau;
+        a->ntaus += 1.0;
+    } else {
+        for (i = 0; i < n - 1; i++) a->taus[i] = a->taus[i + 1];
+        a->taus[n - 1] = tau;
+    }
+    if (ph != a->phase) {
+        if (a->open) { /* closes the segment's last interval */
+            Rls *last = &a->rls[a->phase];
+            rls_update(last, theta, 0, 0.0, gravity_gain(v, a->phase), v->Ts, v->adapt_forgetting);
+            if (!rls_finite(last)) {
+                a->restarts[a->phase] += 1.0;
+                rls_init(last, nominal[a->phase][0], nominal[a->phase][1], v->Ts);
+            }
+        }
+        a->phase = ph;
+        a->skip = GUARD;
+        a->open = 0;
+    }
+    if (!a->open) {
+        if (a->skip > 0.0) {
+            a->skip -= 1.0;
+            return 0;
+        }
+        if ((int)a->ntaus <= v->adapt_delay) return 0; /* the torque acting now is not known yet */
+        rls_start_segment(&a->rls[ph]);
+        a->open = 1;
+    }
+    r = &a->rls[ph];
+    row = rls_update(r, theta, 1, a->taus[0], gravity_gain(v, ph), v->Ts, v->adapt_forgetting);
+    if (!rls_finite(r)) { /* absurd inputs overflowed the sums: start again from the model in use */
+        a->restarts[ph] += 1.0;
+        rls_init(r, nominal[ph][0], nominal[ph][1], v->Ts);
+        rls_update(r, theta, 1, a->taus[0], gravity_gain(v, ph), v->Ts, v->adapt_forgetting);
+        return 0;
+    }
+    if (!row) return 0;
+    a->rows[ph] += 1.0;
+    if (a->rows[ph] < (double)v->adapt_interval) return 0;
+    a->rows[ph] = 0.0;
+    *which = ph;
+    return adapt_check(v, a, ph, nominal[ph], JB);
+}
+
 /* ---------------------------------------------------------------------------- the hooks */
+
+static void publish_nominal(Vars *v, const double nominal[2][2])
+{
+    v->J_stance_hat = nominal[0][0];
+    v->B_stance_hat = nominal[0][1];
+    v->J_swing_hat = nominal[1][0];
+    v->B_swing_hat = nominal[1][1];
+}
+
+static void parameter_models(const Vars *v, double out[2][2])
+{
+    out[0][0] = v->J_stance;
+    out[0][1] = v->B_stance;
+    out[1][0] = v->J_swing;
+    out[1][1] = v->B_swing;
+}
+
+static void initial_outputs(cs_instance *inst)
+{
+    Vars *v = (Vars *)cs_vars(inst);
+    double nominal[2][2];
+    parameter_models(v, nominal);
+    publish_nominal(v, nominal);
+}
 
 static cs_result setup(cs_instance *inst, char *why, size_t size)
 {
@@ -544,20 +961,51 @@ static cs_result setup(cs_instance *inst, char *why, size_t size)
     if (design(v, d, why, size) != 0) return CS_ERROR;
     memset(m, 0, sizeof *m); /* GacppController.reset(): filters filled with 0 */
     m->prbs = (unsigned int)v->dither_seed;
+    parameter_models(v, m->nominal);
+    parameter_models(v, m->seen);
+    if (d->adapting) adapt_reset(&m->ad, m->nominal, v->Ts);
     v->tau = v->d_hat = v->r = v->theta_hat = v->u_c = v->dither = 0.0;
+    publish_nominal(v, m->nominal);
     return CS_OK;
+}
+
+/* The nominal models at the start of a step: a state's (restored), then those the host set
+ * between steps (GacppControllerSlave.step, GacppController.set_nominal); 0, or -1 with why */
+static int nominal_models(Vars *v, Design *d, Memory *m, char *why, size_t size)
+{
+    double set[2][2];
+    int ph;
+    if (redesign(v, d, m->nominal, why, size) != 0) return -1;
+    parameter_models(v, set);
+    for (ph = 0; ph < 2; ph++) {
+        double next[2][2];
+        if (set[ph][0] == m->seen[ph][0] && set[ph][1] == m->seen[ph][1]) continue;
+        memcpy(next, m->nominal, sizeof next);
+        next[ph][0] = set[ph][0];
+        next[ph][1] = set[ph][1];
+        if (redesign(v, d, next, why, size) != 0) return -1;
+        memcpy(m->nominal, next, sizeof next);
+        if (d->adapting) {
+            m->ad.anchor[ph][0] = set[ph][0];
+            m->ad.anchor[ph][1] = set[ph][1];
+        }
+        m->seen[ph][0] = set[ph][0];
+        m->seen[ph][1] = set[ph][1];
+    }
+    return 0;
 }
 
 static cs_result step(cs_instance *inst, double t, double h, char *why, size_t size)
 {
     Vars *v = (Vars *)cs_vars(inst);
-    const Design *d = (const Design *)cs_derived(inst);
+    Design *d = (Design *)cs_derived(inst);
     Memory *m = (Memory *)cs_memory(inst);
     double r, e, u_c, d_hat, u, tau, theta = v->theta;
     int phase;
     char a[CS_NUM_SIZE], b[CS_NUM_SIZE];
     (void)t;
     (void)h;
+    if (nominal_models(v, d, m, why, size) != 0) return CS_DISCARD;
     if (m->k == 0.0) /* the preview is used when the master set it before the first step */
         m->uses_preview = d->use_ff && v->ff_preview && cs_was_set(inst, VR_theta_ref_preview);
     phase = (v->stance || d->n_phases == 1) ? 0 : 1;
@@ -615,25 +1063,64 @@ static cs_result step(cs_instance *inst, double t, double h, char *why, size_t s
     v->tau = tau;
     v->dither = m->dither;
     m->k += 1.0;
+    if (d->adapting) {
+        double JB[2];
+        int ph;
+        if (adapt_step(v, &m->ad, theta, v->stance, tau, m->nominal, &ph, JB)) { /* GacppController._adapt */
+            double next[2][2];
+            char ignored[CS_MESSAGE_SIZE];
+            memcpy(next, m->nominal, sizeof next);
+            next[ph][0] = JB[0];
+            next[ph][1] = JB[1];
+            if (redesign(v, d, next, ignored, sizeof ignored) == 0) memcpy(m->nominal, next, sizeof next);
+            else m->ad.refused[ph] += 1.0;
+        }
+    }
+    publish_nominal(v, m->nominal);
     return CS_OK;
+}
+
+static int is_count(double x, double most) { return x >= 0.0 && x <= most && x == floor(x); }
+
+static const char *rls_problem(const Rls *r)
+{
+    if (!is_count(r->rows_reset, 1e18) || !is_count(r->nseg, 1e18) || !is_count(r->rows_seg, 1e18))
+        return "an estimator's count is not a count";
+    if (r->closed != 0.0 && r->closed != 1.0) return "a flag is neither 0 nor 1";
+    return NULL;
 }
 
 static const char *memory_problem(const cs_instance *inst)
 {
     const Memory *m = (const Memory *)cs_memory(inst);
+    const Vars *v = (const Vars *)cs_vars(inst);
+    const Adapt *a = &m->ad;
     const double *p = (const double *)m;
-    size_t i, n = (size_t)(&m->k - p) + 1; /* every double up to k */
+    size_t i, n = offsetof(Memory, prbs) / sizeof(double); /* every double of the memory */
+    int ph;
     for (i = 0; i < n; i++)
         if (!isfinite(p[i])) return "a value of the controller's memory is not finite";
-    if (m->k < 0.0 || m->k != floor(m->k)) return "the sample counter is not a count";
+    if (!is_count(m->k, 1e18)) return "the sample counter is not a count";
     if (m->prbs < 1u || m->prbs > 2147483647u) return "the dither's shift register is out of range";
-    if (m->uses_preview & ~1) return "a flag is neither 0 nor 1";
+    if ((m->uses_preview & ~1) || (a->open & ~1)) return "a flag is neither 0 nor 1";
+    for (ph = 0; ph < 2; ph++) {
+        if (!(m->nominal[ph][0] > 0.0 && m->nominal[ph][1] > 0.0 && a->anchor[ph][0] >= 0.0 &&
+              a->anchor[ph][1] >= 0.0))
+            return "a nominal model is not positive";
+        if (rls_problem(&a->rls[ph]) != NULL) return rls_problem(&a->rls[ph]);
+        if (!is_count(a->checks[ph], 1e18) || !is_count(a->updates[ph], 1e18) || !is_count(a->refused[ph], 1e18) ||
+            !is_count(a->restarts[ph], 1e18) || !is_count(a->rows[ph], 1e9))
+            return "an adaptation count is not a count";
+    }
+    if (!is_count(a->ntaus, (double)v->adapt_delay + 1.0) || !is_count(a->skip, GUARD) || a->phase < -1 ||
+        a->phase > 1)
+        return "the adaptation's segment is out of range";
     return NULL;
 }
 
 const cs_model CS_MODEL = {
-    "GacppControllerC", GACPP_CONTROLLER_GUID, 1u, VARIABLES, N_VARIABLES, sizeof(Vars), sizeof(Memory),
-    sizeof(Design), STEP_SIZE_VR, NULL, setup, step, memory_problem,
+    "GacppControllerC", GACPP_CONTROLLER_GUID, 2u, VARIABLES, N_VARIABLES, sizeof(Vars), sizeof(Memory),
+    sizeof(Design), STEP_SIZE_VR, initial_outputs, setup, step, memory_problem,
 };
 
 /* For tests/test_c_controller.py only: the designed filter `which` (F_Q ... F_PD) of one phase
