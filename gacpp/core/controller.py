@@ -40,6 +40,15 @@ Choices the paper leaves open, and what this module does (``ControllerConfig`` d
 * At the first step every filter memory is filled with the steady state of the first inputs
   (reference and angle held, zero disturbance estimate), so a run starting at rest has no start
   transient from zero-initialised filters.
+* ``loop_delay`` (0 by default): a known transport delay of the loop, part of the design
+  (``gacpp.core.design``, "A known transport delay").
+* ``adapt`` (off by default): the nominal phase models follow online estimates of J and B
+  (:mod:`gacpp.core.adapt`; ``docs/controller.md`` has the measurements behind the default).
+
+Every parameter is a row of :data:`gacpp.core.parameters.PARAMETERS`; :class:`ControllerConfig`
+is made from the rows. The nominal models in use change with :meth:`GacppController.set_nominal`
+and the adaptation: the phase's filters are redesigned (plain floats, what depends on J and B
+only) and keep their memory, serial switching's rule.
 """
 
 from __future__ import annotations

@@ -16,6 +16,13 @@
  * operations of gacpp/core/{models,design}.py in the same order (numpy.convolve's too), so the
  * coefficients equal the Python design's (tests/test_c_controller.py); the per-sample runtime
  * repeats gacpp/core/filters.py's SwitchedFilter (direct form I, serial or parallel switching).
+ * The nominal models in use are part of the memory: a host that sets the tunable J_stance ...
+ * B_swing, or the adaptation (gacpp/core/adapt.py, repeated here with the estimator of
+ * gacpp/core/identify/arx.py), changes them, and the design phases whose model changed are
+ * redesigned before the next torque, their filters' memory kept (tests/test_c_adapt.py).
+ *
+ * One file: the build compiles one model file with the framework (gacpp/fmu/native.py), so the
+ * design, the runtime and the adaptation live here, in that order.
  *
  * gacpp_controller_design() is exported for the tests only: it returns one designed filter.
  */
