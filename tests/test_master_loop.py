@@ -165,7 +165,7 @@ def test_mirror_refuses_what_the_slave_refuses(project_fmus, tmp_path):
         f.fmu.setupExperiment(startTime=0.0)
         f.fmu.enterInitializationMode()
         f.fmu.exitInitializationMode()
-        assert f.set_real("J_stance", 1.0) == 3     # a fixed parameter in step mode
+        assert f.set_real("Kp", 1.0) == 3           # a fixed parameter in step mode
         f.fmu.reset()
         f.fmu.setupExperiment(startTime=0.0)
         f.fmu.enterInitializationMode()

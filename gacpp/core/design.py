@@ -106,7 +106,7 @@ __all__ = [
 #: (``%s`` takes the ``repr`` of a number, as the C model's ``cs_num`` writes it): the design
 #: raises ``ValueError(MESSAGES[key] % args)``; the C controller has each as ``#define
 #: MSG_<KEY>`` word for word (fmu_src/native/GacppControllerC/gacpp_controller.c, compared by
-#: tests/test_c_controller.py). ``gacpp.core.parameters`` re-exports them.
+#: tests/test_parameters.py). ``gacpp.core.parameters`` re-exports them.
 MESSAGES = MappingProxyType({
     "dither": "dither_amplitude must be in [0, tau_max = %s] N m, got %s",
     "gains": "Kp and Kd cannot both be 0",

@@ -20,7 +20,7 @@ controller FMUs with the same text, e.g. ``parameter 'Kp' = 2000000.0 refused: a
 1000000.0`` (the FMUs prefix the call, ``fmi2SetReal: ``). Combinations of values that only the
 design can judge (a Q cut-off above the Nyquist frequency, ...) are refused with the texts of
 :data:`MESSAGES`, which the C model repeats (``#define MSG_...`` in
-``fmu_src/native/GacppControllerC/gacpp_controller.c``; tests/test_c_controller.py compares them).
+``fmu_src/native/GacppControllerC/gacpp_controller.c``; tests/test_parameters.py compares them).
 
 Adding a parameter
 ------------------

@@ -47,7 +47,7 @@
  * u_c dither J_stance_hat B_stance_hat J_swing_hat B_swing_hat */
 
 /* The refusals of parameter combinations: gacpp.core.design.MESSAGES, word for word
- * (tests/test_c_controller.py compares them); each is logged after "ValueError: ". */
+ * (tests/test_parameters.py compares them); each is logged after "ValueError: ". */
 #define MSG_DITHER "dither_amplitude must be in [0, tau_max = %s] N m, got %s"
 #define MSG_GAINS "Kp and Kd cannot both be 0"
 #define MSG_NYQUIST "q_cutoff_hz must be > 0 and below the Nyquist frequency %g Hz (Ts = %g s), got %s"
