@@ -105,8 +105,12 @@ def test_pd_by_hand():
 
 
 def test_dob_mode_ignores_phase_and_hybrid_does_not():
-    ref = lambda k: 0.1 + 0.05 * math.sin(2 * math.pi * k * TS)
-    alt = lambda k: (k // 100) % 2 == 0
+    def ref(k):
+        return 0.1 + 0.05 * math.sin(2 * math.pi * k * TS)
+
+    def alt(k):
+        return (k // 100) % 2 == 0
+
     for mode, same in (("dob", True), ("hybrid", False), ("gacpp", False)):
         a = run_loop(GacppController(mode=mode), nominal_tf("stance"), 400, ref=ref, stance=lambda k: True)
         b = run_loop(GacppController(mode=mode), nominal_tf("stance"), 400, ref=ref, stance=alt)
@@ -114,9 +118,14 @@ def test_dob_mode_ignores_phase_and_hybrid_does_not():
 
 
 def test_serial_and_parallel_agree_until_the_first_switch():
-    alt = lambda k: k < 150 or k >= 300
-    a = run_loop(GacppController(mode="gacpp"), nominal_tf("stance"), 400, stance=alt, ref=lambda k: 0.1 + 1e-4 * k)
-    b = run_loop(GacppController(mode="gacpp", switching="parallel"), nominal_tf("stance"), 400, stance=alt, ref=lambda k: 0.1 + 1e-4 * k)
+    def alt(k):
+        return k < 150 or k >= 300
+
+    def ramp(k):
+        return 0.1 + 1e-4 * k
+
+    a = run_loop(GacppController(mode="gacpp"), nominal_tf("stance"), 400, stance=alt, ref=ramp)
+    b = run_loop(GacppController(mode="gacpp", switching="parallel"), nominal_tf("stance"), 400, stance=alt, ref=ramp)
     np.testing.assert_array_equal(a[:150], b[:150])
     assert np.max(np.abs(a[150:] - b[150:])) > 1e-9
 
