@@ -100,7 +100,8 @@ def test_extrapolation_exact_for_polynomials():
     for order in range(0, 5):
         c = extrapolation_coefficients(order)
         for deg in range(order + 1):
-            x = lambda k: 0.3 + 0.7 * k**deg
+            def x(k, deg=deg):
+                return 0.3 + 0.7 * k**deg
             assert sum(ci * x(-i) for i, ci in enumerate(c)) == pytest.approx(x(2), abs=1e-9)
     assert extrapolation_coefficients(-1) == (1.0,)
 
