@@ -105,8 +105,12 @@ def test_pd_by_hand():
 
 
 def test_dob_mode_ignores_phase_and_hybrid_does_not():
-    ref = lambda k: 0.1 + 0.05 * math.sin(2 * math.pi * k * TS)
-    alt = lambda k: (k // 100) % 2 == 0
+    def ref(k):
+        return 0.1 + 0.05 * math.sin(2 * math.pi * k * TS)
+
+    def alt(k):
+        return (k // 100) % 2 == 0
+
     for mode, same in (("dob", True), ("hybrid", False), ("gacpp", False)):
         a = run_loop(GacppController(mode=mode), nominal_tf("stance"), 400, ref=ref, stance=lambda k: True)
         b = run_loop(GacppController(mode=mode), nominal_tf("stance"), 400, ref=ref, stance=alt)
@@ -114,9 +118,14 @@ def test_dob_mode_ignores_phase_and_hybrid_does_not():
 
 
 def test_serial_and_parallel_agree_until_the_first_switch():
-    alt = lambda k: k < 150 or k >= 300
-    a = run_loop(GacppController(mode="gacpp"), nominal_tf("stance"), 400, stance=alt, ref=lambda k: 0.1 + 1e-4 * k)
-    b = run_loop(GacppController(mode="gacpp", switching="parallel"), nominal_tf("stance"), 400, stance=alt, ref=lambda k: 0.1 + 1e-4 * k)
+    def alt(k):
+        return k < 150 or k >= 300
+
+    def ramp(k):
+        return 0.1 + 1e-4 * k
+
+    a = run_loop(GacppController(mode="gacpp"), nominal_tf("stance"), 400, stance=alt, ref=ramp)
+    b = run_loop(GacppController(mode="gacpp", switching="parallel"), nominal_tf("stance"), 400, stance=alt, ref=ramp)
     np.testing.assert_array_equal(a[:150], b[:150])
     assert np.max(np.abs(a[150:] - b[150:])) > 1e-9
 
@@ -174,13 +183,18 @@ def test_non_finite_torque_gives_zero_and_error():
 @pytest.mark.parametrize(
     "kw, match",
     [
-        (dict(mode="lqr"), "mode must be one of"),
-        (dict(Ts=0.0), "Ts must be"),
+        (dict(mode="lqr"), r"parameter 'mode' = 'lqr' refused: must be one of \('pd', 'dob', 'hybrid', 'gacpp'\)"),
+        (dict(Ts=0.0), "parameter 'Ts' = 0.0 refused: must be > 0"),
+        (dict(Ts=0.2), r"parameter 'Ts' = 0.2 refused: above the maximum 0.1"),
         (dict(q_cutoff_hz=501.0), "Nyquist"),
-        (dict(J_swing=-1.0), "J_swing must be"),
-        (dict(switching="diagonal"), "switching must be one of"),
-        (dict(nominal="average"), "nominal must be one of"),
-        (dict(Kp=-1.0), "Kp must be"),
+        (dict(J_swing=-1.0), "parameter 'J_swing' = -1.0 refused: must be > 0"),
+        (dict(switching="diagonal"), "parameter 'switching' = 'diagonal' refused: must be one of"),
+        (dict(nominal="average"), "parameter 'nominal' = 'average' refused: must be one of"),
+        (dict(Kp=-1.0), r"parameter 'Kp' = -1.0 refused: below the minimum 0.0"),
+        (dict(Kp=2e6), r"parameter 'Kp' = 2000000.0 refused: above the maximum 1000000.0"),
+        (dict(q_order=3.0), "parameter 'q_order' = 3.0 refused: expected an Integer"),
+        (dict(feedforward=1), "parameter 'feedforward' = 1 refused: expected True or False"),
+        (dict(Kd=float("nan")), "parameter 'Kd' = nan refused: the value is not finite"),
         (dict(allowance="paper", alpha0=-5.0), "alpha0=-5"),
         (dict(q_discretization="tustin"), "relative degree 0"),
         (dict(bogus=1), "unknown controller parameter"),

@@ -40,34 +40,40 @@ Choices the paper leaves open, and what this module does (``ControllerConfig`` d
 * At the first step every filter memory is filled with the steady state of the first inputs
   (reference and angle held, zero disturbance estimate), so a run starting at rest has no start
   transient from zero-initialised filters.
+* ``loop_delay`` (0 by default): a known transport delay of the loop, part of the design
+  (``gacpp.core.design``, "A known transport delay").
+* ``adapt`` (off by default): the nominal phase models follow online estimates of J and B
+  (:mod:`gacpp.core.adapt`; ``docs/controller.md`` has the measurements behind the default).
+
+Every parameter is a row of :data:`gacpp.core.parameters.PARAMETERS`; :class:`ControllerConfig`
+is made from the rows. The nominal models in use change with :meth:`GacppController.set_nominal`
+and the adaptation: the phase's filters are redesigned (plain floats, what depends on J and B
+only) and keep their memory, serial switching's rule.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from dataclasses import asdict, astuple, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields, make_dataclass
 
-from gacpp.core import paper
-from gacpp.core.design import ALLOWANCE_FORMS, Q_METHODS, allowance_filter, dob_filters, feedforward, pd_filter, q_filter
-from gacpp.core.filters import SWITCHING, SwitchedFilter
-from gacpp.core.models import PHASES, TABLE2, check_sampling_period, phase_models
+from gacpp.core.adapt import PHASE_INDEX, Adaptation
+from gacpp.core.design import (
+    MESSAGES,
+    allowance_filter,
+    check_model,
+    dob_filters,
+    feedforward_pair,
+    pd_filter,
+    q_filter,
+)
+from gacpp.core.filters import SwitchedFilter
+from gacpp.core.models import phase_models
+from gacpp.core.parameters import CHOICES, KINDS, MODES, PARAMETERS, PRBS_MAX, check_value, config_docstring
 from gacpp.errors import ControllerError
 
 __all__ = ["MODES", "CHOICES", "PRESETS", "ControllerConfig", "ControllerDesign", "GacppController", "ControllerError",
-           "controller_design", "prbs_step", "PRBS_MAX"]
-
-MODES = ("pd", "dob", "hybrid", "gacpp")
-
-#: The text-valued choices of :class:`ControllerConfig`, in the order of their integer codes
-#: (an FMU exposes them as Integer parameters: code ``i`` means ``CHOICES[name][i]``).
-CHOICES = {
-    "mode": MODES,
-    "q_discretization": Q_METHODS,
-    "allowance": ALLOWANCE_FORMS[1:],
-    "switching": SWITCHING,
-    "nominal": PHASES,
-}
+           "controller_design", "feedback_filters", "prbs_step", "PRBS_MAX"]
 
 
 #: Named configurations: each a set of controller parameters applied over the defaults. The
@@ -79,8 +85,6 @@ PRESETS = {
     "paper": {"allowance": "paper", "alpha0": -1.0, "ff_preview": False},
 }
 
-#: The dither's shift register: x^31 + x^28 + 1, a maximal-length sequence of 2^31 - 1 bits.
-PRBS_MAX = 2 ** 31 - 1
 _PRBS_TAPS = 0x48000000
 
 
@@ -93,102 +97,20 @@ def prbs_step(register: int) -> tuple[int, int]:
     return register, bit
 
 
-@dataclass
-class ControllerConfig:
-    """Parameters of the controller (SI units).
-
-    Attributes
-    ----------
-    mode : {"pd", "dob", "hybrid", "gacpp"}
-    Ts : float
-        Sampling period [s].
-    Kp : float
-        Proportional gain [N m/rad].
-    Kd : float
-        Derivative gain [N m s/rad].
-    tau_max : float
-        Torque saturation [N m].
-    q_cutoff_hz : float
-        Q-filter cut-off [Hz] (paper: 45 Hz).
-    q_order, q_rel_degree : int
-        Q denominator order and continuous relative degree.
-    q_discretization : {"zoh", "tustin"}
-    allowance : {"paper", "dc"}
-        Allowance-filter form in ``gacpp`` mode.
-    alpha0 : float
-        Static gain of the paper's allowance filter (paper: -1).
-    switching : {"serial", "parallel"}
-        Block switching of the hybrid modes (paper: serial).
-    nominal : {"stance", "swing", "mean"}
-        Fixed nominal model of the ``dob`` mode.
-    feedforward : bool
-        Hybrid feedforward on (DOB modes).
-    ff_extrapolation : int
-        Order of the reference extrapolation giving the feedforward its two-sample preview
-        (-1: use the reference delayed by two samples), when no preview is given.
-    ff_preview : bool
-        Use the reference preview ``theta_ref_preview`` (the planned angle two samples ahead)
-        when it is given at the first step; otherwise, or when False, extrapolate.
-    J_stance, B_stance, J_swing, B_swing : float
-        Nominal phase models [kg m^2], [N m s/rad] (Table 2 means).
-    dither_amplitude : float
-        Amplitude [N m] of a pseudo-random binary torque added to the command for
-        identification (0: off). The DOB sees it as part of its input, not as a disturbance.
-    dither_hold : int
-        Samples each dither level is held (1: a white binary sequence up to the Nyquist rate).
-    dither_seed : int
-        Start of the dither's 31-bit shift register (1 ... 2^31 - 1).
-    """
-
-    mode: str = "gacpp"
-    Ts: float = 1e-3
-    Kp: float = paper.KP
-    Kd: float = paper.KD
-    tau_max: float = paper.TAU_MAX
-    q_cutoff_hz: float = paper.Q_CUTOFF_HZ
-    q_order: int = 3
-    q_rel_degree: int = 2
-    q_discretization: str = "zoh"
-    allowance: str = "dc"
-    alpha0: float = -1.0
-    switching: str = "serial"
-    nominal: str = "mean"
-    feedforward: bool = True
-    ff_extrapolation: int = 3
-    J_stance: float = TABLE2["stance"]["J"][0]
-    B_stance: float = TABLE2["stance"]["B"][0]
-    J_swing: float = TABLE2["swing"]["J"][0]
-    B_swing: float = TABLE2["swing"]["B"][0]
-    ff_preview: bool = True
-    dither_amplitude: float = 0.0
-    dither_hold: int = 1
-    dither_seed: int = 1
+class _ConfigMethods:
+    """The methods of :class:`ControllerConfig` (its fields come from the parameter table)."""
 
     def validate(self) -> None:
-        """Raise ValueError naming the first bad parameter, its value and what is expected."""
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        check_sampling_period(self.Ts)
-        for name in ("tau_max", "J_stance", "B_stance", "J_swing", "B_swing"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        if self.allowance not in ALLOWANCE_FORMS[1:]:
-            raise ValueError(f"allowance must be one of {ALLOWANCE_FORMS[1:]}, got {self.allowance!r}")
-        if self.switching not in SWITCHING:
-            raise ValueError(f"switching must be one of {SWITCHING}, got {self.switching!r}")
-        if self.nominal not in PHASES:
-            raise ValueError(f"nominal must be one of {PHASES}, got {self.nominal!r}")
-        if self.q_discretization not in Q_METHODS:
-            raise ValueError(f"q_discretization must be one of {Q_METHODS}, got {self.q_discretization!r}")
-        a = self.dither_amplitude
-        if not isinstance(a, (int, float)) or not math.isfinite(a) or not 0 <= a <= self.tau_max:
-            raise ValueError(f"dither_amplitude must be in [0, tau_max = {self.tau_max!r}] N m, got {a!r}")
-        if not isinstance(self.dither_hold, int) or not 1 <= self.dither_hold <= 1_000_000:
-            raise ValueError(f"dither_hold must be an integer from 1 to 1000000 samples, got {self.dither_hold!r}")
-        if not isinstance(self.dither_seed, int) or not 1 <= self.dither_seed <= PRBS_MAX:
-            raise ValueError(f"dither_seed must be an integer from 1 to {PRBS_MAX}, got {self.dither_seed!r}")
-        # the design functions validate the rest with messages naming the parameter
+        """Raise ValueError naming the first bad parameter, its value and what is expected.
+
+        Each value against its row of :data:`gacpp.core.parameters.PARAMETERS` (the FMUs' texts:
+        ``parameter 'Kp' = -1.0 refused: below the minimum 0.0``), then the combinations the
+        design judges (:data:`gacpp.core.design.MESSAGES`).
+        """
+        for p in PARAMETERS:
+            check_value(p.name, getattr(self, p.name))
+        if not self.dither_amplitude <= self.tau_max:
+            raise ValueError(MESSAGES["dither"] % (repr(float(self.tau_max)), repr(float(self.dither_amplitude))))
         pd_filter(self.Kp, self.Kd, self.Ts)
         controller_design(self)
 
@@ -202,6 +124,13 @@ class ControllerConfig:
         if unknown:
             raise ValueError(f"unknown controller parameter(s) {unknown}; known: {sorted(known)}")
         return cls(**data)
+
+
+#: The controller's parameters: one field per row of :data:`gacpp.core.parameters.PARAMETERS`,
+#: in its order, with its default (the docstring lists them).
+ControllerConfig = make_dataclass(
+    "ControllerConfig", [(p.name, KINDS[p.kind][1], field(default=p.default)) for p in PARAMETERS],
+    bases=(_ConfigMethods,), namespace={"__doc__": config_docstring(), "__module__": __name__})
 
 
 @dataclass(frozen=True)
@@ -218,35 +147,72 @@ class ControllerDesign:
     psi: tuple = ()
 
 
+#: The filters of a design phase, in the order :func:`_phase_design` returns them.
+_FILTERS = ("ff", "ff_preview", "f_theta", "f_u", "psi")
+
+#: The parameters the design does not depend on (left out of its cache key).
+_NOT_DESIGN = tuple(p.name for p in PARAMETERS if p.name.startswith("adapt") or p.name.startswith("dither"))
+
+
 def controller_design(cfg: ControllerConfig) -> ControllerDesign:
     """The design of a configuration, computed once per configuration in a process: validating
     a configuration and building its controller use the same design."""
-    return _design(astuple(cfg))
+    return _design(tuple(getattr(cfg, p.name) for p in PARAMETERS if p.name not in _NOT_DESIGN))
+
+
+def _form(cfg: ControllerConfig):
+    return cfg.allowance if cfg.mode == "gacpp" else None
+
+
+def _phase_design(cfg: ControllerConfig, model, q, name: str) -> tuple:
+    """The filters of one design phase on ``model`` (the nominal model called ``name``):
+    ``(ff, ff_preview, f_theta, f_u, psi)``. What depends on J and B, in plain floats."""
+    check_model(model, name)
+    d, form = cfg.loop_delay, _form(cfg)
+    f_theta, f_u = dob_filters(model, q, form, cfg.alpha0, d)
+    ff, ffp = feedforward_pair(model, cfg.Kp, cfg.Kd, cfg.ff_extrapolation, d)
+    return ff, ffp, f_theta, f_u, allowance_filter(model, form, cfg.alpha0, d)
 
 
 @functools.lru_cache(maxsize=64)
 def _design(key: tuple) -> ControllerDesign:
-    cfg = ControllerConfig(*key)
+    names = [p.name for p in PARAMETERS if p.name not in _NOT_DESIGN]
+    cfg = ControllerConfig(**dict(zip(names, key)))
     if cfg.mode == "pd":
         return ControllerDesign(phases=())
-    models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing, B_swing=cfg.B_swing)
+    models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing,
+                          B_swing=cfg.B_swing)
     phases = (cfg.nominal,) if cfg.mode == "dob" else ("stance", "swing")
-    form = cfg.allowance if cfg.mode == "gacpp" else None
-    q = q_filter(cfg.q_cutoff_hz, cfg.Ts, cfg.q_order, cfg.q_rel_degree, cfg.q_discretization)
-    ff, ffp, fth, fu, psi = [], [], [], [], []
     for ph in phases:
-        m = models[ph]
-        ff.append(feedforward(m, cfg.Kp, cfg.Kd, cfg.ff_extrapolation))
-        ffp.append(feedforward(m, cfg.Kp, cfg.Kd, -1))
-        f_theta, f_u = dob_filters(m, q, form, cfg.alpha0)
-        fth.append(f_theta)
-        fu.append(f_u)
-        psi.append(allowance_filter(m, form, cfg.alpha0))
-    return ControllerDesign(phases, q, tuple(ff), tuple(ffp), tuple(fth), tuple(fu), tuple(psi))
+        check_model(models[ph], ph)
+    q = q_filter(cfg.q_cutoff_hz, cfg.Ts, cfg.q_order, cfg.q_rel_degree, cfg.q_discretization)
+    per_phase = [_phase_design(cfg, models[ph], q, ph) for ph in phases]
+    return ControllerDesign(phases, q, *(tuple(f[i] for f in per_phase) for i in range(len(_FILTERS))))
+
+
+def feedback_filters(cfg: ControllerConfig, phase: str) -> tuple:
+    """``(F_theta, F_u)`` of ``cfg``'s design in ``phase`` (``stance`` or ``swing``; the dob mode's
+    one model in either), as ``(num, den)`` in powers of ``z^-1``: with the PD, the feedback part
+    ``K = (Cfb + F_theta) / (1 - F_u)`` of the loop frozen in that phase (``loop_delay`` included).
+    ValueError in the pd mode (no DOB)."""
+    d = controller_design(cfg)
+    if not d.phases:
+        raise ValueError("the pd mode has no DOB filters")
+    i = 0 if len(d.phases) == 1 else ("stance", "swing").index(phase)
+    return d.f_theta[i], d.f_u[i]
 
 
 def _switched(tfs, switching: str) -> SwitchedFilter:
     return SwitchedFilter([n for n, _ in tfs], [d for _, d in tfs], switching)
+
+
+def _model_pairs(cfg: ControllerConfig) -> dict[str, tuple[float, float]]:
+    return {"stance": (float(cfg.J_stance), float(cfg.B_stance)), "swing": (float(cfg.J_swing), float(cfg.B_swing))}
+
+
+#: The parameters a controller's state need not share with the controller it is restored into:
+#: the tunable nominal models (the state carries the ones in use).
+_TUNABLE = tuple(p.name for p in PARAMETERS if p.tunable)
 
 
 class GacppController:
@@ -256,6 +222,12 @@ class GacppController:
     ``theta_ref_preview`` is the planned angle two samples ahead. Given at the first step (and
     ``ff_preview`` on), the feedforward uses it at every step; otherwise it extrapolates the
     reference (``ff_extrapolation``) for the whole run.
+
+    The nominal phase models in use (``nominal``; the attributes ``J_stance_hat``,
+    ``B_stance_hat``, ``J_swing_hat``, ``B_swing_hat``) start as the configuration's and change
+    with :meth:`set_nominal` and, with ``adapt`` on (modes hybrid and gacpp), with the
+    adaptation (:mod:`gacpp.core.adapt`); a change takes effect at the next step, the filters
+    keeping their memory.
 
     Diagnostics after each step: ``r`` (filtered reference, rad), ``u_c`` (tracking torque, N m),
     ``d_hat`` (estimated input disturbance, N m), ``theta_hat`` (adjusted output
@@ -271,6 +243,7 @@ class GacppController:
         cfg.validate()
         self.config = cfg
         d = controller_design(cfg)
+        self._design = d
         self._n_phases = len(d.phases)
         self._dob = cfg.mode != "pd"
         self._use_ff = self._dob and cfg.feedforward
@@ -286,7 +259,63 @@ class GacppController:
         self._k0, self._k1 = k0, k1
         self._tau_max = float(cfg.tau_max)
         self._dither_on = cfg.dither_amplitude > 0.0
+        self.nominal = _model_pairs(cfg)
+        adapting = cfg.adapt and cfg.mode in ("hybrid", "gacpp")
+        self.adaptation = Adaptation(cfg, self.nominal) if adapting else None
         self.reset()
+
+    # -- the nominal models ----------------------------------------------------------------------
+    @property
+    def J_stance_hat(self) -> float:
+        """Nominal stance inertia in use [kg m^2]."""
+        return self.nominal["stance"][0]
+
+    @property
+    def B_stance_hat(self) -> float:
+        """Nominal stance damping in use [N m s/rad]."""
+        return self.nominal["stance"][1]
+
+    @property
+    def J_swing_hat(self) -> float:
+        """Nominal swing inertia in use [kg m^2]."""
+        return self.nominal["swing"][0]
+
+    @property
+    def B_swing_hat(self) -> float:
+        """Nominal swing damping in use [N m s/rad]."""
+        return self.nominal["swing"][1]
+
+    def set_nominal(self, phase: str, J: float, B: float) -> None:
+        """Use ``J`` [kg m^2] and ``B`` [N m s/rad] as ``phase``'s nominal model from the next step
+        on (``phase``: "stance" or "swing"); with the adaptation on they also become the anchors of
+        its bounds. ValueError (the parameter table's texts, or the design's) leaves the
+        controller unchanged."""
+        if phase not in PHASE_INDEX:
+            raise ValueError(f"phase must be one of {PHASE_INDEX}, got {phase!r}")
+        check_value(f"J_{phase}", J)
+        check_value(f"B_{phase}", B)
+        self._use_model(phase, float(J), float(B))
+        if self.adaptation is not None:
+            self.adaptation.set_anchor(phase, J, B)
+
+    def _use_model(self, phase: str, J: float, B: float) -> None:
+        """Redesign what depends on ``phase``'s model and swap it into the filters (their memory
+        kept); the models in use are unchanged when the design refuses the model (ValueError)."""
+        nominal = dict(self.nominal)
+        nominal[phase] = (J, B)
+        if self._dob:
+            cfg = self.config
+            (Js, Bs), (Jw, Bw) = nominal["stance"], nominal["swing"]
+            models = phase_models(cfg.Ts, J_stance=Js, B_stance=Bs, J_swing=Jw, B_swing=Bw)
+            if self._n_phases == 1:
+                changed = [(0, cfg.nominal)] if cfg.nominal in (phase, "mean") else []
+            else:
+                changed = [(PHASE_INDEX.index(phase), phase)]
+            designs = [(i, _phase_design(cfg, models[name], self._design.q, name)) for i, name in changed]
+            for i, tfs in designs:
+                for f, (num, den) in zip(self._filters(), tfs):
+                    f.set_phase(i, num, den)
+        self.nominal = nominal
 
     # -- runtime ---------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -303,9 +332,27 @@ class GacppController:
         self.saturated = False
         self._e_prev = 0.0
         self._prbs = int(self.config.dither_seed)
+        if self.nominal != _model_pairs(self.config):
+            self._install(_model_pairs(self.config))
+        if self.adaptation is not None:
+            self.adaptation.reset()
         if self._dob:
             for f in self._filters():
                 f.fill(0.0, 0.0)
+
+    def _install(self, nominal: dict[str, tuple[float, float]]) -> None:
+        """Use the nominal models ``nominal``: the configuration's design when they are its own."""
+        if nominal == _model_pairs(self.config):
+            if self._dob:
+                d = self._design
+                for i in range(self._n_phases):
+                    for f, tfs in zip(self._filters(), (d.ff, d.ff_preview, d.f_theta, d.f_u, d.psi)):
+                        f.set_phase(i, *tfs[i])
+            self.nominal = dict(nominal)
+            return
+        for phase in PHASE_INDEX:
+            if nominal[phase] != self.nominal[phase]:
+                self._use_model(phase, *nominal[phase])
 
     def _filters(self):
         return (self._ff, self._ffp, self._fth, self._fu, self._psi)
@@ -328,12 +375,11 @@ class GacppController:
             raise ControllerError("controller failed earlier (non-finite torque); call reset()")
         if self.k == 0:
             self.uses_preview = self._use_ff and self.config.ff_preview and theta_ref_preview is not None
-        if self.uses_preview and (theta_ref_preview is None or not math.isfinite(theta_ref_preview)):
-            raise ValueError(f"theta_ref_preview must be finite at every step once it was given, got "
-                             f"{theta_ref_preview!r}")
-        phase = 0 if (stance or self._n_phases == 1) else 1
-        if self.k == 0:
+            self._check_preview(theta_ref_preview)
             self._warm_start(theta_ref, theta, theta_ref_preview)
+        elif self.uses_preview:
+            self._check_preview(theta_ref_preview)
+        phase = 0 if (stance or self._n_phases == 1) else 1
         if not self._use_ff:
             r = theta_ref
         elif self.uses_preview:
@@ -366,7 +412,8 @@ class GacppController:
         if not math.isfinite(u):
             self.failed = True
             self.tau = 0.0
-            raise ControllerError(f"non-finite torque at sample {self.k} (u_c={u_c!r}, d_hat={d_hat!r}); output set to 0")
+            raise ControllerError(f"non-finite torque at sample {self.k} (u_c={u_c!r}, d_hat={d_hat!r}); "
+                                  "output set to 0")
         if self._dob:
             self._fu.xh[0] = tau
             self.theta_hat = theta + self._psi.step(tau, phase) if self._psi_on else theta
@@ -374,7 +421,25 @@ class GacppController:
             self.theta_hat = theta
         self.r, self.u_c, self.d_hat, self.tau, self.saturated = r, u_c, d_hat, tau, sat
         self.k += 1
+        if self.adaptation is not None:
+            self._adapt(theta, stance, tau)
         return tau
+
+    def _adapt(self, theta: float, stance: bool, tau: float) -> None:
+        """The adaptation's step; an update it calls for that the design refuses is left out
+        (counted)."""
+        update = self.adaptation.step(theta, stance, tau, self.nominal)
+        if update is not None:
+            phase, J, B = update
+            try:
+                self._use_model(phase, J, B)
+            except ValueError:
+                self.adaptation.refused[phase] += 1
+
+    def _check_preview(self, theta_ref_preview: float | None) -> None:
+        if self.uses_preview and (theta_ref_preview is None or not math.isfinite(theta_ref_preview)):
+            raise ValueError(f"theta_ref_preview must be finite at every step once it was given, got "
+                             f"{theta_ref_preview!r}")
 
     def _warm_start(self, theta_ref: float, theta: float, theta_ref_preview: float | None) -> None:
         self._e_prev = theta_ref - theta
@@ -390,22 +455,29 @@ class GacppController:
     def get_state(self) -> dict:
         """Complete memory as plain data (JSON- and pickle-safe)."""
         st = {
-            "config": self.config.to_dict(),
+            "config": _fixed_part(self.config.to_dict()),
             "k": self.k,
             "failed": self.failed,
             "uses_preview": self.uses_preview,
             "e_prev": self._e_prev,
             "prbs": self._prbs,
             "outputs": [self.r, self.u_c, self.d_hat, self.theta_hat, self.dither, self.tau, self.saturated],
+            "nominal": [list(self.nominal[ph]) for ph in PHASE_INDEX],
         }
         if self._dob:
             st["filters"] = {name: getattr(self, name).get_state() for name in ("_ff", "_ffp", "_fth", "_fu", "_psi")}
+        if self.adaptation is not None:
+            st["adaptation"] = self.adaptation.get_state()
         return st
 
     def set_state(self, state: dict) -> None:
-        """Restore a state from :meth:`get_state` of a controller with the same configuration."""
-        if state.get("config") != self.config.to_dict():
+        """Restore a state from :meth:`get_state` of a controller with the same configuration
+        (the tunable nominal models may differ: the state's are used)."""
+        if state.get("config") != _fixed_part(self.config.to_dict()):
             raise ValueError("controller state was saved with a different configuration")
+        nominal = {ph: (float(state["nominal"][i][0]), float(state["nominal"][i][1]))
+                   for i, ph in enumerate(PHASE_INDEX)}
+        self._install(nominal)
         self.k = int(state["k"])
         self.failed = bool(state["failed"])
         self.uses_preview = bool(state["uses_preview"])
@@ -418,3 +490,10 @@ class GacppController:
         if self._dob:
             for name, fs in state["filters"].items():
                 getattr(self, name).set_state(fs)
+        if self.adaptation is not None:
+            self.adaptation.set_state(state["adaptation"])
+
+
+def _fixed_part(config: dict) -> dict:
+    """A configuration less its tunable parameters."""
+    return {k: v for k, v in config.items() if k not in _TUNABLE}

@@ -31,7 +31,7 @@ Feedforward (``G*`` choice)
 ``Ff = G* Gclosed^-1`` with ``Gclosed = G Cfb / (1 + G Cfb)``.  ``Gclosed^-1`` is improper and has
 poles at the sampling zero and at the PD zero.  We choose the zero-phase-error tracking target::
 
-    G*(z) = Bo(z) Bo(1/z) z / (b1 + b0)^2        (real, positive frequency response, G*(1) = 1)
+    G*(z) = Bo(z) Bo(1/z) / (b1 + b0)^2        (real, positive frequency response, G*(1) = 1)
 
 which replaces the inverse of the sampling-zero factor by its reversed polynomial (Tomizuka's
 ZPETC).  In powers of ``z^-1``, with ``Gn = z^-1 (b1 + b0 z^-1) / Ao`` and ``Cfb = k0 + k1 z^-1``::
@@ -45,20 +45,47 @@ reference (the role contract has no preview signal), so the two-sample preview i
 polynomial extrapolation of the past references (order 3 by default: error ``O(Ts^4 theta''''``),
 about 1e-9 rad on the default gait).  ``ff_extrapolation = -1`` uses the reference delayed by two
 samples instead (exactly causal, two samples of lag).
+
+A known transport delay (``loop_delay``)
+----------------------------------------
+A master that steps the plant on the torque of the previous communication step (Jacobi: fmpy's
+container, libcosim, ecos), or a bus cycle the design should know of, puts ``z^-d`` between the
+command and the knee: the loop's plant is ``z^-d G``. With ``delay = d`` the design takes it as
+part of the nominal model, ``Gd = z^-d Gn``:
+
+* DOB: ``d_hat = Q Ga^-1 (theta - z^-d Gn u)``, i.e. ``F_theta = Q Ao / Ba`` as before and
+  ``F_u = z^-d Q Bo / Ba``: the torque's path is delayed by d samples. On the nominal delayed
+  plant, ``theta = Gn (z^-d u + dist)``, the estimate is ``d_hat = Q (Bo / Ba) dist`` as
+  without delay, whatever ``u``: the observer's loop through ``u`` opens, as in a Smith
+  predictor. (With ``d = 0`` on a delayed
+  plant, ``1 - F_u`` has ``1 - Q (1 - z^-1)`` in it: within Q's band the DOB inverts the
+  delay, which tracks well at low frequencies but leaves little margin: on the walkon plant,
+  which has one sample of delay already, one more makes the loop unstable.)
+* Feedforward: ``Gclosed = z^-d Gn Cfb / (1 + z^-d Gn Cfb)`` and the same ``G*``::
+
+      Ff = z^(2+d) (b0 + b1 z^-1) (Ao + z^-(1+d) (b1 + b0 z^-1) Cfb) / ((b1 + b0)^2 Cfb)
+
+  which needs the reference ``2 + d`` samples ahead: from the present reference extrapolated
+  ``2 + d`` samples, or from the preview (two samples ahead) extrapolated ``d`` samples further
+  (same order, ``ff_extrapolation``). The tracking target stays ``G*``, without d samples of
+  lag. The PD is unchanged.
+
+``d = 0`` is the design above, coefficient for coefficient.
 """
 
 from __future__ import annotations
 
 import math
 from math import comb
+from types import MappingProxyType
 from typing import Sequence
-
-import numpy as np
 
 from gacpp.core.models import DiscreteModel, check_sampling_period
 
 __all__ = [
+    "MESSAGES",
     "ALLOWANCE_FORMS",
+    "check_model",
     "Q_METHODS",
     "relative_degree",
     "q_filter",
@@ -70,7 +97,33 @@ __all__ = [
     "pd_filter",
     "pd_zero",
     "polymul",
+    "convolve",
+    "delayed",
+    "feedforward_pair",
 ]
+
+#: The refusals of parameter combinations that only the design can judge, as printf formats
+#: (``%s`` takes the ``repr`` of a number, as the C model's ``cs_num`` writes it): the design
+#: raises ``ValueError(MESSAGES[key] % args)``; the C controller has each as ``#define
+#: MSG_<KEY>`` word for word (fmu_src/native/GacppControllerC/gacpp_controller.c, compared by
+#: tests/test_parameters.py). ``gacpp.core.parameters`` re-exports them.
+MESSAGES = MappingProxyType({
+    "dither": "dither_amplitude must be in [0, tau_max = %s] N m, got %s",
+    "gains": "Kp and Kd cannot both be 0",
+    "nyquist": "q_cutoff_hz must be > 0 and below the Nyquist frequency %g Hz (Ts = %g s), got %s",
+    "q_order": "q_order must be an integer from 1 to 8, got %s",
+    "q_rel_degree": "q_rel_degree must be an integer from 0 to q_order=%d, got %s",
+    "q_digits": "Q filter (q_order=%d, q_cutoff_hz=%s, Ts=%s) cannot be represented by coefficients in powers of "
+                "z^-1: they lose every digit of its DC gain (Ts / tau = %.3g is too small for this order)",
+    "q_degree": "Q filter (q_order=%d, q_rel_degree=%d, q_discretization='%s') has discrete relative degree %d; at "
+                "least 1 is needed so that Q Ga^-1 is proper and the u-path of the DOB is strictly proper (no "
+                "algebraic loop)",
+    "q_proper": "Q must have a discrete relative degree of at least 1 (its first numerator coefficient 0)",
+    "alpha0": "alpha0=%s puts the zero of Ga at %.4g, on or outside the unit circle: its inverse in the DOB would be "
+              "unstable",
+    "model": "the %s model (J=%s, B=%s) has no ZOH model at Ts=%s with finite b1 > 0, b0 >= 0 and 0 <= p < 1 "
+             "(got b1=%s, b0=%s, p=%s): B/J is out of the range double precision resolves at this Ts",
+})
 
 #: Allowance-filter forms: ``None`` (conventional DOB), the paper's eq. (5), DC-matched.
 ALLOWANCE_FORMS = (None, "paper", "dc")
@@ -80,12 +133,40 @@ Q_METHODS = ("zoh", "tustin")
 TF = tuple[tuple[float, ...], tuple[float, ...]]
 
 
+def check_model(model: DiscreteModel, name: str) -> DiscreteModel:
+    """``model`` itself, or ValueError (:data:`MESSAGES` ``model``) when its ZOH coefficients are
+    not those of a damped double integrator: finite, ``b1 > 0``, ``b0 >= 0``, ``0 <= p < 1``
+    (a B/J so small that ``exp(-B Ts / J)`` rounds to 1, or that B/J underflows, leaves none)."""
+    b1, b0, p = model.b1, model.b0, model.p
+    if not (math.isfinite(b1) and math.isfinite(b0) and b1 > 0.0 and b0 >= 0.0 and 0.0 <= p < 1.0):
+        raise ValueError(MESSAGES["model"] % (name, repr(model.J), repr(model.B), repr(model.Ts), repr(b1), repr(b0),
+                                              repr(p)))
+    return model
+
+
+def convolve(a: Sequence[float], v: Sequence[float]) -> list[float]:
+    """``numpy.convolve(a, v)`` in plain floats, in its order of operations: the longer operand
+    first, each output a sum ascending from 0.0 (the C controller repeats it)."""
+    if len(v) > len(a):
+        a, v = v, a
+    na, nv = len(a), len(v)
+    out = []
+    for k in range(na + nv - 1):
+        acc = 0.0
+        j = k - nv + 1 if k >= nv else 0
+        for i in range(j, k + 1 if k < na else na):
+            acc += a[i] * v[k - i]
+        out.append(acc)
+    return out
+
+
 def polymul(*polys: Sequence[float]) -> tuple[float, ...]:
-    """Product of polynomials given in ascending powers of ``z^-1``."""
-    out = np.array([1.0])
-    for p in polys:
-        out = np.convolve(out, np.asarray(p, dtype=float))
-    return tuple(float(v) for v in out)
+    """Product of polynomials given in ascending powers of ``z^-1`` (plain floats, so that the
+    nominal models can change between samples: :meth:`GacppController.set_nominal`)."""
+    out = [0.0 + float(c) for c in polys[0]] if polys else [1.0]  # numpy.convolve([1.0], p)
+    for p in polys[1:]:
+        out = convolve(out, [float(c) for c in p])
+    return tuple(out)
 
 
 def _trim_trailing(p: Sequence[float]) -> tuple[float, ...]:
@@ -150,14 +231,11 @@ def q_filter(
     cutoff_hz = float(cutoff_hz)
     nyquist = 0.5 / Ts
     if not math.isfinite(cutoff_hz) or cutoff_hz <= 0.0 or cutoff_hz >= nyquist:
-        raise ValueError(
-            f"q_cutoff_hz must be > 0 and below the Nyquist frequency {nyquist:g} Hz (Ts = {Ts:g} s), "
-            f"got {cutoff_hz!r}"
-        )
+        raise ValueError(MESSAGES["nyquist"] % (nyquist, Ts, repr(cutoff_hz)))
     if int(order) != order or order < 1 or order > 8:
-        raise ValueError(f"q_order must be an integer from 1 to 8, got {order!r}")
+        raise ValueError(MESSAGES["q_order"] % repr(order))
     if int(rel_degree) != rel_degree or rel_degree < 0 or rel_degree > order:
-        raise ValueError(f"q_rel_degree must be an integer from 0 to q_order={order}, got {rel_degree!r}")
+        raise ValueError(MESSAGES["q_rel_degree"] % (order, repr(rel_degree)))
     if method not in Q_METHODS:
         raise ValueError(f"q_discretization must be one of {Q_METHODS}, got {method!r}")
     order, rel_degree = int(order), int(rel_degree)
@@ -171,19 +249,11 @@ def q_filter(
     total = _sum(num)
     gain = _sum(den) / total if total != 0.0 else math.inf
     if not (math.isfinite(gain) and gain > 0.0):
-        raise ValueError(
-            f"Q filter (q_order={order}, q_cutoff_hz={cutoff_hz!r}, Ts={Ts!r}) cannot be represented by "
-            f"coefficients in powers of z^-1: they lose every digit of its DC gain (Ts / tau = {x:.3g} is too small "
-            "for this order)"
-        )
+        raise ValueError(MESSAGES["q_digits"] % (order, repr(cutoff_hz), repr(Ts), x))
     num = [v * gain for v in num]
     rd = relative_degree(num, den)
     if rd < 1:
-        raise ValueError(
-            f"Q filter (q_order={order}, q_rel_degree={rel_degree}, q_discretization={method!r}) has discrete "
-            f"relative degree {rd}; at least 1 is needed so that Q Ga^-1 is proper and the u-path of the DOB "
-            "is strictly proper (no algebraic loop)"
-        )
+        raise ValueError(MESSAGES["q_degree"] % (order, rel_degree, method, rd))
     a0 = den[0]
     return tuple(v / a0 for v in num), tuple(v / a0 for v in den)
 
@@ -299,15 +369,21 @@ def allowance_numerator(model: DiscreteModel, form: str | None, alpha0: float = 
         c1, c0 = b1 + b0, 0.0
     zero = -c0 / c1 if c0 else 0.0
     if abs(zero) >= 1.0:
-        raise ValueError(
-            f"alpha0={alpha0!r} puts the zero of Ga at {zero:.4g}, on or outside the unit circle: "
-            "its inverse in the DOB would be unstable"
-        )
+        raise ValueError(MESSAGES["alpha0"] % (repr(alpha0), zero))
     return c1, c0
 
 
-def allowance_filter(model: DiscreteModel, form: str | None, alpha0: float = -1.0) -> TF:
-    """The allowance filter ``Psi`` itself (used for analysis and the ``theta_hat`` diagnostic).
+def delayed(tf: TF, delay: int) -> TF:
+    """``z^-delay tf``: the numerator behind ``delay`` zeros (``tf`` itself for 0)."""
+    if delay == 0:
+        return tf
+    num, den = tf
+    return (0.0,) * delay + tuple(num), tuple(den)
+
+
+def allowance_filter(model: DiscreteModel, form: str | None, alpha0: float = -1.0, delay: int = 0) -> TF:
+    """The allowance filter ``Psi`` itself (used for analysis and the ``theta_hat`` diagnostic),
+    on the torque delayed by ``delay`` samples (``z^-delay Psi``, see :func:`dob_filters`).
 
     ``paper``: ``alpha0 b0 / Ao`` (contains the integrator of ``Ao``); ``dc``: ``b0 / (z - p)``;
     ``None``: zero.
@@ -316,19 +392,22 @@ def allowance_filter(model: DiscreteModel, form: str | None, alpha0: float = -1.
     if form is None:
         return (0.0,), (1.0,)
     if form == "paper":
-        return (0.0, 0.0, float(alpha0) * model.b0), model.Ao
-    return (0.0, model.b0), (1.0, -model.p)
+        return delayed(((0.0, 0.0, float(alpha0) * model.b0), model.Ao), delay)
+    return delayed(((0.0, model.b0), (1.0, -model.p)), delay)
 
 
-def dob_filters(model: DiscreteModel, q: TF, form: str | None, alpha0: float = -1.0) -> tuple[TF, TF]:
+def dob_filters(model: DiscreteModel, q: TF, form: str | None, alpha0: float = -1.0,
+                delay: int = 0) -> tuple[TF, TF]:
     """The two filters of the cancelled DOB: ``(F_theta, F_u)`` with ``d_hat = F_theta theta - F_u u``.
 
-    ``F_theta = Q Ao / Ba`` (proper, needs relative degree of Q >= 1) and ``F_u = Q Bo / Ba``
-    (strictly proper); for the conventional DOB ``Bo / Ba = 1`` exactly, so ``F_u = Q``.
+    ``F_theta = Q Ao / Ba`` (proper, needs relative degree of Q >= 1) and ``F_u = z^-delay Q Bo /
+    Ba`` (strictly proper); for the conventional DOB ``Bo / Ba = 1`` exactly, so ``F_u = z^-delay
+    Q``. ``delay`` is the loop's transport delay in samples: the nominal model is ``z^-delay Gn``
+    (see the module docstring).
     """
     q_num, q_den = q
     if relative_degree(q_num, q_den) < 1 or q_num[0] != 0.0:
-        raise ValueError("Q must have a discrete relative degree of at least 1 (its first numerator coefficient 0)")
+        raise ValueError(MESSAGES["q_proper"])
     c1, c0 = allowance_numerator(model, form, alpha0)
     ba = _trim_trailing((c1, c0))
     # Q Ao / Ba: the z of Ga^-1 = z Ao(z^-1) / Ba(z^-1) is absorbed by Q's leading zero
@@ -337,7 +416,7 @@ def dob_filters(model: DiscreteModel, q: TF, form: str | None, alpha0: float = -
         f_u = (tuple(q_num), tuple(q_den))
     else:
         f_u = (polymul(q_num, model.Bo), polymul(q_den, ba))
-    return f_theta, f_u
+    return f_theta, delayed(f_u, delay)
 
 
 def pd_filter(Kp: float, Kd: float, Ts: float) -> tuple[float, float]:
@@ -347,7 +426,7 @@ def pd_filter(Kp: float, Kd: float, Ts: float) -> tuple[float, float]:
         if not math.isfinite(float(v)) or float(v) < 0.0:
             raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
     if Kp == 0.0 and Kd == 0.0:
-        raise ValueError("Kp and Kd cannot both be 0")
+        raise ValueError(MESSAGES["gains"])
     return float(Kp) + float(Kd) / Ts, -float(Kd) / Ts
 
 
@@ -379,16 +458,42 @@ def extrapolation_coefficients(order: int, ahead: int = 2) -> tuple[float, ...]:
     return tuple(coeffs)
 
 
-def feedforward(model: DiscreteModel, Kp: float, Kd: float, extrapolation: int = 3) -> TF:
-    """Hybrid feedforward block ``Ff = G* Gclosed^-1`` of one phase (see module docstring).
+def feedforward(model: DiscreteModel, Kp: float, Kd: float, extrapolation: int = 3, delay: int = 0, *,
+                preview: bool = False) -> TF:
+    """Hybrid feedforward block ``Ff = G* Gclosed^-1`` of one phase (see module docstring), for a
+    loop with ``delay`` samples of transport delay.
 
-    Returns the causal filter applied to the present reference: two-sample preview by
-    extrapolation of order ``extrapolation`` (or a two-sample delay when it is -1).
+    It needs the reference ``2 + delay`` samples ahead. ``preview=False``: the filter applied to
+    the present reference, that preview extrapolated (order ``extrapolation``; -1: none, so the
+    reference acts ``2 + delay`` samples late). ``preview=True``: the filter applied to the
+    reference two samples ahead (the pattern's ``theta_ref_preview``), the last ``delay``
+    samples extrapolated from it likewise.
     """
+    num, den = _feedforward_core(model, Kp, Kd, delay)
+    return polymul(_feedforward_extrapolation(extrapolation, delay, preview), num), den
+
+
+def feedforward_pair(model: DiscreteModel, Kp: float, Kd: float, extrapolation: int = 3,
+                     delay: int = 0) -> tuple[TF, TF]:
+    """``(feedforward(..., preview=False), feedforward(..., preview=True))``, their common part
+    computed once."""
+    num, den = _feedforward_core(model, Kp, Kd, delay)
+    return tuple((polymul(_feedforward_extrapolation(extrapolation, delay, preview), num), den)
+                 for preview in (False, True))
+
+
+def _feedforward_core(model: DiscreteModel, Kp: float, Kd: float, delay: int) -> TF:
+    """``Ff`` without its preview: ``(b0 + b1 z^-1)(Ao + z^-(1+d) Bo Cfb) / ((b1 + b0)^2 Cfb)``."""
     k0, k1 = pd_filter(Kp, Kd, model.Ts)
     b1, b0 = model.b1, model.b0
-    closed = np.add(model.Ao + (0.0,), polymul((0.0, b1, b0), (k0, k1)))  # Ao + Bo Cfb (in z^-1)
+    loop = polymul((0.0,) * (1 + delay) + (b1, b0), (k0, k1))  # z^-delay Bo Cfb (in z^-1)
+    closed = [a + c for a, c in zip(model.Ao + (0.0,) * (len(loop) - 3), loop)]  # Ao + z^-delay Bo Cfb
     num = polymul((b0, b1), closed)
     den = tuple((b1 + b0) ** 2 * c for c in (k0, k1))
-    num = polymul(extrapolation_coefficients(extrapolation), num)
     return num, den
+
+
+def _feedforward_extrapolation(extrapolation: int, delay: int, preview: bool) -> tuple[float, ...]:
+    if preview:
+        return extrapolation_coefficients(extrapolation, delay) if delay else (1.0,)
+    return extrapolation_coefficients(extrapolation, 2 + delay)
