@@ -523,12 +523,14 @@ def package_system(fmus: dict, dest: str | Path, *, maps: dict | None = None, pa
     ``parameters`` (``{role: {name: value}}``) are baked into copies of the project's FMUs
     (:mod:`gacpp.fmu.bake`), so that the packaged FMUs' own start values are the system's and no
     tool has to apply a parameter set; those of an FMU made elsewhere stay in the SSP's parameter
-    set and the container's parameters."""
+    set and the container's parameters. The tools run the system Jacobi-style, one sample later
+    than the contract's order: :func:`_jacobi_sample` adds the parameter that takes it in."""
     unknown = [f for f in formats if f not in FORMATS]
     if unknown:
         raise ValueError(f"formats {unknown}: expected some of {FORMATS}")
     paths = role_paths(fmus)
     mds = _read(paths)
+    parameters = _jacobi_sample(mds, paths, parameters)
     values = _parameter_values(parameters, mds)  # refuses a name that is not a parameter, before anything is written
     out: dict[str, Path | str] = {}
     builders = {"container": build_container, "ssp": build_ssp}
@@ -542,6 +544,29 @@ def package_system(fmus: dict, dest: str | Path, *, maps: dict | None = None, pa
                 if len(formats) == 1:
                     raise
                 out[fmt] = str(exc)
+    return out
+
+
+def _has_parameter(md, name: str) -> bool:
+    return any(v.name == name and v.causality == "parameter" for v in md.modelVariables)
+
+
+def _jacobi_sample(mds: dict, paths: dict[str, Path], parameters: dict | None) -> dict:
+    """The parameters that take the Jacobi tools' sample of transport delay into the system:
+    the project's plant turns its own one-sample delay effect off (the coupling is that delay,
+    and the loop is then ``gacpp simulate``'s); with any other plant, the controller designs for
+    one sample of delay (``loop_delay = 1``). A value the caller gives for either is kept."""
+    out = {role: dict(values) for role, values in (parameters or {}).items()}
+    plant, controller = out.setdefault("plant", {}), out.setdefault("controller", {})
+    if "delay" in plant or "loop_delay" in controller:
+        return out
+    if _has_parameter(mds["plant"], "delay") and can_bake(paths["plant"]):
+        plant["delay"] = 0
+    elif _has_parameter(mds["controller"], "loop_delay"):
+        controller["loop_delay"] = 1
+    else:
+        logger.warning("the packaged system has one more sample of delay than gacpp simulate: neither its plant nor "
+                       "its controller has a parameter that takes it in")
     return out
 
 

@@ -1,6 +1,6 @@
 /*
  * GacppControllerC: the GACPP knee controller (gacpp.core.controller.GacppController) as an
- * FMI 2.0 co-simulation FMU in C, on the project's framework (fmu_src/native/fmi2_cs.h).  The
+ * FMI 2.0 and 3.0 co-simulation FMU in C, on the project's framework (fmu_src/native/cs_core.h).  The
  * same contract as GacppController.fmu: its variable table, start values and DefaultExperiment
  * come from that FMU's model description, generated at build time into gacpp_controller_vars.h
  * (struct Vars, VR_*, VARIABLES, STEP_SIZE_VR) by gacpp/fmu/native.py.
