@@ -225,7 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--build-dir", default="build", help="where the project FMUs are (built when missing)")
 
     k = _command(sub, "check", "FMU compliance checks beyond fmpy validate (one line per check)", common)
-    k.add_argument("fmus", nargs="+", metavar="FMU")
+    k.add_argument("fmus", nargs="*", metavar="FMU")
+    k.add_argument("--registry", metavar="DIR",
+                   help="check every FMU of the project's registry in DIR against its role (the FMUs given too)")
     k.add_argument("--role", choices=ROLES, help="also check this role's contract (exit 1: it cannot fill the role)")
     _map_option(k)
     k.add_argument("--set", dest="sets", action="append", default=[], metavar="ROLE.NAME=VALUE",
@@ -536,15 +538,25 @@ def _cmd_check(args) -> int:
         if role != args.role:
             raise CliError(f"--set {text!r}: check takes the host options of --role {args.role or '(none given)'}")
         options[name] = value
+    jobs = [(path, args.role) for path in args.fmus]
+    if args.registry:
+        from gacpp.fmu.registry import role_fmus
+
+        registered = [(str(path), role) for role, path in role_fmus(args.registry)]
+        if not registered:
+            raise CliError(f"--registry {args.registry}: no FMU of the registry there (run gacpp build --out DIR)")
+        jobs += registered
+    if not jobs:
+        raise CliError("give an FMU, or --registry DIR")
     checks = []
-    for path in args.fmus:
-        checks += check_fmu(path, args.role, mapping=maps.get(args.role) if args.role else None,
-                            step_size=args.step_size, options=options, strict=args.strict)
+    for path, role in jobs:
+        checks += check_fmu(path, role, mapping=maps.get(role) if role else None,
+                            step_size=args.step_size, options=options if role == args.role else {}, strict=args.strict)
     print(to_json(checks) if args.json else format_report(checks))
     ok, warned, failed = verdict(checks)
     if not args.json:
-        tail = f"; {args.fmus[0] if len(args.fmus) == 1 else 'an FMU'} cannot fill the {args.role} role" \
-            if failed and args.role else ""
+        tail = f"; {jobs[0][0] if len(jobs) == 1 else 'an FMU'} cannot fill its role" \
+            if failed and any(r for _, r in jobs) else ""
         warnings = f", {warned} with warnings" if warned else ""
         print(f"{ok} checks ok{warnings}, {failed} failed{tail}")
     return 1 if failed else 0

@@ -41,7 +41,7 @@ from gacpp.fmu.packaging import package_system
 from gacpp.fmu.references import REF_DURATION, reference_signals, write_reference_files
 from gacpp.fmu.sources import fmu_src_file, sources_digest, sources_fingerprint
 
-__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "FMI3_DIR", "build_all", "build_python_fmu",
+__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "FMI3_DIR", "role_fmus", "build_all", "build_python_fmu",
            "build_native_fmu", "is_current", "ensure_built"]
 
 logger = logging.getLogger(__name__)
@@ -114,6 +114,16 @@ def build_all(out_dir: str | Path = "build", *, references: bool = True, package
                                   start_time=0.0, stop_time=REF_DURATION - Ts, inputs=refs[model]["in"])
     atomic_write(out / STAMP, f"{sources_digest()}\n{sources_fingerprint()}\n")
     return built
+
+
+def role_fmus(build_dir: str | Path = "build") -> list[tuple[str, Path]]:
+    """``(role, path)`` of every FMU of the registry that is in ``build_dir``: the pythonfmu FMUs
+    and the C FMUs, FMI 2.0 and 3.0 (what ``gacpp check --registry`` checks, and ``.ci/run``)."""
+    out = Path(build_dir)
+    found = [(spec.role, out / f"{spec.model}.fmu") for spec in PYTHON_FMUS]
+    for native in NATIVE_FMUS:
+        found += [(native.role, out / f"{native.model}.fmu"), (native.role, out / FMI3_DIR / f"{native.model}.fmu")]
+    return [(role, path) for role, path in found if path.is_file()]
 
 
 def ensure_built(out_dir: str | Path = "build", *, announce=None) -> dict[str, Path]:
