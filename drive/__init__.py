@@ -8,6 +8,7 @@ See ``drive/README.md``.
 """
 
 import importlib
+from typing import TYPE_CHECKING
 
 _NAMES = {
     ".adapter": ("AdapterConfig", "DriveAdapter"),
@@ -17,6 +18,16 @@ _NAMES = {
     ".od": ("DEFAULT_EDS",),
     ".transport": ("LoopbackMulticastBus", "open_bus"),
 }
+
+# editors and type checkers see the names where they live; tests/test_layout.py holds this in step with _NAMES
+if TYPE_CHECKING:
+    from gacpp.drive.adapter import AdapterConfig, DriveAdapter
+    from gacpp.drive.cia402 import DEFAULT_RESOLUTION, Cia402Drive, DriveConfig, Sample
+    from gacpp.drive.emulator import EmulatedDrive, EmulatorConfig, parse_options
+    from gacpp.drive.od import DEFAULT_EDS
+    from gacpp.drive.transport import LoopbackMulticastBus, open_bus
+    from gacpp.errors import DriveConfigError, DriveError, DriveFaultError, DriveNotFoundError
+
 _WHERE = {name: module for module, names in _NAMES.items() for name in names}
 
 __all__ = sorted(_WHERE)

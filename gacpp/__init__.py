@@ -15,6 +15,7 @@ comparisons and sweeps, :mod:`gacpp.cli` the command line; :mod:`gacpp.errors` t
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
 
@@ -30,6 +31,20 @@ _NAMES = {
     "gacpp.cosim.fmu_engine": ("run_cosimulation",),
     "gacpp.errors": ("GacppError", "ControllerError", "ContractError", "FmuError", "FmuBuildError"),
 }
+
+# editors and type checkers see the names where they live; tests/test_layout.py holds this in step with _NAMES
+if TYPE_CHECKING:
+    from gacpp.core.analysis import analyze
+    from gacpp.core.controller import MODES, ControllerConfig, GacppController, controller_design
+    from gacpp.core.design import allowance_filter, dob_filters, feedforward, pd_filter, q_filter
+    from gacpp.core.identify import identify, identify_log
+    from gacpp.core.models import discretize, phase_models
+    from gacpp.core.paper import TABLE2
+    from gacpp.cosim.fmu_engine import run_cosimulation
+    from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+    from gacpp.errors import ContractError, ControllerError, FmuBuildError, FmuError, GacppError
+    from gacpp.plants import GaitConfig, GaitPattern, KneePlant, KneePlantConfig, scenario
+
 _WHERE = {name: module for module, names in _NAMES.items() for name in names}
 
 __all__ = ["__version__", *sorted(_WHERE)]

@@ -33,6 +33,8 @@ import re
 import tomllib
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = {"gacpp": "gacpp", "plants": "gacpp.plants", "drive": "gacpp.drive", "fmu_src": "gacpp.fmu_src"}
 LEAVES = {"gacpp.errors", "gacpp.files", "gacpp.toolchain"}
@@ -232,3 +234,15 @@ def test_every_package_folder_is_installed():
     folders = {m for m, p in modules().items() if p.name == "__init__.py"}
     assert folders == listed, (folders ^ listed)
     assert config["package-dir"] == {FOLDERS[f]: f for f in FOLDERS if f != "gacpp"}
+
+
+@pytest.mark.parametrize("face", ["gacpp/__init__.py", "gacpp/core/__init__.py", "drive/__init__.py"])
+def test_the_lazy_faces_name_to_editors_what_they_give(face):
+    """A face gives its names lazily (``_NAMES``, for a cheap import) and imports the same names
+    under ``TYPE_CHECKING`` (for editors and type checkers): the two lists are the same."""
+    tree = ast.parse((ROOT / face).read_text(encoding="utf-8"))
+    lazy = next(ast.literal_eval(n.value) for n in tree.body
+                if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", None) == "_NAMES")
+    block = next(n for n in tree.body if isinstance(n, ast.If) and getattr(n.test, "id", None) == "TYPE_CHECKING")
+    typed = {alias.name for node in block.body if isinstance(node, ast.ImportFrom) for alias in node.names}
+    assert typed == {name for names in lazy.values() for name in names}
