@@ -31,7 +31,10 @@ import subprocess
 import tokenize
 from pathlib import Path
 
-import tomllib
+try:
+    import tomllib
+except ImportError:  # Python 3.10
+    import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 IGNORED = {".git", ".venv", "build", "out", "__pycache__", ".pytest_cache", ".ruff_cache"}

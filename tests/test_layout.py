@@ -30,10 +30,14 @@ from __future__ import annotations
 
 import ast
 import re
-import tomllib
 from pathlib import Path
 
 import pytest
+
+try:
+    import tomllib
+except ImportError:  # Python 3.10
+    import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = {"gacpp": "gacpp", "plants": "gacpp.plants", "drive": "gacpp.drive", "fmu_src": "gacpp.fmu_src"}

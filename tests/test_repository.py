@@ -35,9 +35,9 @@ import os  # noqa: E402
 import stat  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
-import tomllib  # noqa: E402
 
 import pytest  # noqa: E402
+import tomllib  # noqa: E402
 
 
 def _mode(path):
