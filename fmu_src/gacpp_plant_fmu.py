@@ -10,7 +10,9 @@ hardware effects on, 2 = backlash: walkon with a 3-arcmin play; each switch para
 the scenario, 0 forces off, 1 forces on): actuator torque lag, two-mass transmission compliance,
 load-side encoder quantisation, computation/bus delay, step-to-step variation of J and B within
 Table 2, human disturbance in stance (upper-body slant, crutch impacts; seeded), backlash (a
-dead zone in the transmission), Coulomb friction.  A parameter the host does not set takes the
+dead zone in the transmission), Coulomb friction.  The wearer: factors on J and B per phase
+(``*_factor``, 1 = Table 2) that may drift along a ramp (``*_drift``, ``drift_start``,
+``drift_duration``; held over each phase segment).  A parameter the host does not set takes the
 scenario's value: the start values are those of ideal and walkon, and backlash changes two of
 them (``transmission_damping`` 0.05 N.m.s/rad, ``backlash_arcmin`` 3).  Every parameter has a
 physical range (its min and max; ``plants.BOUNDS``), refused outside it.  The plant is integrated by an exponential
@@ -68,6 +70,12 @@ _PARAMS = {
     "backlash_arcmin": ("1", "total play of the transmission in arcmin (the spring is slack within it)"),
     "friction_torque": ("N.m", "Coulomb friction torque of the drive train, reflected to the joint"),
     "friction_velocity": ("rad/s", "velocity below which the friction is viscous (regularised sign)"),
+    **{f"{q}_{ph}_factor": ("1", f"the wearer: factor on the {ph} {q} (1 = Table 2), on the nominal and the drawn value")
+       for ph in ("stance", "swing") for q in ("J", "B")},
+    **{f"{q}_{ph}_drift": ("1", f"change of the {ph} {q} factor over the drift ramp (0 = none)")
+       for ph in ("stance", "swing") for q in ("J", "B")},
+    "drift_start": ("s", "start of the drift ramp after the start time"),
+    "drift_duration": ("s", "length of the drift ramp (the factors are held at factor + drift after it)"),
 }
 
 

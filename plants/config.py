@@ -14,7 +14,7 @@ from gacpp.core import paper as _paper
 
 from .gait import DEFAULT_INITIAL_ANGLE
 
-__all__ = ["KneePlantConfig", "TABLE2", "BOUNDS", "ARCMIN"]
+__all__ = ["KneePlantConfig", "TABLE2", "BOUNDS", "ARCMIN", "WEARER_FACTORS"]
 
 #: Table 2 of the paper and its human factors (``gacpp.core.paper.TABLE2``).
 TABLE2 = _paper.TABLE2
@@ -29,6 +29,15 @@ ARCMIN = math.pi / (180.0 * 60.0)
 _INERTIA = (1e-4, 100.0, "kg m^2")       # a shank alone .. a whole body about the knee, x7
 _DAMPING = (0.0, 1e4, "N m s/rad")        # Table 2's stance B is 76.6
 _TIME = (0.0, 10.0, "s")
+_J_FACTOR = (0.1, 10.0, "")              # a tenth .. ten times Table 2's inertia
+_B_FACTOR = (0.0, 10.0, "")              # no damping .. ten times Table 2's
+_DRIFT = (-10.0, 10.0, "")
+
+#: The wearer factors: ``name: (drift parameter, bounds of the factor at every instant)``.
+WEARER_FACTORS: dict[str, tuple[str, tuple[float, float, str]]] = {
+    "J_stance_factor": ("J_stance_drift", _J_FACTOR), "B_stance_factor": ("B_stance_drift", _B_FACTOR),
+    "J_swing_factor": ("J_swing_drift", _J_FACTOR), "B_swing_factor": ("B_swing_drift", _B_FACTOR),
+}
 
 #: ``name: (min, max, unit)`` of every numeric parameter: physically meaningful ranges, wide
 #: around the knee of a powered exoskeleton (``plants/README.md``, "Bounds"). :meth:`validate`
@@ -65,6 +74,10 @@ BOUNDS: dict[str, tuple[float, float, str]] = {
     "backlash_arcmin": (0.0, 600.0, "arcmin"),
     "friction_torque": (0.0, 1e3, "N m"),
     "friction_velocity": (1e-4, 10.0, "rad/s"),
+    **{name: bounds for name, (_, bounds) in WEARER_FACTORS.items()},
+    **{drift: _DRIFT for drift, _ in WEARER_FACTORS.values()},
+    "drift_start": (0.0, 1e6, "s"),
+    "drift_duration": (1e-3, 1e6, "s"),
 }
 
 
@@ -155,6 +168,17 @@ class KneePlantConfig:
         Velocity (rad/s) below which the friction is viscous, ``friction_torque * omega /
         friction_velocity`` (the usual regularisation of the sign function: a stuck drive
         train creeps instead of chattering between the two signs).
+    J_stance_factor, B_stance_factor, J_swing_factor, B_swing_factor : float
+        The wearer: factors on the J and B of each phase (1: Table 2's values). They scale the
+        nominal value and, with ``variation``, the drawn one (the draws stay the same).
+    J_stance_drift, B_stance_drift, J_swing_drift, B_swing_drift : float
+        Change of each factor over the drift ramp: the factor is ``factor + drift r(t)`` with
+        ``r`` rising linearly from 0 at ``t0 + drift_start`` to 1 at ``t0 + drift_start +
+        drift_duration`` and held there. It is evaluated at the start of each phase segment and
+        held over the segment, like the variation's draws. Factor plus drift stays within the
+        factor's bounds.
+    drift_start, drift_duration : float
+        Start (s after t0) and length (s) of the drift ramp.
     """
 
     J_stance: float = _ST["J"][_MEAN]
@@ -207,6 +231,32 @@ class KneePlantConfig:
     friction: bool = False
     friction_torque: float = 2.0
     friction_velocity: float = 0.01
+    J_stance_factor: float = 1.0
+    B_stance_factor: float = 1.0
+    J_swing_factor: float = 1.0
+    B_swing_factor: float = 1.0
+    J_stance_drift: float = 0.0
+    B_stance_drift: float = 0.0
+    J_swing_drift: float = 0.0
+    B_swing_drift: float = 0.0
+    drift_start: float = 0.0
+    drift_duration: float = 30.0
+
+    # ------------------------------------------------------------------ the wearer
+    def wearer_factors(self, stance: bool, t: float) -> tuple[float, float]:
+        """Factors ``(on J, on B)`` of the phase at plant time ``t`` (s): the factor plus its drift
+        times the ramp ``r = clip((t - t0 - drift_start) / drift_duration, 0, 1)``."""
+        r = ((t - float(self.t0)) - float(self.drift_start)) / float(self.drift_duration)
+        r = 0.0 if r < 0.0 else (1.0 if r > 1.0 else r)
+        if stance:
+            return (float(self.J_stance_factor) + float(self.J_stance_drift) * r,
+                    float(self.B_stance_factor) + float(self.B_stance_drift) * r)
+        return (float(self.J_swing_factor) + float(self.J_swing_drift) * r,
+                float(self.B_swing_factor) + float(self.B_swing_drift) * r)
+
+    def _smallest_factor(self, phase: str) -> float:
+        factor = float(getattr(self, f"J_{phase}_factor"))
+        return min(factor, factor + float(getattr(self, f"J_{phase}_drift")))
 
     # ------------------------------------------------------------------ validation
     def validate(self) -> None:
@@ -251,15 +301,26 @@ class KneePlantConfig:
                        ("crutch_onset_min", "crutch_onset_max")):
             if getattr(self, lo) > getattr(self, hi):
                 _fail(hi, getattr(self, hi), f"a value >= {lo} = {getattr(self, lo)!r}")
+        for name, (drift, (lo, hi, _)) in WEARER_FACTORS.items():
+            end = getattr(self, name) + getattr(self, drift)
+            if not lo <= end <= hi:
+                _fail(drift, getattr(self, drift), f"a value that keeps {name} + {drift} = {end!r} within the "
+                      f"factor's range [{lo!r}, {hi!r}]")
         if self.backlash and not self.compliance:
             _fail("backlash", self.backlash, "False without compliance (the play sits in the "
                   "two-mass transmission: set compliance=True)")
         if self.compliance:
-            candidates = [("J_stance", self.J_stance), ("J_swing", self.J_swing)]
+            candidates = [("J_stance", self.J_stance, "stance"), ("J_swing", self.J_swing, "swing")]
             if self.variation:
-                candidates += [("J_stance_min", self.J_stance_min),
-                               ("J_swing_min", self.J_swing_min)]
-            which, smallest = min(candidates, key=lambda c: c[1])
+                candidates += [("J_stance_min", self.J_stance_min, "stance"),
+                               ("J_swing_min", self.J_swing_min, "swing")]
+            scaled = []
+            for name, value, phase in candidates:
+                factor = self._smallest_factor(phase)
+                if factor != 1.0:
+                    name, value = f"{name} x {factor!r} (the smallest J_{phase} factor)", value * factor
+                scaled.append((name, value))
+            which, smallest = min(scaled, key=lambda c: c[1])
             if not self.motor_inertia < smallest:
                 _fail("motor_inertia", self.motor_inertia,
                       f"a value below the smallest total inertia the plant can take "

@@ -102,8 +102,9 @@ class KneePlant:
     -----
     A phase segment starts at the first step and at every step whose ``stance`` differs from
     the previous step's. At a segment start the J and B of the new phase are drawn (variation
-    on) and, in stance, the human-disturbance events of that stance are drawn (disturbance on).
-    Before the first step J and B report the stance values and d_human is 0.
+    on), times the wearer's factors (``KneePlantConfig.wearer_factors``), and, in stance, the
+    human-disturbance events of that stance (disturbance on). Before the first step J and B
+    report the stance values and d_human is 0.
     """
 
     def __init__(self, config: KneePlantConfig | None = None) -> None:
@@ -162,8 +163,8 @@ class KneePlant:
         self._n_run = 0
         self._run_id = 0
         self._stance: bool | None = None
-        self._J = float(cfg.J_stance)
-        self._B = float(cfg.B_stance)
+        f_j, f_b = cfg.wearer_factors(True, float(cfg.t0))
+        self._J, self._B = float(cfg.J_stance) * f_j, float(cfg.B_stance) * f_b
         self._f_contact = contact_frequency(self._cfg, self._layout, self._J)
         self._gk = self._mgl_st
         self._segment = 0
@@ -285,21 +286,20 @@ class KneePlant:
         self._segment += 1
         self._segment_start = t
         if stance:
-            lo_j, hi_j, lo_b, hi_b = (cfg.J_stance_min, cfg.J_stance_max,
-                                      cfg.B_stance_min, cfg.B_stance_max)
+            lo_j, hi_j, lo_b, hi_b = cfg.J_stance_min, cfg.J_stance_max, cfg.B_stance_min, cfg.B_stance_max
             nom_j, nom_b = cfg.J_stance, cfg.B_stance
             self._gk = self._mgl_st
         else:
-            lo_j, hi_j, lo_b, hi_b = (cfg.J_swing_min, cfg.J_swing_max,
-                                      cfg.B_swing_min, cfg.B_swing_max)
+            lo_j, hi_j, lo_b, hi_b = cfg.J_swing_min, cfg.J_swing_max, cfg.B_swing_min, cfg.B_swing_max
             nom_j, nom_b = cfg.J_swing, cfg.B_swing
             self._gk = -self._mgl_sw
+        f_j, f_b = cfg.wearer_factors(stance, t)   # the wearer's factors (1: Table 2's plant)
         if self._variation:
             rng = self._rng_var
-            self._J = float(rng.uniform(float(lo_j), float(hi_j)))
-            self._B = float(rng.uniform(float(lo_b), float(hi_b)))
+            self._J = float(rng.uniform(float(lo_j), float(hi_j))) * f_j
+            self._B = float(rng.uniform(float(lo_b), float(hi_b))) * f_b
         else:
-            self._J, self._B = float(nom_j), float(nom_b)
+            self._J, self._B = float(nom_j) * f_j, float(nom_b) * f_b
         self._coef_h = None
         self._f_contact = contact_frequency(self._cfg, self._layout, self._J)
         self._dist_on = self._disturbance and stance

@@ -74,6 +74,7 @@ NATIVE_FMUS = (
     NativeFmu("ExoKneeIdealC", "plant", "exoknee_ideal.c"),
     NativeFmu("GacppControllerC", "controller", "gacpp_controller.c", "GacppController", "gacpp_controller_fmu.py"),
     NativeFmu("GaitPatternC", "pattern", "gait_pattern.c", "GaitPattern", "gacpp_pattern_fmu.py", ("csv_path",)),
+    NativeFmu("ExoKneePlantC", "plant", "exoknee_plant.c", "ExoKneePlant", "gacpp_plant_fmu.py"),
 )
 
 #: the framework's files in fmu_src/native/, in translation-unit order around the model
