@@ -18,7 +18,7 @@ pytestmark = pytest.mark.integration
 
 FUZZER = Path(__file__).with_name("fmi_fuzz.py")
 MODELS = ("GacppController", "ExoKneePlant", "GaitPattern", "CanopenDrive", "ExoKneeIdealC", "GacppControllerC",
-          "GaitPatternC")
+          "GaitPatternC", "ExoKneePlantC")
 
 
 @pytest.mark.parametrize("model", MODELS)
