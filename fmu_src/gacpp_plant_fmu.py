@@ -44,7 +44,8 @@ _PARAMS = {
     "actuator_bandwidth_hz": ("Hz", "bandwidth of the first-order torque (current-loop) lag"),
     "motor_inertia": ("kg.m2", "motor-side inertia of the two-mass transmission (part of J)"),
     "transmission_stiffness": ("N.m/rad", "torsional stiffness of reducer and structure"),
-    "transmission_damping": ("N.m.s/rad", "damping of the transmission spring (not set: the scenario's; backlash: 0.05)"),
+    "transmission_damping": ("N.m.s/rad",
+                             "damping of the transmission spring (not set: the scenario's; backlash: 0.05)"),
     "encoder_counts": (None, "load-side encoder counts per revolution"),
     "delay_s": ("s", "computation/bus delay of the torque command"),
     "J_stance_min": ("kg.m2", "smallest stance inertia drawn by the variation"),
@@ -70,7 +71,7 @@ _PARAMS = {
     "backlash_arcmin": ("1", "total play of the transmission in arcmin (the spring is slack within it)"),
     "friction_torque": ("N.m", "Coulomb friction torque of the drive train, reflected to the joint"),
     "friction_velocity": ("rad/s", "velocity below which the friction is viscous (regularised sign)"),
-    **{f"{q}_{ph}_factor": ("1", f"the wearer: factor on the {ph} {q} (1 = Table 2), on the nominal and the drawn value")
+    **{f"{q}_{ph}_factor": ("1", f"the wearer: factor on the {ph} {q} (1 = Table 2), nominal and drawn")
        for ph in ("stance", "swing") for q in ("J", "B")},
     **{f"{q}_{ph}_drift": ("1", f"change of the {ph} {q} factor over the drift ramp (0 = none)")
        for ph in ("stance", "swing") for q in ("J", "B")},

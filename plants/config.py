@@ -267,9 +267,18 @@ class KneePlantConfig:
         ValueError
             Naming the parameter, the value received and what was expected: non-finite
             numbers, a value outside its :data:`BOUNDS` (the message names the bound),
-            motor_inertia not below the smallest J (with compliance on), min > max of a range,
-            backlash without compliance.
+            motor_inertia not below the smallest J (with compliance on), min > max of a range, a
+            wearer's factor that its drift takes out of range, backlash without compliance.
         """
+        self._check_types()
+        self._check_ranges()
+        if self.backlash and not self.compliance:
+            _fail("backlash", self.backlash, "False without compliance (the play sits in the "
+                  "two-mass transmission: set compliance=True)")
+        if self.compliance:
+            self._check_motor_inertia()
+
+    def _check_types(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if f.type in ("bool", bool):
@@ -286,6 +295,8 @@ class KneePlantConfig:
                 if not math.isfinite(value):
                     _fail(f.name, value, "a finite number")
 
+    def _check_ranges(self) -> None:
+        """The bounds, min <= max of each range, the wearer's factors at the end of the drift."""
         for name, (lo, hi, unit) in BOUNDS.items():
             value = getattr(self, name)
             if not lo <= value <= hi:
@@ -306,26 +317,25 @@ class KneePlantConfig:
             if not lo <= end <= hi:
                 _fail(drift, getattr(self, drift), f"a value that keeps {name} + {drift} = {end!r} within the "
                       f"factor's range [{lo!r}, {hi!r}]")
-        if self.backlash and not self.compliance:
-            _fail("backlash", self.backlash, "False without compliance (the play sits in the "
-                  "two-mass transmission: set compliance=True)")
-        if self.compliance:
-            candidates = [("J_stance", self.J_stance, "stance"), ("J_swing", self.J_swing, "swing")]
-            if self.variation:
-                candidates += [("J_stance_min", self.J_stance_min, "stance"),
-                               ("J_swing_min", self.J_swing_min, "swing")]
-            scaled = []
-            for name, value, phase in candidates:
-                factor = self._smallest_factor(phase)
-                if factor != 1.0:
-                    name, value = f"{name} x {factor!r} (the smallest J_{phase} factor)", value * factor
-                scaled.append((name, value))
-            which, smallest = min(scaled, key=lambda c: c[1])
-            if not self.motor_inertia < smallest:
-                _fail("motor_inertia", self.motor_inertia,
-                      f"a value below the smallest total inertia the plant can take "
-                      f"({which} = {smallest!r} kg m^2), since the load side gets "
-                      "J - motor_inertia")
+
+    def _check_motor_inertia(self) -> None:
+        """motor_inertia below every total J the plant can take (the smallest factor counts)."""
+        candidates = [("J_stance", self.J_stance, "stance"), ("J_swing", self.J_swing, "swing")]
+        if self.variation:
+            candidates += [("J_stance_min", self.J_stance_min, "stance"),
+                           ("J_swing_min", self.J_swing_min, "swing")]
+        scaled = []
+        for name, value, phase in candidates:
+            factor = self._smallest_factor(phase)
+            if factor != 1.0:
+                name, value = f"{name} x {factor!r} (the smallest J_{phase} factor)", value * factor
+            scaled.append((name, value))
+        which, smallest = min(scaled, key=lambda c: c[1])
+        if not self.motor_inertia < smallest:
+            _fail("motor_inertia", self.motor_inertia,
+                  f"a value below the smallest total inertia the plant can take "
+                  f"({which} = {smallest!r} kg m^2), since the load side gets "
+                  "J - motor_inertia")
 
     def to_dict(self) -> dict[str, Any]:
         """All parameters as a plain dictionary (JSON-serialisable)."""

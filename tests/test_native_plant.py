@@ -18,8 +18,8 @@ import ctypes
 import math
 import os
 import random
-import zipfile
 import xml.etree.ElementTree as ET
+import zipfile
 
 import numpy as np
 import pytest

@@ -24,9 +24,9 @@ from ctypes import byref
 from pathlib import Path
 
 import pytest
+from support import within
 
 from gacpp.fmu import native
-from support import within
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(native.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
@@ -41,8 +41,13 @@ class Slave:
 
     def __init__(self, unzip: Path, name: str = "s"):
         from fmpy import calloc, free, read_model_description
-        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
 
         self.md = read_model_description(str(unzip))
         self.var = {v.name: v for v in self.md.modelVariables}
