@@ -461,6 +461,26 @@ def _cmd_identify(args) -> int:
     return 0
 
 
+def _ensure_fmu_set(spec_path: Path, args) -> None:
+    """The C FMUs of a spec that names the native set (``fmus = "native"``), built into
+    --build-dir when missing (``gacpp build`` makes them when a C compiler is present)."""
+    from gacpp.study.sweep import parse_spec
+    from gacpp.study.sweep.bind import set_paths
+
+    spec = parse_spec(spec_path.read_text(encoding="utf-8"), source=str(spec_path), base_dir=spec_path.parent)
+    missing = [p for r, p in set_paths(spec.fmu_set, args.build_dir).items() if r not in spec.fmu_paths
+               and not p.is_file()] if spec.fmu_set == "native" else []
+    if missing:
+        from gacpp.fmu.registry import build_native_fmu
+
+        for path in missing:
+            if getattr(args, "verbose", False):
+                print(f"gacpp: building {path} ...", file=sys.stderr, flush=True)
+            if build_native_fmu(path.stem, args.build_dir) is None:
+                raise CliError(f"{spec_path}: fmus = \"native\" needs {path.name}, which cannot be built here "
+                               "(no C compiler?); use the python set")
+
+
 def _cmd_sweep(args) -> int:
     from gacpp.study.sweep import RESULTS, load_spec, read_results, run_sweep
 
@@ -472,20 +492,23 @@ def _cmd_sweep(args) -> int:
     if not spec_path.is_file():
         raise CliError(f"sweep spec not found: {spec_path}")
     _ensure_fmus(args.build_dir, args)
+    _ensure_fmu_set(spec_path, args)
     spec = load_spec(spec_path, build_dir=args.build_dir)
     out = Path(args.out) if args.out else Path("out") / "sweep" / spec_path.stem
+    quiet = bool(getattr(args, "quiet", False))
     try:
         res = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
                         overwrite=args.overwrite, limit=args.limit, verbose=bool(getattr(args, "verbose", False)),
-                        dashboard=args.dashboard)
+                        dashboard=args.dashboard, progress=False if quiet else None)
     except KeyboardInterrupt:
         done = len(read_results(out)[1]) if (out / RESULTS).is_file() else 0
         print(f"sweep interrupted: {done} runs in {out / RESULTS}; continue with --resume", file=sys.stderr)
         return 130
     rate = f", {res.runs_per_s:.2f} runs/s on {res.workers} workers" if res.new else ""
-    print(f"{spec.name}: {res.done} of {res.total} runs in {out / RESULTS} ({res.new} new{rate}); "
-          f"{res.failed} with an error")
-    if not res.complete:
+    if not quiet:
+        print(f"{spec.name}: {res.done} of {res.total} runs in {out / RESULTS} ({res.new} new{rate}); "
+              f"{res.failed} with an error")
+    if not res.complete and not quiet:
         print(f"not complete: continue with gacpp sweep {args.spec} --out {out} --resume")
     if res.failed and not args.allow_failures:
         print(f"{res.failed} runs ended with an error (column 'error' of {out / RESULTS}); "

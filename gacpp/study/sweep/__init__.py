@@ -37,8 +37,11 @@ Spec (TOML; every key but ``duration`` and ``sampling.runs`` optional)::
     master = "gauss-seidel"         # or "jacobi"
     metrics = ["rms_error_deg", "max_abs_tau_nm", "saturation_fraction", "chatter_index", "stable"]
 
-    [fmus]                          # role = path (relative to the spec); default: the project's
-    plant = "MyKnee.fmu"
+    fmus = "native"                 # the project's C FMUs (GacppControllerC, ExoKneePlantC,
+                                    # GaitPatternC), or "python" (the default: the pythonfmu FMUs)
+    # or a table, role = path (relative to the spec); the roles it leaves out: the python set
+    # [fmus]
+    # plant = "MyKnee.fmu"
 
     [fixed.plant]                   # or "plant.scenario" = "walkon" directly under [fixed]
     scenario = "walkon"
@@ -69,6 +72,13 @@ Spec (TOML; every key but ``duration`` and ``sampling.runs`` optional)::
     y = "plant.B_stance"
     by = "controller.mode"
 
+The native set computes the same numbers as the python set (each C FMU equals its pythonfmu
+FMU bit for bit: tests/test_native_plant.py, tests/test_c_controller.py) some 10 to 20 times
+faster; ``benchmarks/sweep.py`` measures both.
+
+Dask's own log messages (scheduler, nanny, workers) show with ``-v`` only; a sweep prints its
+progress bar (on a terminal) and its result line, and with ``-q`` only errors.
+
 Value lists are crossed with the samples: with ``lhs`` or ``montecarlo`` every sample runs once
 for every combination of the lists (``runs`` = samples x combinations, so the modes of a sample
 see the same plant); ``{ values = [...], draw = true }`` draws the value per sample instead.  A
@@ -87,12 +97,22 @@ from gacpp.study.sweep.bind import bind, load_spec
 from gacpp.study.sweep.report import load_sweep, summarize_groups, write_report
 from gacpp.study.sweep.results import META, RESULTS, TIMING, TIMING_COLUMNS, read_results
 from gacpp.study.sweep.runner import SweepResult, run_sweep, start_local_cluster
-from gacpp.study.sweep.spec import (DEFAULT_METRICS, FAILURE_DEFAULTS, METHODS, METRICS, Run, SweepSpec, Varied,
-                                    parse_spec)
+from gacpp.study.sweep.spec import (
+                                    DEFAULT_METRICS,
+                                    FAILURE_DEFAULTS,
+                                    FMU_SETS,
+                                    METHODS,
+                                    METRICS,
+                                    Run,
+                                    SweepSpec,
+                                    Varied,
+                                    parse_spec,
+)
 from gacpp.study.sweep.worker import classify
 
 __all__ = [
-    "METHODS", "METRICS", "DEFAULT_METRICS", "FAILURE_DEFAULTS", "RESULTS", "TIMING", "META", "TIMING_COLUMNS",
+    "METHODS", "FMU_SETS", "METRICS", "DEFAULT_METRICS", "FAILURE_DEFAULTS", "RESULTS", "TIMING", "META",
+    "TIMING_COLUMNS",
     "Varied", "Run", "SweepSpec", "SweepResult",
     "parse_spec", "load_spec", "bind", "run_sweep", "start_local_cluster", "read_results", "classify",
     "write_report", "load_sweep", "summarize_groups",

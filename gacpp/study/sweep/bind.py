@@ -16,15 +16,16 @@ from gacpp.cosim.hosting import load_model_description
 from gacpp.cosim.params import choice_codes, coerce_variable
 from gacpp.cosim.roles import ROLES, default_fmus
 from gacpp.errors import FmuError
-from gacpp.study.sweep.spec import SweepSpec, Varied, parse_spec
+from gacpp.study.sweep.spec import FMU_SETS, SweepSpec, Varied, parse_spec
 
-__all__ = ["load_spec", "bind"]
+__all__ = ["load_spec", "bind", "set_paths"]
 
 
 def load_spec(path: str | Path, *, build_dir: str | Path = "build", fmus: dict | None = None) -> SweepSpec:
     """Read a spec file and bind it to the FMUs: ``fmus`` (role -> path) overrides the spec's
-    ``[fmus]``; roles named by neither are the project's FMUs in ``build_dir`` (the command line
-    builds them first).  FileNotFoundError for a missing file, ValueError naming the key otherwise."""
+    ``[fmus]``; roles named by neither are the project's FMUs in ``build_dir`` of the spec's set
+    (``fmus = "native"``: the C FMUs; else the pythonfmu FMUs; the command line builds them first).
+    FileNotFoundError for a missing file, ValueError naming the key otherwise."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"sweep spec not found: {path}")
@@ -62,13 +63,23 @@ class _Parameters:
             raise ValueError(f"{self.source}: {where}.{key}: {exc}") from None
 
 
+def set_paths(name: str, build_dir: str | Path) -> dict[str, Path]:
+    """``{role: build_dir/<model>.fmu}`` of the FMU set ``name`` (:data:`FMU_SETS`)."""
+    if name not in FMU_SETS:
+        raise ValueError(f"FMU set {name!r}: expected one of {list(FMU_SETS)}")
+    return {role: Path(build_dir) / f"{model}.fmu" for role, model in FMU_SETS[name].items()}
+
+
 def _fmu_paths(spec: SweepSpec, build_dir: str | Path, fmus: dict | None) -> dict:
     paths = {**spec.fmu_paths, **{r: Path(p) for r, p in (fmus or {}).items()}}
-    for r, p in default_fmus(build_dir).items():
+    defaults = set_paths(spec.fmu_set, build_dir) if spec.fmu_set != "python" else default_fmus(build_dir)
+    for r, p in defaults.items():
         paths.setdefault(r, p)
     for r, p in paths.items():
         if not p.is_file():
-            raise FileNotFoundError(f"{spec.source}: the {r} FMU is not found: {p}")
+            hint = (f" (fmus = {spec.fmu_set!r}: the project's C FMUs, which gacpp build makes when a C compiler is "
+                    "present)" if spec.fmu_set == "native" and p == defaults.get(r) else "")
+            raise FileNotFoundError(f"{spec.source}: the {r} FMU is not found: {p}{hint}")
     return paths
 
 

@@ -16,8 +16,8 @@ from pathlib import Path
 
 from gacpp.files import atomic_write
 
-__all__ = ["RESULTS", "TIMING", "META", "LOCK", "TIMING_COLUMNS", "read_results", "read_rows", "write_rows", "write_meta",
-           "cell", "result_cells", "timing_cells", "Tables"]
+__all__ = ["RESULTS", "TIMING", "META", "LOCK", "TIMING_COLUMNS", "read_results", "read_rows", "write_rows",
+           "write_meta", "cell", "result_cells", "timing_cells", "Tables"]
 
 RESULTS = "results.csv"
 TIMING = "timing.csv"

@@ -23,12 +23,23 @@ from pathlib import Path
 from typing import Callable
 
 from gacpp.cosim.roles import ROLES
-from gacpp.study.sweep.results import (LOCK, META, RESULTS, TIMING, TIMING_COLUMNS, Tables, read_rows, result_cells,
-                                       timing_cells, write_meta, write_rows)
+from gacpp.study.sweep.results import (
+    LOCK,
+    META,
+    RESULTS,
+    TIMING,
+    TIMING_COLUMNS,
+    Tables,
+    read_rows,
+    result_cells,
+    timing_cells,
+    write_meta,
+    write_rows,
+)
 from gacpp.study.sweep.spec import Run, SweepSpec
 from gacpp.study.sweep.worker import make_plugin, pack_fmus, run_one
 
-__all__ = ["SweepResult", "run_sweep", "start_local_cluster"]
+__all__ = ["SweepResult", "run_sweep", "start_local_cluster", "dask_logging", "DASK_LOGGERS"]
 
 
 @dataclass
@@ -94,9 +105,8 @@ def start_local_cluster(workers: int | None = None, *, verbose: bool = False, da
     extra) on a free loopback port, its address in ``client.dashboard_link``. Dask's logs show
     with ``verbose`` only.
     """
-    from distributed import Client, LocalCluster
-
     import dask
+    from distributed import Client, LocalCluster
 
     n = workers or _default_workers()
     # Quieter housekeeping, since every worker's core runs simulations: no statistical profiler
@@ -129,6 +139,30 @@ def _close_quietly(thing) -> None:
             pass
 
 
+#: the loggers of Dask in this process: INFO with ``verbose``, else ERROR (restored afterwards)
+DASK_LOGGERS = ("distributed", "dask")
+
+
+@contextlib.contextmanager
+def dask_logging(verbose: bool):
+    """Dask's loggers in this process at INFO (``verbose``) or ERROR for the block.  The
+    scheduler and nannies of a LocalCluster run in this process and log through its handlers
+    (the command line's included); the workers' own handlers follow ``silence_logs`` of
+    :func:`start_local_cluster`."""
+    import distributed  # noqa: F401  (its import sets its loggers' levels: set them after it)
+
+    level = logging.INFO if verbose else logging.ERROR
+    loggers = [logging.getLogger(name) for name in DASK_LOGGERS]
+    saved = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(level)
+    try:
+        yield
+    finally:
+        for lg, old in zip(loggers, saved):
+            lg.setLevel(old)
+
+
 @contextlib.contextmanager
 def _connected(client, scheduler: str | None, workers: int | None, verbose: bool = False, dashboard: bool = False):
     """``client``; else a client of the scheduler at ``scheduler``; else of a LocalCluster of
@@ -136,6 +170,13 @@ def _connected(client, scheduler: str | None, workers: int | None, verbose: bool
     if client is not None:
         yield client
         return
+    with dask_logging(verbose):
+        with _own_client(scheduler, workers, verbose, dashboard) as made:
+            yield made
+
+
+@contextlib.contextmanager
+def _own_client(scheduler: str | None, workers: int | None, verbose: bool, dashboard: bool):
     own_cluster = None
     if scheduler:
         from distributed import Client

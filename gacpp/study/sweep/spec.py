@@ -19,11 +19,17 @@ from pathlib import Path
 from gacpp.core.paper import TABLE2, TAU_MAX
 from gacpp.cosim.roles import ROLES
 
-__all__ = ["METHODS", "METRICS", "DEFAULT_METRICS", "FAILURE_DEFAULTS", "Varied", "Run", "SweepSpec", "parse_spec"]
+__all__ = ["METHODS", "FMU_SETS", "METRICS", "DEFAULT_METRICS", "FAILURE_DEFAULTS", "Varied", "Run", "SweepSpec",
+           "parse_spec"]
 
 METHODS = ("grid", "lhs", "montecarlo")
+#: the sets of the project's FMUs a spec may name (``fmus = "native"``): ``{set: {role: model}}``; the
+#: native set is the C FMUs with the contracts of the pythonfmu ones (gacpp.fmu.native.NATIVE_FMUS)
+FMU_SETS = {"python": {"controller": "GacppController", "plant": "ExoKneePlant", "pattern": "GaitPattern"},
+            "native": {"controller": "GacppControllerC", "plant": "ExoKneePlantC", "pattern": "GaitPatternC"}}
 _METHOD_ALIASES = {"grid": "grid", "lhs": "lhs", "latin-hypercube": "lhs", "latin_hypercube": "lhs",
-                   "montecarlo": "montecarlo", "monte-carlo": "montecarlo", "monte_carlo": "montecarlo", "mc": "montecarlo"}
+                   "montecarlo": "montecarlo", "monte-carlo": "montecarlo", "monte_carlo": "montecarlo",
+                   "mc": "montecarlo"}
 #: scalar metrics of :func:`gacpp.cosim.metrics.summarize` a spec may ask for
 METRICS = ("rms_error_deg", "max_abs_error_deg", "max_abs_tau_nm", "saturation_fraction", "chatter_index",
            "max_phase_chatter", "stable")
@@ -115,6 +121,7 @@ class SweepSpec:
     master: str = "gauss-seidel"
     step_size: float | None = None
     metrics: tuple = DEFAULT_METRICS
+    fmu_set: str = "python"                            # the project's FMUs of the roles not in fmu_paths
     fmu_paths: dict = field(default_factory=dict)      # role -> Path as given (resolved to the spec's folder)
     fixed: dict = field(default_factory=dict)          # "role.name" -> value as written
     varied: list = field(default_factory=list)
@@ -272,7 +279,8 @@ def _flatten(section: dict, where: str, source: str) -> dict:
                 raise ValueError(f"{source}: {where}.{key}: role {role!r} is not one of {ROLES}")
             out[key] = value
         else:
-            raise ValueError(f"{source}: {where}.{key}: expected ROLE.NAME (role one of {ROLES}) or a [{where}.ROLE] table")
+            raise ValueError(f"{source}: {where}.{key}: expected ROLE.NAME (role one of {ROLES}) or a "
+                             f"[{where}.ROLE] table")
     return out
 
 
@@ -424,10 +432,17 @@ def _parse_run_settings(data: dict, source: str) -> tuple[str, float | None, lis
     return master, step, metrics
 
 
-def _parse_fmus(data: dict, source: str, base: Path) -> dict:
+def _parse_fmus(data: dict, source: str, base: Path) -> tuple[str, dict]:
+    """``(set, {role: path})``: ``fmus = "native"`` or ``"python"`` names a set of the project's
+    FMUs; a ``[fmus]`` table gives paths per role (the other roles: the python set)."""
     fmus_sec = data.get("fmus", {})
+    if isinstance(fmus_sec, str):
+        if fmus_sec not in FMU_SETS:
+            raise ValueError(f"{source}: fmus = {fmus_sec!r}: expected one of {list(FMU_SETS)} (a set of the "
+                             "project's FMUs) or a [fmus] table of role = path")
+        return fmus_sec, {}
     if not isinstance(fmus_sec, dict):
-        raise ValueError(f"{source}: [fmus] must be a table of role = path")
+        raise ValueError(f"{source}: fmus must be \"native\", \"python\" or a [fmus] table of role = path")
     fmu_paths = {}
     for role, p in fmus_sec.items():
         if role not in ROLES:
@@ -435,7 +450,7 @@ def _parse_fmus(data: dict, source: str, base: Path) -> dict:
         if not isinstance(p, str):
             raise ValueError(f"{source}: fmus.{role}: expected a path")
         fmu_paths[role] = (base / p) if not Path(p).is_absolute() else Path(p)
-    return fmu_paths
+    return "python", fmu_paths
 
 
 def _parse_parameters(data: dict, source: str) -> tuple[dict, list[Varied]]:
@@ -475,7 +490,7 @@ def parse_spec(text: str, *, source: str = "<spec>", base_dir: str | Path = ".")
     duration = _num(f"{source}: duration", data["duration"], positive=True)
     samp, method = _parse_sampling(data, source)
     master, step, metrics = _parse_run_settings(data, source)
-    fmu_paths = _parse_fmus(data, source, Path(base_dir))
+    fmu_set, fmu_paths = _parse_fmus(data, source, Path(base_dir))
     fixed, varied = _parse_parameters(data, source)
     failure = _parse_failure(data, source)
     report = data.get("report", {})
@@ -484,7 +499,8 @@ def parse_spec(text: str, *, source: str = "<spec>", base_dir: str | Path = ".")
     spec = SweepSpec(duration=duration, runs=samp.get("runs"), method=method, seed=samp.get("seed", 0),
                      levels=samp.get("levels"), name=str(data.get("name", "sweep")),
                      description=str(data.get("description", "")), master=master, step_size=step,
-                     metrics=tuple(metrics), fmu_paths=fmu_paths, fixed=fixed, varied=varied, failure=failure,
+                     metrics=tuple(metrics), fmu_set=fmu_set, fmu_paths=fmu_paths, fixed=fixed, varied=varied,
+                     failure=failure,
                      report=dict(report), source=source)
     if method != "grid" and spec.runs is None:
         raise ValueError(f"{source}: sampling.runs is missing (the number of runs of a {method} sweep)")
