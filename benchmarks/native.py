@@ -20,7 +20,18 @@
    pythonfmu loop once more with the master's Python stepping loop (``GACPP_MASTER_LOOP=python``,
    what runs without a C compiler): ``realtime_factor_ratio_c_master_over_python_master``.
 
-Targets (issue 17): C controller doStep <= 1 us through fmpy, all-native real-time factor >= 500.
+3. The walkon loop (GACPP, the hardware-like plant, ``--duration`` s) under the master's C
+   stepping loop: the all-native loop (GacppControllerC, ExoKneePlantC, GaitPatternC) against the
+   pythonfmu loop (GacppController, ExoKneePlant, GaitPattern), ``walkon_*_realtime_factor``;
+   the two loops give the same numbers bit for bit (tests/test_native_plant.py).
+4. The C plant's own doStep, ExoKneePlantC driven from C (a timing loop compiled here: fmi2GetReal
+   of theta and omega, a PD with gravity compensation on the default gait, fmi2SetReal and
+   fmi2SetBoolean, not timed; fmi2DoStep timed) in each scenario, walking on from one block to
+   the next, so the coefficient sets the plant builds as it meets new J, B and linearisation
+   cells are in the figure: ``ExoKneePlantC_<scenario>_doStep_from_C_us``.
+
+Targets: C controller doStep <= 1 us through fmpy, all-native real-time factor >= 500 (ideal plant)
+and >= 400 (walkon).
 
     python benchmarks/native.py [--steps N] [--repeats R] [--duration S] [--build-dir DIR] [--no-rebuild]
 """
@@ -42,9 +53,9 @@ from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from gacpp.cosim.fmu_engine import run_cosimulation
-from gacpp.toolchain import compile_shared_library, find_c_compiler, fmi2_header_dir
 from gacpp.fmu.native import build_native, native_spec
 from gacpp.fmu.registry import ensure_built
+from gacpp.toolchain import compile_shared_library, find_c_compiler, fmi2_header_dir
 
 H = 1e-3
 
@@ -141,18 +152,97 @@ double time_steps(fmi2DoStepTYPE *do_step, fmi2SetRealTYPE *set_real, fmi2Compon
 """
 
 
-def c_timer(tmp: Path):
-    """The C timing loop above as a ctypes function, or None without a C compiler."""
+# The plant's steps driven from C: PD (Kp 600, Kd 0.6) with gravity compensation on the default
+# gait (5 deg base, 7 deg stance and 55 deg swing bumps, 1 s phases), the inputs set before each
+# doStep (not timed), each doStep timed; the mean in microseconds, or -1 when a call fails.
+_C_PLANT_TIMER = rb"""
+#include <math.h>
+#include <time.h>
+#include "fmi2Functions.h"
+
+double time_plant(fmi2DoStepTYPE *do_step, fmi2SetRealTYPE *set_real, fmi2SetBooleanTYPE *set_bool,
+                  fmi2GetRealTYPE *get_real, fmi2Component c, const fmi2ValueReference *vr, long k0, long n, double h)
+{
+    const double pi = 3.141592653589793, base = 5.0 * pi / 180.0;
+    double total = 0.0;
+    for (long k = k0; k < k0 + n; k++) {
+        double t = k * h, y[2], s, ref, tau, sn;
+        int stance = fmod(t, 2.0) < 1.0 - 1e-9;
+        fmi2Boolean st = stance ? fmi2True : fmi2False;
+        struct timespec a, b;
+        if (get_real(c, vr + 2, 2, y) != fmi2OK) return -1.0;
+        s = fmod(t, 1.0);
+        sn = sin(pi * s);
+        ref = base + (stance ? 7.0 : 55.0) * pi / 180.0 * sn * sn;
+        tau = 600.0 * (ref - y[0]) - 0.6 * y[1] + (stance ? -70.5 * 9.81 * 0.457 : 11.0 * 9.81 * 0.237) * sin(y[0]);
+        if (set_real(c, vr, 1, &tau) != fmi2OK || set_bool(c, vr + 1, 1, &st) != fmi2OK) return -1.0;
+        clock_gettime(CLOCK_MONOTONIC, &a);
+        if (do_step(c, t, h, fmi2True) != fmi2OK) return -1.0;
+        clock_gettime(CLOCK_MONOTONIC, &b);
+        total += (b.tv_sec - a.tv_sec) * 1e9 + (b.tv_nsec - a.tv_nsec);
+    }
+    return total / n * 1e-3;
+}
+"""
+
+
+def _compile_timer(tmp: Path, name: str, source: bytes):
     compiler, headers = find_c_compiler(), fmi2_header_dir()
     if compiler is None or headers is None:
         return None
-    lib = tmp / "time_steps.so"
-    lib.write_bytes(compile_shared_library(compiler, headers, "time_steps.c", _C_TIMER,
-                                           ["-O2", "-shared", "-fPIC"], ["-lm"], what="the C timing loop"))
-    fn = ctypes.CDLL(str(lib)).time_steps
-    fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_long, ctypes.c_long, ctypes.c_double]
+    lib = tmp / f"{name}.so"
+    lib.write_bytes(compile_shared_library(compiler, headers, f"{name}.c", source, ["-O2", "-shared", "-fPIC"],
+                                           ["-lm"], what=f"the C timing loop {name}"))
+    fn = getattr(ctypes.CDLL(str(lib)), name)
     fn.restype = ctypes.c_double
     return fn
+
+
+def c_timer(tmp: Path):
+    """The C timing loop above as a ctypes function, or None without a C compiler."""
+    fn = _compile_timer(tmp, "time_steps", _C_TIMER)
+    if fn is not None:
+        fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_long, ctypes.c_long, ctypes.c_double]
+    return fn
+
+
+def plant_figures(fmu: Path, steps: int, repeats: int) -> dict[str, float]:
+    """ExoKneePlantC's doStep driven from C [us]: median of ``repeats`` blocks of ``steps`` steps
+    per scenario, walking on from block to block (the first block starts a fresh instance)."""
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="gacpp-bench-plant-") as tmp:
+        timer = _compile_timer(Path(tmp), "time_plant", _C_PLANT_TIMER)
+        if timer is None:
+            return out
+        timer.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_long, ctypes.c_long, ctypes.c_double]
+        unzip = Path(tmp) / "plant"
+        with zipfile.ZipFile(fmu) as zf:
+            zf.extractall(unzip)
+        md = read_model_description(str(unzip))
+        vr_of = {v.name: v.valueReference for v in md.modelVariables}
+        vr = (ctypes.c_uint * 4)(*[vr_of[n] for n in ("tau", "stance", "theta", "omega")])
+        for code, scenario in enumerate(("ideal", "walkon", "backlash")):
+            f = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip), modelIdentifier="ExoKneePlantC",
+                          instanceName=scenario)
+            f.instantiate()
+            f.setupExperiment(startTime=0.0)
+            f.setInteger([vr_of["scenario"], vr_of["seed"]], [code, 1])
+            f.enterInitializationMode()
+            f.exitInitializationMode()
+            dll = f.dll
+            ptrs = [ctypes.cast(getattr(dll, name), ctypes.c_void_p) for name in
+                    ("fmi2DoStep", "fmi2SetReal", "fmi2SetBoolean", "fmi2GetReal")]
+            blocks = []
+            for r in range(repeats):
+                us = timer(*ptrs, f.component, ctypes.cast(vr, ctypes.c_void_p), r * steps, steps, H)
+                if us < 0:
+                    raise RuntimeError(f"ExoKneePlantC ({scenario}) refused a step driven from C")
+                blocks.append(us)
+            f.terminate()
+            f.freeInstance()
+            out[f"ExoKneePlantC_{scenario}_doStep_from_C_us"] = statistics.median(blocks)
+            out[f"ExoKneePlantC_{scenario}_doStep_from_C_first_block_us"] = blocks[0]
+    return out
 
 
 def block_from_c(timer, ctl: "Controller", n: int) -> float:
@@ -203,15 +293,18 @@ def do_step_figures(fmus: dict, steps: int, repeats: int) -> dict[str, float]:
 def loop_figures(fmus: dict, duration: float, repeats: int) -> dict[str, float | str]:
     native = {"controller": fmus["GacppControllerC"], "plant": fmus["ExoKneeIdealC"], "pattern": fmus["GaitPatternC"]}
     python = {"controller": fmus["GacppController"], "plant": fmus["ExoKneePlant"], "pattern": fmus["GaitPattern"]}
-    kinds = (("native", native, "auto"), ("pythonfmu", python, "auto"), ("pythonfmu_python_master", python, "python"))
-    rtf: dict[str, list] = {name: [] for name, _, _ in kinds}
+    walkon = {"controller": fmus["GacppControllerC"], "plant": fmus["ExoKneePlantC"], "pattern": fmus["GaitPatternC"]}
+    kinds = (("native", native, "auto", "ideal"), ("pythonfmu", python, "auto", "ideal"),
+             ("pythonfmu_python_master", python, "python", "ideal"),
+             ("walkon_native", walkon, "auto", "walkon"), ("walkon_pythonfmu", python, "auto", "walkon"))
+    rtf: dict[str, list] = {name: [] for name, _, _, _ in kinds}
     loops = {}
     before = os.environ.get("GACPP_MASTER_LOOP")
     try:
         for _ in range(repeats):
-            for name, roles, loop in kinds:
+            for name, roles, loop, scenario in kinds:
                 os.environ["GACPP_MASTER_LOOP"] = loop  # read at each run (gacpp.cosim.cloop)
-                res = run_cosimulation(mode="gacpp", scenario="ideal", duration=duration, fmus=roles)
+                res = run_cosimulation(mode="gacpp", scenario=scenario, duration=duration, fmus=roles)
                 if res.summary.get("error"):
                     raise RuntimeError(f"the {name} loop failed: {res.summary['error']}")
                 rtf[name].append(res.summary["realtime_factor"])
@@ -231,6 +324,8 @@ def loop_figures(fmus: dict, duration: float, repeats: int) -> dict[str, float |
                                                           / out["pythonfmu_loop_realtime_factor"])
     out["realtime_factor_ratio_c_master_over_python_master"] = (out["pythonfmu_loop_realtime_factor"]
                                                                 / out["pythonfmu_python_master_loop_realtime_factor"])
+    out["walkon_realtime_factor_ratio_native_over_pythonfmu"] = (out["walkon_native_loop_realtime_factor"]
+                                                                 / out["walkon_pythonfmu_loop_realtime_factor"])
     return out
 
 
@@ -249,12 +344,14 @@ def main() -> None:
             "GaitPattern": Path(args.build_dir) / "GaitPattern.fmu"}
     with tempfile.TemporaryDirectory(prefix="gacpp-native-") as tmp:
         for model, mirrored in (("GacppControllerC", fmus["GacppController"]), ("ExoKneeIdealC", None),
-                                ("GaitPatternC", fmus["GaitPattern"])):
+                                ("GaitPatternC", fmus["GaitPattern"]), ("ExoKneePlantC", fmus["ExoKneePlant"])):
             path = build_native(native_spec(model), tmp, mirrored=mirrored)
             if path is None:
                 raise SystemExit(f"{model}.fmu cannot be built here (no C compiler?)")
             fmus[model] = path
         for key, value in do_step_figures(fmus, args.steps, args.repeats).items():
+            print(f"{key}: {value:.3f}")
+        for key, value in plant_figures(fmus["ExoKneePlantC"], args.steps, args.repeats).items():
             print(f"{key}: {value:.3f}")
         for key, value in loop_figures(fmus, args.duration, min(args.repeats, 3)).items():
             print(f"{key}: {value:.1f}" if isinstance(value, float) else f"{key}: {value}")

@@ -1,6 +1,6 @@
-"""Throughput of ``gacpp sweep``: runs per second with 1 and with 2 LocalCluster workers, measured in
-the same run of this script, their ratio (target >= 1.7 on a 2-core machine), and the per-run
-overhead beyond the simulation itself.
+"""Throughput of ``gacpp sweep``: runs per second of the native FMU set against the pythonfmu set;
+with 1 and with 2 LocalCluster workers, measured in the same run of this script, their ratio
+(target >= 1.7 on a 2-core machine), and the per-run overhead beyond the simulation itself.
 
 The sweep is a Monte Carlo over Table 2's ranges on the walkon plant, GACPP and hybrid modes
 (the shape of ``examples/sweep_montecarlo.toml``), ``--runs`` runs of ``--duration`` s.  Both
@@ -24,7 +24,15 @@ Overheads, from the 1-worker sweeps:
 * ``direct_overhead_ms_per_run``: the same runs in one plain process minus their loops, for
   comparison (the part of the overhead that is not Dask's).
 
-    python benchmarks/sweep.py [--runs N] [--duration S] [--rounds R] [--build-dir DIR]
+Then the FMU sets side by side: the same sweep (``--set-runs`` runs of ``--set-duration`` s, the
+duration of ``examples/sweep_montecarlo.toml``) on the 2-worker cluster with the native FMUs
+(``fmus = "native"``: GacppControllerC, ExoKneePlantC, GaitPatternC) and with the pythonfmu FMUs,
+interleaved over the rounds: ``native_runs_per_s``, ``pythonfmu_runs_per_s`` and their ratio
+(target >= 10), and the per-run simulation time of each (``*_sim_ms_per_run``). The two sets give
+the same numbers (tests/test_sweep_native.py).
+
+    python benchmarks/sweep.py [--runs N] [--duration S] [--rounds R] [--set-runs N] [--set-duration S]
+                               [--build-dir DIR] [--sets-only]
 """
 
 from __future__ import annotations
@@ -41,6 +49,7 @@ from pathlib import Path
 from gacpp.cosim.master import CoSimulation
 from gacpp.fmu.registry import ensure_built
 from gacpp.study.sweep import bind, parse_spec, run_sweep, start_local_cluster
+from gacpp.study.sweep.bind import set_paths
 from gacpp.study.sweep.worker import run_metrics
 
 SPEC = """
@@ -66,6 +75,27 @@ runs = {runs}
 
 def _spec(fmus, runs, duration, seed):
     return bind(parse_spec(SPEC.format(runs=runs, duration=duration, seed=seed), source="benchmark"), fmus=fmus)
+
+
+def _set_figures(client, sets: dict, runs: int, duration: float, rounds: int, folder: Path) -> None:
+    """The native and the pythonfmu set swept alike on ``client``, interleaved; prints the figures."""
+    for name, fmus in sets.items():  # warm-up: each worker opens its instances of the set
+        run_sweep(_spec(fmus, 4, duration, seed=98), folder / f"warm-{name}", client=client, progress=False)
+    res: dict[str, list] = {name: [] for name in sets}
+    for k in range(rounds):
+        for name, fmus in sets.items():
+            res[name].append(_sweep_round(client, fmus, runs, duration, 100 + k, folder / f"{name}-{k}"))
+    print(f"sets: {runs} x {duration:g} s per sweep on 2 workers (walkon, Table 2 Monte Carlo, gacpp + hybrid); "
+          f"medians of {rounds} interleaved rounds")
+    for name in sets:
+        each = ", ".join(format(d["rps"], ".2f") for d in res[name])
+        print(f"{name}_runs_per_s: {statistics.median(d['rps'] for d in res[name]):.3f}   (rounds: {each})")
+        print(f"{name}_sim_ms_per_run: {1e3 * statistics.median(d['sim'] for d in res[name]):.1f}")
+        print(f"{name}_run_ms_per_run: {1e3 * statistics.median(d['run'] for d in res[name]):.1f}")
+        print(f"{name}_failed_runs: {sum(d['failed'] for d in res[name])}")
+    ratios = [a["rps"] / b["rps"] for a, b in zip(res["native"], res["pythonfmu"])]
+    print(f"runs_per_s_ratio_native_to_pythonfmu: {statistics.median(ratios):.1f}   "
+          f"(rounds: {', '.join(f'{r:.1f}' for r in ratios)})")
 
 
 def _timing(folder: Path) -> list[dict]:
@@ -105,10 +135,28 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=40, help="runs per sweep (even; default 40)")
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run (default 3)")
     ap.add_argument("--rounds", type=int, default=4, help="rounds of the four measurements (default 4)")
+    ap.add_argument("--set-runs", type=int, default=40, help="runs per sweep of each FMU set (even; default 40)")
+    ap.add_argument("--set-duration", type=float, default=10.0, help="simulated seconds per run of the sets "
+                    "(default 10, as examples/sweep_montecarlo.toml)")
+    ap.add_argument("--sets-only", action="store_true", help="only the native against the pythonfmu set")
     ap.add_argument("--build-dir", default="build")
     args = ap.parse_args()
     logging.getLogger("distributed").setLevel(logging.ERROR)
     fmus = {r: str(p) for r, p in ensure_built(args.build_dir).items()}
+    native = {r: str(p) for r, p in set_paths("native", args.build_dir).items()}
+    missing = [p for p in native.values() if not Path(p).is_file()]
+    if missing:
+        raise SystemExit(f"the native FMUs are not in {args.build_dir}: {missing} (gacpp build with a C compiler)")
+    with tempfile.TemporaryDirectory() as tmp:
+        cluster, client = start_local_cluster(2)
+        try:
+            _set_figures(client, {"native": native, "pythonfmu": fmus}, args.set_runs, args.set_duration,
+                         args.rounds, Path(tmp))
+        finally:
+            client.close()
+            cluster.close()
+    if args.sets_only:
+        return
     res = {"w1": [], "w2": [], "p1": [], "p2": []}
     setup = {}
     ctx = multiprocessing.get_context("spawn")

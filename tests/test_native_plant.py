@@ -20,6 +20,7 @@ import os
 import random
 import xml.etree.ElementTree as ET
 import zipfile
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -217,6 +218,25 @@ def test_coefficient_sets_equal_the_python_integrator(fmus, variant):
             sets += 1
     c.close()
     assert sets >= 60
+
+
+def test_the_fma_rounds_correctly(fmus):
+    """The C plant's fma (the C library's when it passes the plant's check, else Boldo and
+    Melquiond's emulation) and the emulation itself: each the exactly rounded a b + c (Python's
+    Fraction arithmetic) on 20000 cases chosen to cancel, where a wrong fma shows."""
+    lib = ctypes.CDLL(str(fmus["unzip"] / "binaries" / "linux64" / "ExoKneePlantC.so"))
+    fma = lib.exoknee_fma
+    fma.restype, fma.argtypes = ctypes.c_double, [ctypes.c_double] * 3 + [ctypes.c_int]
+    rng = random.Random(8)
+    wrong = {-1: 0, 1: 0}
+    for i in range(20000):
+        a, b = (math.ldexp(rng.uniform(1, 2), rng.randint(-80, 80)) * rng.choice((1, -1)) for _ in range(2))
+        c = (-(a * b), -(a * b) * (1 + 2.0 ** -rng.randint(20, 60)), -math.nextafter(a * b, 0.0),
+             math.ldexp(rng.uniform(1, 2), rng.randint(-80, 80)))[i % 4]
+        exact = float(Fraction(a) * Fraction(b) + Fraction(c))
+        for which in wrong:
+            wrong[which] += fma(a, b, c, which) != exact
+    assert wrong == {-1: 0, 1: 0}
 
 
 # ------------------------------------------------------------------------- walking, recorded

@@ -15,8 +15,8 @@
  * integrated by ETDRK4 with the linear part (damping, transmission, actuator lag, gravity
  * linearised at a 0.05-rad cell) exact; piecewise linear with backlash and friction.
  *
- * exoknee_plant_coefficients, exoknee_plant_config, exoknee_plant_memory and exoknee_pcg64 are
- * exported for the tests only (tests/test_native_plant.py, tests/test_pcg64.py).
+ * exoknee_plant_coefficients, exoknee_plant_config, exoknee_plant_memory, exoknee_pcg64 and
+ * exoknee_fma are exported for the tests only (tests/test_native_plant.py, tests/test_pcg64.py).
  */
 
 #include <math.h>
@@ -83,9 +83,12 @@ typedef struct {
 
 /* Where each quantity sits in the state vector (plants.drivetrain.Layout) and the constants the
  * step uses. */
+typedef double (*Fma)(double, double, double);
+
 typedef struct {
     int n, ith, iom, ita, ifr, compliance, actuator, backlash, friction, modal, quant, delay, variation, disturbance;
     double half_play, fv, tau_max, D, q, mgl_st, mgl_sw;
+    Fma fma; /* the C library's fma when it rounds correctly, else fma_emulated */
 } Layout;
 
 #define CFG(name) {#name, offsetof(Config, name), 0}
@@ -273,6 +276,82 @@ static int validate(const Config *c, char *why, size_t size)
     return 0;
 }
 
+/* ================================================================== a correctly rounded fma */
+/*
+ * The matrix products must round as OpenBLAS's FMA instructions do (see matmul): the C library's
+ * fma() does on glibc, but not everywhere (mingw-w64's was measured off by an ulp in 15 % of
+ * cancelling cases).  fma_emulated is Boldo and Melquiond's emulation ("Emulation of FMA and
+ * correctly rounded sums: proved algorithms using rounding to odd", IEEE TC 57(4), 2008): the
+ * exact product (Dekker, Veltkamp's split), an exact sum, one addition rounded to odd and a last
+ * rounding to nearest.  It is exact while nothing overflows or underflows; outside that range it
+ * hands over to fma().  The layout takes the C library's fma() when it agrees with the emulation
+ * on a fixed set of hard cases (libm_fma_is_exact), the emulation otherwise.
+ */
+
+static void two_product(double a, double b, double *hi, double *lo)
+{
+    const double split = 134217729.0; /* 2^27 + 1 */
+    double t = split * a, ah = t - (t - a), al = a - ah, bh, bl;
+    t = split * b;
+    bh = t - (t - b);
+    bl = b - bh;
+    *hi = a * b;
+    *lo = ((ah * bh - *hi) + ah * bl + al * bh) + al * bl;
+}
+
+static void two_sum(double a, double b, double *s, double *e)
+{
+    double bp, ap;
+    *s = a + b;
+    bp = *s - a;
+    ap = *s - bp;
+    *e = (a - ap) + (b - bp);
+}
+
+static double add_round_to_odd(double a, double b)
+{
+    double s, e;
+    uint64_t u;
+    two_sum(a, b, &s, &e);
+    if (e != 0.0 && isfinite(s)) {
+        memcpy(&u, &s, sizeof u);
+        if (!(u & 1u)) s = nextafter(s, e > 0.0 ? HUGE_VAL : -HUGE_VAL);
+    }
+    return s;
+}
+
+static double fma_emulated(double a, double b, double c)
+{
+    double uh, ul, th, tl, p = fabs(a * b);
+    if (!(fabs(a) < 0x1p995 && fabs(b) < 0x1p995 && fabs(c) < 0x1p1000 && (p == 0.0 || p > 0x1p-960)))
+        return fma(a, b, c);
+    two_product(a, b, &uh, &ul);
+    two_sum(c, uh, &th, &tl);
+    return th + add_round_to_odd(tl, ul);
+}
+
+/* Whether the C library's fma() rounds correctly on cases a wrong one gets wrong: products
+ * that nearly cancel against the addend, with the exact low part deciding the rounding. */
+static int libm_fma_is_exact(void)
+{
+    uint64_t x = 0x9E3779B97F4A7C15ull;
+    int i;
+    for (i = 0; i < 96; i++) {
+        double a, b, c, r;
+        uint64_t u;
+        x ^= x << 13; x ^= x >> 7; x ^= x << 17;
+        u = (x & 0x800FFFFFFFFFFFFFull) | ((uint64_t)(1008 + (x >> 58)) << 52);
+        memcpy(&a, &u, sizeof a);
+        x ^= x << 13; x ^= x >> 7; x ^= x << 17;
+        u = (x & 0x000FFFFFFFFFFFFFull) | ((uint64_t)(1016 + (x >> 59)) << 52);
+        memcpy(&b, &u, sizeof b);
+        r = a * b;
+        c = (i % 3 == 0) ? -r : ((i % 3 == 1) ? -r * (1.0 + 0x1p-40) : -nextafter(r, 0.0));
+        if (fma(a, b, c) != fma_emulated(a, b, c) || fma(a, b, 0.5 * c) != fma_emulated(a, b, 0.5 * c)) return 0;
+    }
+    return 1;
+}
+
 /* plants.drivetrain.layout and the constants of KneePlant._setup */
 static void make_layout(const Config *c, Layout *l)
 {
@@ -298,6 +377,7 @@ static void make_layout(const Config *c, Layout *l)
     l->q = 2.0 * PI / (double)c->encoder_counts;
     l->mgl_st = c->m_stance * c->g * c->l_stance;
     l->mgl_sw = c->m_swing * c->g * c->l_swing;
+    l->fma = libm_fma_is_exact() ? fma : fma_emulated;
 }
 
 /* ======================================================================= random generators */
@@ -546,7 +626,7 @@ static void balance(int n, double A[NX][NX], double d[NX])
  * element as the chain acc = fma(a_ik, b_kj, acc) over k ascending from +0 (checked against
  * numpy by tests/test_native_plant.py).  A term with a zero factor leaves the chain unchanged
  * (the inputs are finite), so it is skipped: the augmented matrices are mostly zeros. */
-static void matmul(int N, const double *A, const double *B, double *C)
+static void matmul(int N, const double *A, const double *B, double *C, Fma fma_)
 {
     int i, j, k;
     for (i = 0; i < N; i++) {
@@ -557,7 +637,7 @@ static void matmul(int N, const double *A, const double *B, double *C)
             const double *b = B + k * N;
             if (a == 0.0) continue;
             for (j = 0; j < N; j++)
-                if (b[j] != 0.0) acc[j] = fma(a, b[j], acc[j]);
+                if (b[j] != 0.0) acc[j] = fma_(a, b[j], acc[j]);
         }
         for (j = 0; j < N; j++) C[i * N + j] = acc[j];
     }
@@ -566,7 +646,7 @@ static void matmul(int N, const double *A, const double *B, double *C)
 /* numpy's A @ x for an n x n float64 matrix goes to OpenBLAS's dgemv_t: four-lane FMA dot
  * products for 4 or more terms (lanes 0+2 and 1+3, then the fifth term by FMA), compiled FMA
  * chains for 2 and 3 terms; y starts at +0 */
-static void matvec(int n, const double A[NX][NX], const double x[NX], double y[NX])
+static void matvec(int n, const double A[NX][NX], const double x[NX], double y[NX], Fma fma_)
 {
     int i;
     for (i = 0; i < n; i++) {
@@ -574,11 +654,11 @@ static void matvec(int n, const double A[NX][NX], const double x[NX], double y[N
         double s;
         if (n >= 4) {
             s = 0.0 + ((r[0] * x[0] + r[2] * x[2]) + (r[1] * x[1] + r[3] * x[3]));
-            if (n == 5) s = fma(r[4], x[4], s);
+            if (n == 5) s = fma_(r[4], x[4], s);
         } else if (n == 3) {
-            s = 0.0 + fma(r[2], x[2], fma(r[0], x[0], r[1] * x[1]));
+            s = 0.0 + fma_(r[2], x[2], fma_(r[0], x[0], r[1] * x[1]));
         } else {
-            s = 0.0 + fma(r[0], x[0], r[1] * x[1]);
+            s = 0.0 + fma_(r[0], x[0], r[1] * x[1]);
         }
         y[i] = s;
     }
@@ -615,7 +695,7 @@ static double row_norm(int N, const double *A)
 /* plants.integrators._expm_half_and_full: exp(A / 2) and exp(A), Taylor degree 18 after scaling
  * to norm <= 1/2, then squaring.  -1 (with the reason) for a matrix that is not finite or whose
  * scaling Python cannot form (2.0 ** s overflows). */
-static int expm_half_and_full(int N, const double *A, double *Eh, double *E, char *why, size_t size)
+static int expm_half_and_full(int N, const double *A, double *Eh, double *E, Fma fma_, char *why, size_t size)
 {
     double norm = row_norm(N, A), X[NM * NM], T[NM * NM], scale;
     int squarings = 1, i, k;
@@ -639,16 +719,16 @@ static int expm_half_and_full(int N, const double *A, double *Eh, double *E, cha
     for (i = 0; i < N * N; i++) E[i] = 0.0;
     for (i = 0; i < N; i++) E[i * N + i] = 1.0;
     for (k = 18; k > 0; k--) {
-        matmul(N, X, E, T);
+        matmul(N, X, E, T, fma_);
         for (i = 0; i < N * N; i++) T[i] /= (double)k;
         for (i = 0; i < N * N; i++) E[i] = T[i] + ((i % (N + 1)) == 0 ? 1.0 : 0.0);
     }
     for (k = 0; k < squarings - 1; k++) {
-        matmul(N, E, E, T);
+        matmul(N, E, E, T, fma_);
         memcpy(E, T, sizeof(double) * (size_t)(N * N));
     }
     memcpy(Eh, E, sizeof(double) * (size_t)(N * N));
-    matmul(N, Eh, Eh, E);
+    matmul(N, Eh, Eh, E, fma_);
     return 0;
 }
 
@@ -682,7 +762,7 @@ static int coefficients(const Config *c, const Layout *l, double J, double B, do
         M[(n + i) * N + 2 * n + i] = 1.0;
         M[(2 * n + i) * N + 3 * n + i] = 1.0;
     }
-    if (expm_half_and_full(N, M, Xh, X, why, size)) return -1;
+    if (expm_half_and_full(N, M, Xh, X, l->fma, why, size)) return -1;
     for (i = 0; i < n; i++)
         for (j = 0; j < n; j++) {
             double sc = d[i] / d[j];                       /* D X D^-1 */
@@ -694,24 +774,24 @@ static int coefficients(const Config *c, const Layout *l, double J, double B, do
     hh = 0.5 * h;
     for (i = 0; i < n; i++)
         for (j = 0; j < n; j++) hq[i][j] = hh * P1h[i][j];
-    matvec(n, (const double (*)[NX])hq, G, out->qg);
-    matvec(n, (const double (*)[NX])hq, e, out->qe);
-    matvec(n, (const double (*)[NX])hq, w, out->qw);
-    matvec(n, (const double (*)[NX])P[1], G, v);
+    matvec(n, (const double (*)[NX])hq, G, out->qg, l->fma);
+    matvec(n, (const double (*)[NX])hq, e, out->qe, l->fma);
+    matvec(n, (const double (*)[NX])hq, w, out->qw, l->fma);
+    matvec(n, (const double (*)[NX])P[1], G, v, l->fma);
     for (i = 0; i < n; i++) out->pg[i] = h * v[i];
-    matvec(n, (const double (*)[NX])P[1], w, v);
+    matvec(n, (const double (*)[NX])P[1], w, v, l->fma);
     for (i = 0; i < n; i++) out->pw[i] = h * v[i];
     for (i = 0; i < n; i++)
         for (j = 0; j < n; j++) S[i][j] = (P[1][i][j] - 3.0 * P[2][i][j]) + 4.0 * P[3][i][j];
-    matvec(n, (const double (*)[NX])S, e, v);
+    matvec(n, (const double (*)[NX])S, e, v, l->fma);
     for (i = 0; i < n; i++) out->f1[i] = h * v[i];
     for (i = 0; i < n; i++)
         for (j = 0; j < n; j++) S[i][j] = P[2][i][j] - 2.0 * P[3][i][j];
-    matvec(n, (const double (*)[NX])S, e, v);
+    matvec(n, (const double (*)[NX])S, e, v, l->fma);
     for (i = 0; i < n; i++) out->f2[i] = (2.0 * h) * v[i];
     for (i = 0; i < n; i++)
         for (j = 0; j < n; j++) S[i][j] = 4.0 * P[3][i][j] - P[2][i][j];
-    matvec(n, (const double (*)[NX])S, e, v);
+    matvec(n, (const double (*)[NX])S, e, v, l->fma);
     for (i = 0; i < n; i++) out->f3[i] = h * v[i];
     out->gc = gc;
     for (j = 0; j < NX; j++) out->rate_L[j] = L[l->ifr][j];
@@ -1169,13 +1249,13 @@ static int step_delayed(Plant *p, double u, double t, double h)
 }
 
 /* KneePlant._close_run: the finished run's n h onto the base time, compensated; the rounding
- * error of the product is exact by fma (Python: Fraction arithmetic) */
-static void close_run(Memory *m)
+ * error of the product is exact by a correctly rounded fma (Python: Fraction arithmetic) */
+static void close_run(Memory *m, Fma fma_)
 {
     double n = m->n_run, h = m->h_run, inc, inc_err, hi, total, err;
     if (n == 0.0) return;
     inc = n * h;
-    inc_err = n > 1.0 ? fma(n, h, -inc) : 0.0;
+    inc_err = n > 1.0 ? fma_(n, h, -inc) : 0.0;
     hi = m->t_base;
     total = hi + inc;
     err = fabs(hi) >= fabs(inc) ? (hi - total) + inc : (inc - total) + hi;
@@ -1200,7 +1280,7 @@ static int plant_step(Plant *p, double tau, int stance, double h)
     if (u > l->tau_max) u = l->tau_max;
     else if (u < -l->tau_max) u = -l->tau_max;
     if (h != m->h_run) {
-        close_run(m);
+        close_run(m, l->fma);
         m->h_run = h;
         m->n_run = 0.0;
         m->run_id += 1.0;
@@ -1420,6 +1500,17 @@ FMI2_Export int exoknee_plant_memory(fmi2Component comp, double *out)
     out[12] = m->pending_count;
     return 0;
 }
+
+/* fma(a, b, c) as the plant computes it: emulated (1), the C library's (0), or the one the
+ * plant uses here (-1); exoknee_fma_libm_exact() tells whether the C library's passed the check. */
+FMI2_Export double exoknee_fma(double a, double b, double c, int which)
+{
+    if (which == 1) return fma_emulated(a, b, c);
+    if (which == 0) return fma(a, b, c);
+    return libm_fma_is_exact() ? fma(a, b, c) : fma_emulated(a, b, c);
+}
+
+FMI2_Export int exoknee_fma_libm_exact(void) { return libm_fma_is_exact(); }
 
 /* numpy's Generator(PCG64(SeedSequence(seed).spawn(child + 1)[child])) through n draws:
  * kind[i] 0 = random(), 1 = uniform(a[i], b[i]), 2 = integers(a[i], b[i]); out[i] the draws,
