@@ -52,6 +52,36 @@ def test_the_spec_names_a_set_or_paths(tmp_path):
 
 
 @pytest.mark.integration
+def test_the_workers_high_pass_gives_the_metrics_own_numbers(project_fmus):
+    """A sweep's workers import scipy.signal, and the metrics' high-pass then runs in scipy's
+    sosfilt: every metric of walks (the chatter of the whole window and of each phase) and the
+    high-pass of random signals equal those of the metrics' own loop, bit for bit."""
+    import numpy as np
+
+    from gacpp.cosim import metrics
+
+    assert "scipy.signal" in sys.modules and metrics._scipy_sosfilt() is not None
+    spec = load_spec(MC_SPEC, build_dir=project_fmus["dir"])
+    rng = np.random.default_rng(4)
+    signals = [rng.standard_normal(n) * 10 ** rng.uniform(-3, 3) for n in (100, 999, 5000)]
+    with CoSimulation(spec.fmus, None) as cs:
+        runs = [cs.run(4.0, parameters=run.params)[0] for run in spec.plan()[:2]]
+
+    def figures():
+        return ([metrics.summarize(d, 1e-3, 115.0) for d in runs],
+                [metrics.highpass_filtfilt(x, 100.0, 1e3) for x in signals])
+    fast = figures()
+    saved = list(metrics._SOSFILT)
+    metrics._SOSFILT[:] = [None]  # the metrics' own loop
+    try:
+        slow = figures()
+    finally:
+        metrics._SOSFILT[:] = saved
+    assert fast[0] == slow[0] and all(np.array_equal(a, b) for a, b in zip(fast[1], slow[1]))
+    assert all(m["chatter_index"] > 0 for m in fast[0])
+
+
+@pytest.mark.integration
 def test_montecarlo_example_runs_on_the_native_set_with_the_python_numbers(project_fmus):
     """The example names the native set; its first six runs (three knees, GACPP and hybrid, 10 s
     each) give every metric equal to the same runs on the pythonfmu FMUs."""

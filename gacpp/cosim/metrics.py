@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import cmath
 import math
+import sys
 from typing import Mapping
 
 import numpy as np
@@ -81,7 +82,38 @@ def _sos_steady_state(sos) -> list[tuple[float, float]]:
 
 def _sos_filter(sos, x: list, x0: float) -> list:
     """``x`` through the sections (transposed direct form II), started in the steady state of
-    the constant input ``x0`` (``scipy.signal.sosfilt`` with ``zi = sosfilt_zi(sos) * x0``)."""
+    the constant input ``x0`` (``scipy.signal.sosfilt`` with ``zi = sosfilt_zi(sos) * x0``):
+    scipy's compiled loop when :func:`_scipy_sosfilt` offers it (the same numbers), else this one."""
+    fast = _scipy_sosfilt()
+    if fast is not None:
+        return _sos_scipy(fast, sos, x, x0)
+    return _sos_loop(sos, x, x0)
+
+
+_SOSFILT: list = []  # empty until scipy.signal is seen, then [sosfilt] or [None]
+
+
+def _scipy_sosfilt():
+    """``scipy.signal.sosfilt`` when this process has imported scipy.signal already (a sweep's
+    workers do; importing it only for this would cost more than a walk) and it repeats
+    :func:`_sos_loop` bit for bit on a test signal (checked once); else None."""
+    if not _SOSFILT:
+        signal = sys.modules.get("scipy.signal")
+        if signal is None:
+            return None
+        sos = butter_highpass_sos(100.0, 1000.0)
+        x = [math.sin(0.37 * k) * (1.0 + 0.01 * k) for k in range(256)]
+        _SOSFILT.append(signal.sosfilt if _sos_scipy(signal.sosfilt, sos, x, x[0]) == _sos_loop(sos, x, x[0])
+                        else None)
+    return _SOSFILT[0]
+
+
+def _sos_scipy(sosfilt, sos, x: list, x0: float) -> list:
+    zi = np.array(_sos_steady_state(sos)) * x0
+    return sosfilt(np.array(sos), np.asarray(x, dtype=float), zi=zi)[0].tolist()
+
+
+def _sos_loop(sos, x: list, x0: float) -> list:
     for (b0, b1, b2, _a0, a1, a2), (z0, z1) in zip(sos, _sos_steady_state(sos)):
         z0 *= x0
         z1 *= x0

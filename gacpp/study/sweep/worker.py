@@ -15,8 +15,11 @@ FMU outlives its worker in ``$TMPDIR``, and they do not pile up as workers die.
 
 This module imports :mod:`gacpp.cosim.master` and :mod:`gacpp.cosim.metrics` (numpy, scipy)
 at its top: on a worker it is imported when the plugin is unpickled, in the worker's main
-thread, so the compiled libraries are loaded there once.  ``distributed`` is imported on first
-use (it is an optional extra).
+thread, so the compiled libraries are loaded there once.  It imports ``scipy.signal`` too, so
+that the metrics' high-pass runs in scipy's compiled loop (the same numbers as the metrics' own
+loop, checked at first use; ``gacpp.cosim.metrics._scipy_sosfilt``): with the native FMUs the
+metrics would otherwise cost more than the walk.  ``distributed`` is imported on first use (it is
+an optional extra).
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ import shutil
 import threading
 import time
 from pathlib import Path
+
+import scipy.signal  # noqa: F401  (the metrics' high-pass in scipy's loop, see above)
 
 from gacpp.cosim.master import CoSimulation
 from gacpp.cosim.metrics import bang_bang, summarize
