@@ -8,7 +8,8 @@ clusters (1 and 2 workers) are started first and warmed up (one run per worker o
 instances; start and warm-up are printed apart).  Then, for ``--rounds`` rounds, each with its own
 sampling seed, four measurements follow one another: the sweep on 1 worker, on 2 workers, the same
 runs in one plain process and in two plain processes at once (``CoSimulation.run`` in a loop, no
-Dask; each process timed from its first run to its last, after opening its instances).  A sweep is timed from its first submission to its last row written.  The figures are
+Dask; each process timed from its first run to its last, after opening its instances).  A sweep
+is timed from its first submission to its last row written.  The figures are
 medians over the rounds, so that a change of the machine's load hits every measurement alike.
 
 ``plain_ratio_2_to_1`` is what the machine itself allows: on a virtual machine whose two vCPUs

@@ -73,8 +73,8 @@ Spec (TOML; every key but ``duration`` and ``sampling.runs`` optional)::
     by = "controller.mode"
 
 The native set computes the same numbers as the python set (each C FMU equals its pythonfmu
-FMU bit for bit: tests/test_native_plant.py, tests/test_c_controller.py) some 10 to 20 times
-faster; ``benchmarks/sweep.py`` measures both.
+FMU bit for bit: tests/test_native_plant.py, tests/test_c_controller.py) with about ten times
+the runs per second on 10-s walks (``benchmarks/sweep.py`` measures both side by side).
 
 Dask's own log messages (scheduler, nanny, workers) show with ``-v`` only; a sweep prints its
 progress bar (on a terminal) and its result line, and with ``-q`` only errors.
