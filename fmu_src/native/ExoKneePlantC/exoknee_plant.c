@@ -88,7 +88,8 @@ typedef double (*Fma)(double, double, double);
 typedef struct {
     int n, ith, iom, ita, ifr, compliance, actuator, backlash, friction, modal, quant, delay, variation, disturbance;
     double half_play, fv, tau_max, D, q, mgl_st, mgl_sw;
-    Fma fma; /* the C library's fma when it rounds correctly, else fma_emulated */
+    Fma fma;     /* the C library's fma when it rounds correctly, else fma_emulated */
+    Fma mm_fma;  /* for the matrix products: NULL for the processor's FMA instruction, else fma */
 } Layout;
 
 #define CFG(name) {#name, offsetof(Config, name), 0}
@@ -285,7 +286,8 @@ static int validate(const Config *c, char *why, size_t size)
  * exact product (Dekker, Veltkamp's split), an exact sum, one addition rounded to odd and a last
  * rounding to nearest.  It is exact while nothing overflows or underflows; outside that range it
  * hands over to fma().  The layout takes the C library's fma() when it agrees with the emulation
- * on a fixed set of hard cases (libm_fma_is_exact), the emulation otherwise.
+ * on a fixed set of hard cases (libm_fma_is_exact), the emulation otherwise; the matrix products
+ * take the processor's FMA instruction where there is one (matmul_fma3).
  */
 
 static void two_product(double a, double b, double *hi, double *lo)
@@ -352,6 +354,8 @@ static int libm_fma_is_exact(void)
     return 1;
 }
 
+static int cpu_has_fma(void);
+
 /* plants.drivetrain.layout and the constants of KneePlant._setup */
 static void make_layout(const Config *c, Layout *l)
 {
@@ -378,6 +382,7 @@ static void make_layout(const Config *c, Layout *l)
     l->mgl_st = c->m_stance * c->g * c->l_stance;
     l->mgl_sw = c->m_swing * c->g * c->l_swing;
     l->fma = libm_fma_is_exact() ? fma : fma_emulated;
+    l->mm_fma = cpu_has_fma() ? NULL : l->fma;
 }
 
 /* ======================================================================= random generators */
@@ -626,9 +631,14 @@ static void balance(int n, double A[NX][NX], double d[NX])
  * element as the chain acc = fma(a_ik, b_kj, acc) over k ascending from +0 (checked against
  * numpy by tests/test_native_plant.py).  A term with a zero factor leaves the chain unchanged
  * (the inputs are finite), so it is skipped: the augmented matrices are mostly zeros. */
-static void matmul(int N, const double *A, const double *B, double *C, Fma fma_)
+#if defined(__GNUC__) && defined(__x86_64__)
+/* The same chains with the processor's FMA instruction (IEEE 754's fused multiply-add: correctly
+ * rounded, so the same numbers) where it has one: a call of fma() per term is most of the cost
+ * of a coefficient set. */
+__attribute__((target("fma"))) static void matmul_fma3(int N, const double *A, const double *B, double *C,
+                                                       int cols[NM][NM], const int *count)
 {
-    int i, j, k;
+    int i, j, k, q;
     for (i = 0; i < N; i++) {
         double acc[NM];
         for (j = 0; j < N; j++) acc[j] = 0.0;
@@ -636,8 +646,49 @@ static void matmul(int N, const double *A, const double *B, double *C, Fma fma_)
             double a = A[i * N + k];
             const double *b = B + k * N;
             if (a == 0.0) continue;
-            for (j = 0; j < N; j++)
-                if (b[j] != 0.0) acc[j] = fma_(a, b[j], acc[j]);
+            for (q = 0; q < count[k]; q++) {
+                j = cols[k][q];
+                acc[j] = __builtin_fma(a, b[j], acc[j]);
+            }
+        }
+        for (j = 0; j < N; j++) C[i * N + j] = acc[j];
+    }
+}
+
+static int cpu_has_fma(void)
+{
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("fma") != 0;
+}
+#else
+static int cpu_has_fma(void) { return 0; }
+#endif
+
+static void matmul(int N, const double *A, const double *B, double *C, Fma fma_)
+{
+    int i, j, k, q, cols[NM][NM], count[NM];
+    for (k = 0; k < N; k++) { /* the nonzero columns of each row of B */
+        count[k] = 0;
+        for (j = 0; j < N; j++)
+            if (B[k * N + j] != 0.0) cols[k][count[k]++] = j;
+    }
+#if defined(__GNUC__) && defined(__x86_64__)
+    if (fma_ == NULL) {
+        matmul_fma3(N, A, B, C, cols, count);
+        return;
+    }
+#endif
+    for (i = 0; i < N; i++) {
+        double acc[NM];
+        for (j = 0; j < N; j++) acc[j] = 0.0;
+        for (k = 0; k < N; k++) {
+            double a = A[i * N + k];
+            const double *b = B + k * N;
+            if (a == 0.0) continue;
+            for (q = 0; q < count[k]; q++) {
+                j = cols[k][q];
+                acc[j] = fma_(a, b[j], acc[j]);
+            }
         }
         for (j = 0; j < N; j++) C[i * N + j] = acc[j];
     }
@@ -718,15 +769,22 @@ static int expm_half_and_full(int N, const double *A, double *Eh, double *E, Fma
     for (i = 0; i < N * N; i++) X[i] = A[i] / scale;
     for (i = 0; i < N * N; i++) E[i] = 0.0;
     for (i = 0; i < N; i++) E[i * N + i] = 1.0;
-    for (k = 18; k > 0; k--) {
+    for (k = 18; k > 0; k--) { /* E = X E / k + I (a zero divided by k is itself: not divided) */
+        double dk = (double)k;
+        int r, c;
         matmul(N, X, E, T, fma_);
-        for (i = 0; i < N * N; i++) T[i] /= (double)k;
-        for (i = 0; i < N * N; i++) E[i] = T[i] + ((i % (N + 1)) == 0 ? 1.0 : 0.0);
+        for (r = 0; r < N; r++)
+            for (c = 0; c < N; c++) {
+                double t = T[r * N + c];
+                if (t != 0.0) t /= dk;
+                E[r * N + c] = t + (r == c ? 1.0 : 0.0);
+            }
     }
-    for (k = 0; k < squarings - 1; k++) {
-        matmul(N, E, E, T, fma_);
-        memcpy(E, T, sizeof(double) * (size_t)(N * N));
+    for (k = 0; k < squarings - 1; k++) { /* the squares alternate between E and T */
+        double *from = (k & 1) ? T : E, *to = (k & 1) ? E : T;
+        matmul(N, from, from, to, fma_);
     }
+    if (squarings > 1 && ((squarings - 1) & 1)) memcpy(E, T, sizeof(double) * (size_t)(N * N));
     memcpy(Eh, E, sizeof(double) * (size_t)(N * N));
     matmul(N, Eh, Eh, E, fma_);
     return 0;
@@ -762,7 +820,7 @@ static int coefficients(const Config *c, const Layout *l, double J, double B, do
         M[(n + i) * N + 2 * n + i] = 1.0;
         M[(2 * n + i) * N + 3 * n + i] = 1.0;
     }
-    if (expm_half_and_full(N, M, Xh, X, l->fma, why, size)) return -1;
+    if (expm_half_and_full(N, M, Xh, X, l->mm_fma, why, size)) return -1;
     for (i = 0; i < n; i++)
         for (j = 0; j < n; j++) {
             double sc = d[i] / d[j];                       /* D X D^-1 */
