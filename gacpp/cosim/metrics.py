@@ -80,10 +80,11 @@ def _sos_steady_state(sos) -> list[tuple[float, float]]:
     return out
 
 
-def _sos_filter(sos, x: list, x0: float) -> list:
+def _sos_filter(sos, x, x0: float):
     """``x`` through the sections (transposed direct form II), started in the steady state of
     the constant input ``x0`` (``scipy.signal.sosfilt`` with ``zi = sosfilt_zi(sos) * x0``):
-    scipy's compiled loop when :func:`_scipy_sosfilt` offers it (the same numbers), else this one."""
+    scipy's compiled loop when :func:`_scipy_sosfilt` offers it (the same numbers, as an array),
+    else :func:`_sos_loop` (a list)."""
     fast = _scipy_sosfilt()
     if fast is not None:
         return _sos_scipy(fast, sos, x, x0)
@@ -103,14 +104,14 @@ def _scipy_sosfilt():
             return None
         sos = butter_highpass_sos(100.0, 1000.0)
         x = [math.sin(0.37 * k) * (1.0 + 0.01 * k) for k in range(256)]
-        _SOSFILT.append(signal.sosfilt if _sos_scipy(signal.sosfilt, sos, x, x[0]) == _sos_loop(sos, x, x[0])
+        _SOSFILT.append(signal.sosfilt if _sos_scipy(signal.sosfilt, sos, x, x[0]).tolist() == _sos_loop(sos, x, x[0])
                         else None)
     return _SOSFILT[0]
 
 
-def _sos_scipy(sosfilt, sos, x: list, x0: float) -> list:
+def _sos_scipy(sosfilt, sos, x, x0: float) -> np.ndarray:
     zi = np.array(_sos_steady_state(sos)) * x0
-    return sosfilt(np.array(sos), np.asarray(x, dtype=float), zi=zi)[0].tolist()
+    return sosfilt(np.array(sos), np.asarray(x, dtype=float), zi=zi)[0]
 
 
 def _sos_loop(sos, x: list, x0: float) -> list:
