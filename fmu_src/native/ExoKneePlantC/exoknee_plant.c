@@ -52,7 +52,7 @@
 #define PENDING_MAX 1024       /* commands in flight with the delay (delay_s / h < 1023) */
 #define CACHE_SETS 64          /* coefficient sets cached: CACHE_SETS x CACHE_WAYS */
 #define CACHE_WAYS 8
-#define TODO_MAX (2 * (1 << MODE_DEPTH) + 2 * MODE_DEPTH + 2)
+#define TODO_MAX (2 * (1 << MODE_DEPTH) + 2 * MODE_DEPTH + 2) /* the sub-steps of a modal step waiting */
 
 enum { SC_IDEAL = 0, SC_WALKON, SC_BACKLASH, N_SCENARIOS };
 enum { SW_ACTUATOR = 0, SW_COMPLIANCE, SW_QUANTIZATION, SW_DELAY, SW_VARIATION, SW_DISTURBANCE, SW_BACKLASH,
@@ -551,13 +551,12 @@ static void pcg_seed(Pcg64 *g, uint32_t seed, uint32_t child)
 static void linear_model(const Config *c, const Layout *l, double J, double B, double gc, int bm, int fm,
                          double L[NX][NX], double G[NX], double e[NX], double w[NX])
 {
-    int n = l->n, drive_row;
+    int drive_row;
     double drive_gain;
     memset(L, 0, sizeof(double) * NX * NX);
     memset(G, 0, sizeof(double) * NX);
     memset(e, 0, sizeof(double) * NX);
     memset(w, 0, sizeof(double) * NX);
-    (void)n;
     if (l->compliance) {
         double jm = c->motor_inertia, jl = J - jm;
         int contact = bm != 0 || !l->backlash;
