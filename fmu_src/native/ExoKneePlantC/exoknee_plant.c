@@ -1368,7 +1368,7 @@ static int plant_step(Plant *p, double tau, int stance, double h)
 }
 
 /* KneePlant.reset */
-static void reset(const Config *c, const Layout *l, Memory *m)
+static void plant_reset(const Config *c, const Layout *l, Memory *m)
 {
     double fj, fb;
     memset(m, 0, sizeof *m);
@@ -1412,7 +1412,7 @@ static void initial_outputs(cs_instance *inst)
     Memory *m = (Memory *)cs_memory(inst);
     resolve(inst, &c);
     make_layout(&c, &l);
-    reset(&c, &l, m);
+    plant_reset(&c, &l, m);
     publish(&l, m, (Vars *)cs_vars(inst));
 }
 
@@ -1428,7 +1428,7 @@ static cs_result setup(cs_instance *inst, char *why, size_t size)
         make_layout(&d->cfg, &d->lay);
     }
     d->current = NULL;
-    reset(&d->cfg, &d->lay, (Memory *)cs_memory(inst));
+    plant_reset(&d->cfg, &d->lay, (Memory *)cs_memory(inst));
     publish(&d->lay, (Memory *)cs_memory(inst), (Vars *)cs_vars(inst));
     return CS_OK;
 }
