@@ -15,13 +15,14 @@ cosim       gacpp.cosim.*                           cosim, core, plants
 fmu         gacpp.fmu.*                             fmu, cosim, core (fmu_src, drive, plants
                                                     only as files)
 study       gacpp.study.*                           study, cosim, core
-cli         gacpp.cli, gacpp.__main__               everything; nothing imports it
+cli         gacpp.cli, gacpp.cli.*,                 everything; nothing but the cli and
+            gacpp.__main__                          gacpp.__main__ imports it
 ==========  ======================================  ==========================================
 
 Every room may also import the leaf modules. The package faces ``gacpp/__init__.py``,
 ``gacpp/core/__init__.py`` and ``drive/__init__.py`` import their names lazily (``__getattr__``),
 so they import nothing at import time. A project import inside a function is allowed only in
-those faces and in the command lines (``gacpp.cli``, ``gacpp.drive.cli``), which import each
+those faces and in the command lines (``gacpp.cli.*``, ``gacpp.drive.cli``), which import each
 command's room when the command runs (so ``gacpp --help`` stays fast and works without the
 optional extras); everywhere else imports are at the top.
 """
@@ -55,7 +56,6 @@ ALLOWED = {
     "cli": {"leaf", "face", "core", "plants", "drive", "fmu_src", "cosim", "fmu", "study"},
     "face": {"leaf", "face", "core", "plants", "drive", "fmu_src", "cosim", "fmu", "study"},
 }
-LAZY_ALLOWED = FACES | {"gacpp.cli", "gacpp.drive.cli"}
 MAX_LINES = 600
 
 
@@ -78,7 +78,7 @@ def room(module: str) -> str:
         return "leaf"
     if module in FACES:
         return "face"
-    if module in ("gacpp.cli", "gacpp.__main__"):
+    if module == "gacpp.__main__" or module == "gacpp.cli" or module.startswith("gacpp.cli."):
         return "cli"
     parts = module.split(".")
     return parts[1] if len(parts) > 1 else "face"
@@ -118,12 +118,16 @@ def imports(module: str, path: Path, known: set[str]) -> list[tuple[str, int, bo
     return found
 
 
+def _may_import_lazily(module: str) -> bool:
+    return module in FACES or module == "gacpp.drive.cli" or (room(module) == "cli" and module != "gacpp.__main__")
+
+
 def _allowed(source: str, target: str) -> bool:
     src, dst = room(source), room(target)
     if dst == "leaf":
         return src != "leaf" or target == "gacpp.errors"
     if dst == "cli":
-        return source == "gacpp.__main__"
+        return src == "cli"
     rules = ALLOWED[src]
     return dst in rules or target in rules or (dst == "face" and "face" in rules)
 
@@ -140,7 +144,7 @@ def violations(root: Path = ROOT) -> list[str]:
                 continue
             if not _allowed(module, target):
                 problems.append(f"{where}: {module} ({room(module)}) must not import {target} ({room(target)})")
-            if lazy and module not in LAZY_ALLOWED:
+            if lazy and not _may_import_lazily(module):
                 problems.append(f"{where}: {module} imports {target} inside a function; imports go at the top")
             if not lazy:
                 graph[module].add(target)
@@ -218,6 +222,18 @@ def test_the_check_catches_a_cycle_and_a_hidden_import(tmp_path):
     found = violations(tree)
     assert any("gacpp.files (leaf) must not import gacpp.toolchain" in p for p in found), found
     assert any("inside a function" in p and "gacpp.toolchain" in p for p in found), found
+
+
+def test_the_command_line_package_is_one_room(tmp_path):
+    """Every module of ``gacpp/cli/`` is the cli room: they import each other and import lazily;
+    no other room imports them."""
+    assert {room(m) for m in modules() if m == "gacpp.cli" or m.startswith("gacpp.cli.")} == {"cli"}
+    tree = _copy_tree(tmp_path)
+    figures = tree / "gacpp" / "study" / "figures.py"
+    figures.write_text(figures.read_text() + "\nfrom gacpp.cli.common import CliError  # planted\n")
+    found = violations(tree)
+    assert any("gacpp.study.figures (study) must not import gacpp.cli.common (cli)" in p for p in found), found
+    assert not any(p.startswith("gacpp/cli/") for p in found), found
 
 
 def test_no_module_over_600_lines_without_a_reason():
