@@ -4,7 +4,7 @@ from outside an FMU is loaded; an FMU state is restored only when it is exactly 
 wrote; integers outside FMI's 32 bits are refused; the sweep's cluster listens on loopback only.
 
 The plant's and the pattern's parameter bounds have their tests beside the plant
-(``tests/test_plant.py``, ``tests/test_gait.py``)."""
+(``tests/test_plant_config.py``, ``tests/test_gait.py``)."""
 
 import json
 import math

@@ -5,6 +5,7 @@ nominal and the drawn values, the ramp, and the refusals."""
 from __future__ import annotations
 
 import pytest
+
 from gacpp.plants import BOUNDS, TABLE2, KneePlant, KneePlantConfig, scenario
 
 H = 1e-3
