@@ -50,9 +50,9 @@ def main() -> None:
     ap.add_argument("--scenario", choices=("walkon", "ideal"), default="walkon")
     args = ap.parse_args()
 
-    from gacpp.drive import AdapterConfig, DriveAdapter, DriveConfig, EmulatorConfig
     from gacpp.core.controller import GacppController
     from gacpp.cosim.inprocess import make_setup
+    from gacpp.drive import AdapterConfig, DriveAdapter, DriveConfig, EmulatorConfig
     from gacpp.plants import GaitPattern
 
     setup = make_setup("gacpp", args.scenario, 1.0)

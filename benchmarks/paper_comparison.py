@@ -45,11 +45,11 @@ from gacpp.core.analysis import analyze, loop_analysis, plant_model, stability_t
 from gacpp.core.controller import ControllerConfig, GacppController
 from gacpp.core.identify import identify
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.plants import GaitPattern, KneePlant
+from gacpp.plants.config import ARCMIN
 from gacpp.study.compare import PAPER_PRESET, VARIANTS, format_table, run_comparison, write_comparison
 from gacpp.study.figures import fig3_pole_zero, fig8_adaptation, fig10_switching, fig_sweep, sweep
 from gacpp.study.plotting import plot_run
-from gacpp.plants import GaitPattern, KneePlant
-from gacpp.plants.config import ARCMIN
 
 DOB_VARIANTS = ("dob-mean", "hybrid", "gacpp", "gacpp-dc")
 ABLATION = ("actuator", "compliance", "quantization", "delay", "variation", "disturbance")

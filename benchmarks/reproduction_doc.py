@@ -455,8 +455,8 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
     dc_stable = all(_yes(row("gacpp-dc", s, q)["stable"]) for s, q in plants)
     lines += [
         "## Which of the paper's claims hold, on which plant", "",
-        f"* **Holds on every plant:** the conventional DOB with the stance or the mean model is unstable and "
-        f"saturates (Fig. 9; unstable rows, "
+        "* **Holds on every plant:** the conventional DOB with the stance or the mean model is unstable and "
+        "saturates (Fig. 9; unstable rows, "
         + "; ".join(f"{s}{' (' + {Q1: 'first-order Q', Q2: 'default Q'}[q] + ')' if q else ''}: "
                     f"{', '.join(dobs_unstable[(s, q)]) or 'none'}" for s, q in plants)
         + "); the hybrid framework removes the instability (the hybrid DOB never reaches the torque limit: at most "

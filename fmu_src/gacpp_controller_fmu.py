@@ -19,12 +19,12 @@ use.  The parameters are the rows of ``gacpp.core.parameters.PARAMETERS``.  The 
 ``gacpp.GacppController``.
 """
 
-from gacpp.fmu_src.base import FmuSlaveBase, Var, positive
 from pythonfmu import DefaultExperiment
 
 from gacpp.core.adapt import PHASE_INDEX
 from gacpp.core.controller import ControllerConfig, GacppController
 from gacpp.core.parameters import CHOICES, PARAMETERS, Parameter
+from gacpp.fmu_src.base import FmuSlaveBase, Var, positive
 
 _D = ControllerConfig()
 

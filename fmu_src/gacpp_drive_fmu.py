@@ -28,18 +28,17 @@ see ``drive/README.md``.
 import weakref
 from pathlib import Path
 
-from gacpp.fmu_src.base import FmuSlaveBase, Mode, Var, in_range, positive
 from pythonfmu import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from gacpp.drive.adapter import AdapterConfig, DriveAdapter
 from gacpp.drive.cia402 import DEFAULT_RESOLUTION, DriveConfig
-from gacpp.drive.emulator import EmulatorConfig
+from gacpp.drive.emulator import EmulatorConfig, parse_options
 from gacpp.drive.od import DEFAULT_EDS
-from gacpp.errors import DriveError
-from gacpp.drive.emulator import parse_options
-from gacpp.errors import DriveUnavailable
+from gacpp.errors import DriveError, DriveUnavailable
+from gacpp.fmu_src.base import FmuSlaveBase, Mode, Var, in_range, positive
 from gacpp.plants import BOUNDS, DEFAULT_INITIAL_ANGLE, SCENARIOS, SWITCHES
+
 PACING_CODES = ("auto", "lockstep", "wallclock")
 
 

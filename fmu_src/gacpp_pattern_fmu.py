@@ -14,9 +14,10 @@ and max; ``plants.GAIT_BOUNDS``).  Outputs at a communication point are the patt
 (on the grid ``t0 + k h``).  The algorithm is ``plants.GaitPattern``.
 """
 
+from pythonfmu import DefaultExperiment
+
 from gacpp.fmu_src.base import FmuSlaveBase, Var
 from gacpp.plants import GAIT_BOUNDS, GaitConfig, GaitPattern
-from pythonfmu import DefaultExperiment
 
 _D = GaitConfig()
 

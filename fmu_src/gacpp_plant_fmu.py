@@ -20,9 +20,10 @@ integrator exact for the linear part (see ``plants/README.md``).  The algorithm 
 ``plants.KneePlant``.
 """
 
+from pythonfmu import DefaultExperiment
+
 from gacpp.fmu_src.base import FmuSlaveBase, Var
 from gacpp.plants import BOUNDS, SCENARIOS, SWITCHES, KneePlant, KneePlantConfig, scenario
-from pythonfmu import DefaultExperiment
 
 _D = KneePlantConfig()
 SCENARIO_CODES = SCENARIOS

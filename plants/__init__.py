@@ -11,9 +11,9 @@ Public names:
   (``plants.gait``): planned knee trajectory.
 """
 
-from .gait import DEFAULT_INITIAL_ANGLE, GAIT_BOUNDS, MAX_CSV_BYTES, GaitConfig, GaitPattern
 from .config import BOUNDS, TABLE2, KneePlantConfig
 from .feasibility import required_torque
+from .gait import DEFAULT_INITIAL_ANGLE, GAIT_BOUNDS, MAX_CSV_BYTES, GaitConfig, GaitPattern
 from .knee import STATE_VERSION, KneePlant
 from .scenarios import SCENARIOS, SWITCHES, scenario
 

@@ -19,8 +19,8 @@
 
 from __future__ import annotations
 
-import difflib
 import dataclasses
+import difflib
 from types import MappingProxyType
 from typing import Any
 

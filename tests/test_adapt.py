@@ -7,12 +7,12 @@ import math
 
 import numpy as np
 import pytest
-from gacpp.plants import TABLE2, GaitPattern, KneePlant, scenario
 
 from gacpp.core.adapt import quality
 from gacpp.core.controller import ControllerConfig, GacppController
 from gacpp.core.identify import PhaseRLS
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.plants import TABLE2, GaitPattern, KneePlant, scenario
 
 TS = 1e-3
 

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 from c_controller_support import HATS, OUTPUTS, H, checked_fmus, lockstep, slave_factory, unzip_fmus
-from gacpp.plants import TABLE2, scenario
 
 from gacpp.fmu import native
+from gacpp.plants import TABLE2, scenario
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(native.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gacpp.fmu import native as cplant
 from gacpp.cosim.fmu_engine import run_cosimulation
+from gacpp.fmu import native as cplant
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(cplant.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
@@ -65,8 +65,13 @@ class Plant:
     def __init__(self, unzip: Path, name: str = "p", logging_on: bool = True, guid: str | None = None,
                  instantiate: bool = True):
         from fmpy import calloc, free, read_model_description
-        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
 
         self.md = read_model_description(str(unzip))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}

@@ -21,6 +21,7 @@ if str(ROOT) not in sys.path:  # until `drive*` is in the package list of the ed
 
 import can  # noqa: E402
 import canopen  # noqa: E402
+
 from gacpp.drive import (  # noqa: E402
     AdapterConfig,
     Cia402Drive,
@@ -152,9 +153,8 @@ def _adapter(**kw) -> DriveAdapter:
 
 def _closed_loop(adapter, setup):
     """The in-process loop of gacpp.cosim.inprocess with the plant replaced by the drive."""
-    from gacpp.plants import GaitPattern
-
     from gacpp.core.controller import GacppController
+    from gacpp.plants import GaitPattern
 
     ctrl, pattern = GacppController(setup.controller), GaitPattern(setup.gait)
     theta = adapter.sample().theta

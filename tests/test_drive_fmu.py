@@ -9,9 +9,10 @@ import math
 
 import numpy as np
 import pytest
-from gacpp.drive import EmulatedDrive, EmulatorConfig, open_bus
 from support import FmuHost
 from test_drive import RES, S, _emulator_process, _eventually, _port, _stop
+
+from gacpp.drive import EmulatedDrive, EmulatorConfig, open_bus
 
 pytestmark = pytest.mark.integration
 

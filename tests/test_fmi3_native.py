@@ -196,6 +196,7 @@ def test_facts_come_from_their_python_homes(built):
     torque limit, as C constants in every FMU's source; the C plant's XML start values and its
     binary's defaults are the same numbers."""
     from fmpy import read_model_description
+
     from gacpp.fmu_src.base.slave import COMM_POINT_RTOL, STEP_SIZE_RTOL
 
     facts = native.facts()

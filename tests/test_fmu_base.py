@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from gacpp.fmu_src.base import FmuSlaveBase, Mode, Var, positive
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -15,13 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from gacpp.fmu_src.base import FmuSlaveBase, Var, positive
 from test_fmu_base import GacppToySlave, errors, getv, make, setv
 
 from gacpp.errors import FmuBuildError, MissingFileError, PythonFmuNotFoundError
 from gacpp.fmu.builder import build_fmu
 from gacpp.fmu.description import SI_UNITS, finalize_model_description
 from gacpp.fmu.references import write_reference_files
+from gacpp.fmu_src.base import FmuSlaveBase, Var, positive
 
 ROOT = Path(__file__).resolve().parents[1]
 TOY_DIR = Path(__file__).resolve().parent / "toy_slave"

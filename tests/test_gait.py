@@ -8,11 +8,18 @@ import os
 
 import numpy as np
 import pytest
+from support import within
 
 from gacpp.fmu_src.gacpp_pattern_fmu import GaitPatternSlave
-from gacpp.plants import (DEFAULT_INITIAL_ANGLE, GAIT_BOUNDS, MAX_CSV_BYTES, GaitConfig, GaitPattern,
-                          KneePlantConfig, required_torque)
-from support import within
+from gacpp.plants import (
+    DEFAULT_INITIAL_ANGLE,
+    GAIT_BOUNDS,
+    MAX_CSV_BYTES,
+    GaitConfig,
+    GaitPattern,
+    KneePlantConfig,
+    required_torque,
+)
 
 logger = logging.getLogger(__name__)
 

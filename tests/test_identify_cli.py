@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+
 from gacpp.plants import GaitPattern, KneePlant, scenario
 
 TRUE = {"stance": (0.05, 50.0), "swing": (0.008, 3.0)}

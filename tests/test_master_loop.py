@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from gacpp.cosim import cloop
+from gacpp.cosim.master import CoSimulation
 from gacpp.fmu.builder import build_fmu
 from gacpp.toolchain import find_c_compiler
-from gacpp.cosim.master import CoSimulation, FmuError
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(find_c_compiler() is None, reason="needs a C compiler")]

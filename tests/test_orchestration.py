@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gacpp.cosim.roles import ContractError
 from gacpp.cosim.fmu_engine import run_cosimulation
-from gacpp.fmu.builder import build_fmu
-from gacpp.cosim.master import CoSimulation, FmuError
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.cosim.master import CoSimulation, FmuError
+from gacpp.cosim.roles import ContractError
+from gacpp.fmu.builder import build_fmu
 
 pytestmark = pytest.mark.integration
 

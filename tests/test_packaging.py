@@ -30,8 +30,8 @@ from fmpy.validation import validate_fmu
 
 from gacpp.cosim import roles
 from gacpp.cosim import ssp as ssp_tools
-from gacpp.fmu import packaging
 from gacpp.cosim.fmu_engine import run_cosimulation
+from gacpp.fmu import packaging
 
 pytestmark = pytest.mark.integration
 

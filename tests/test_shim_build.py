@@ -16,12 +16,12 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from gacpp.fmu_src.base import mirror
 from support import FmuHost, fmi_status
 
 from gacpp.errors import FmuBuildError
 from gacpp.fmu import shim as fmushim
 from gacpp.fmu.builder import build_fmu
+from gacpp.fmu_src.base import mirror
 from gacpp.toolchain import find_c_compiler
 
 ROOT = Path(__file__).resolve().parents[1]

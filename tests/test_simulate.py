@@ -13,8 +13,8 @@ from gacpp.core.filters import SwitchedFilter
 from gacpp.core.models import phase_models
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
 from gacpp.cosim.results import write_results
-from gacpp.study.plotting import plot_run
 from gacpp.plants import GaitPattern
+from gacpp.study.plotting import plot_run
 
 TS = 1e-3
 

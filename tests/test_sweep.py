@@ -10,9 +10,19 @@ import pytest
 
 from gacpp.cli import COMMANDS, build_parser
 from gacpp.errors import GacppError
-from gacpp.study.sweep import (FAILURE_DEFAULTS, RESULTS, TIMING, classify, load_spec, parse_spec, run_sweep,
-                               start_local_cluster, write_report)
-from gacpp.study.sweep import results, worker
+from gacpp.study.sweep import (
+    FAILURE_DEFAULTS,
+    RESULTS,
+    TIMING,
+    classify,
+    load_spec,
+    parse_spec,
+    results,
+    run_sweep,
+    start_local_cluster,
+    worker,
+    write_report,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 CI_SPEC = ROOT / "examples" / "sweep_ci.toml"

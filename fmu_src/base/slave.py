@@ -42,11 +42,12 @@ from pathlib import Path
 from typing import Any, ClassVar, Mapping, Optional, Sequence
 from xml.etree.ElementTree import Element, SubElement
 
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
+from pythonfmu.fmi2slave import Fmi2Slave
+
 from gacpp.fmu_src.base.declarations import _STEP_MODE, _TYPES, XML_CHECKS, XML_TOOL, Mode, Var, _coerce, _Slot
 from gacpp.fmu_src.base.mirror import _entry, _Mirror, _values_getter
 from gacpp.fmu_src.base.state import conform, decode_envelope, encode, plain
-from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
-from pythonfmu.fmi2slave import Fmi2Slave
 
 __all__ = ["FmuSlaveBase", "COMM_POINT_RTOL", "STEP_SIZE_RTOL", "START_VALUES"]
 

@@ -56,8 +56,8 @@ from gacpp.cosim.params import coerce_variable
 from gacpp.cosim.roles import DEFAULT_MODELS, ROLES, ContractError, variable_unit
 from gacpp.cosim.ssp import SSD_NAMESPACES as _NS
 from gacpp.errors import PackagingError
-from gacpp.fmu.bake import bake_start_values, can_bake
 from gacpp.files import replacing
+from gacpp.fmu.bake import bake_start_values, can_bake
 
 __all__ = [
     "CONTAINER_NAME",
@@ -245,8 +245,15 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
         from fmpy.container_fmu.config import Component, Configuration, Connection
     except ImportError as exc:  # fmpy < 0.3.28 has fmpy.fmucontainer, another API
         raise ImportError(f"build_container needs fmpy >= 0.3.28 (fmpy.container_fmu): {exc}") from None
-    from fmpy.model_description import (BaseUnit, CoSimulation, DefaultExperiment, ModelDescription,
-                                        ModelVariable, Unit, Unknown)
+    from fmpy.model_description import (
+        BaseUnit,
+        CoSimulation,
+        DefaultExperiment,
+        ModelDescription,
+        ModelVariable,
+        Unit,
+        Unknown,
+    )
 
     system_name = name
     paths, mds, bindings, values, dest = _prepare(fmus, parameters, dest, maps, step_size, container=True)

@@ -4,7 +4,7 @@ plant exported by another tool.  It implements the ideal scenario of eqs. (1)-(2
 
 import math
 
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Boolean, Real
+from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
 
 class AlienKneePlant(Fmi2Slave):

@@ -5,7 +5,7 @@ as failed and give the runs that shared its worker their real rows)."""
 import os
 import signal
 
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Boolean, Integer, Real
+from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 
 
 class CrashPlant(Fmi2Slave):

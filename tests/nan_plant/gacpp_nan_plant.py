@@ -1,7 +1,7 @@
 """A plain pythonfmu plant whose angle becomes NaN at t >= 0.05 s: a run that fails mid-way
 (the controller refuses the NaN input with fmi2Error)."""
 
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Boolean, Real
+from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
 
 class NanPlant(Fmi2Slave):

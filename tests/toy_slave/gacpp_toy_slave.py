@@ -16,10 +16,11 @@ The Integer parameter ``fault`` injects failures from ``fault_time`` on (tests o
 import math
 import random
 
-import gacpp
-from gacpp.fmu_src.base import FmuSlaveBase, Var, in_range, nonnegative, positive
 from pythonfmu import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
+
+import gacpp
+from gacpp.fmu_src.base import FmuSlaveBase, Var, in_range, nonnegative, positive
 
 
 class ToyLag:
