@@ -147,9 +147,10 @@ def fixed_cost_figures(build_dir: str, duration: float) -> dict[str, float]:
     code = ("import time; t = time.perf_counter(); import gacpp.cli, gacpp.cosim.fmu_engine, gacpp.cosim.results; "
             "print(time.perf_counter() - t)")
     imports_s = float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout)
-    code = ("import sys, time; import numpy as np; t0 = time.perf_counter(); from gacpp.study.plotting import plot_run; "
-            "t = np.arange(0, %r, 1e-3); d = dict(time=t, theta_ref=np.sin(t), theta=np.sin(t), tau=np.cos(t), "
-            "d_hat=0 * t, stance=(t %% 2 < 1) * 1.0); plot_run(d, {}, sys.argv[1]); print(time.perf_counter() - t0)"
+    code = ("import sys, time; import numpy as np; t0 = time.perf_counter(); from gacpp.study.plotting import "
+            "plot_run; t = np.arange(0, %r, 1e-3); d = dict(time=t, theta_ref=np.sin(t), theta=np.sin(t), "
+            "tau=np.cos(t), d_hat=0 * t, stance=(t %% 2 < 1) * 1.0); plot_run(d, {}, sys.argv[1]); "
+            "print(time.perf_counter() - t0)"
             % duration)
     from gacpp.cosim.fmu_engine import run_cosimulation
     from gacpp.cosim.results import write_results

@@ -144,31 +144,33 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
     bursts = rep["bursts_backlash_q1"]
     hst, hsw = bursts["hybrid"]["stance"], bursts["hybrid"]["swing"]
     lines += [
-        "**2. Hybrid DOB without allowance filter: stable but chattering (Fig. 11), RMS error 1.6040.** On the "
-        f"ideal and walkon plants it is stable and does *not* chatter (walkon: {_f(rms('hybrid', 'walkon'))} deg, "
+        "**2. Hybrid DOB without allowance filter: stable but chattering (Fig. 11), RMS error 1.6040.** On the ideal "
+        f"and walkon plants it is stable and does *not* chatter (walkon: {_f(rms('hybrid', 'walkon'))} deg, "
         f"{chat('hybrid', 'walkon'):.2f} N m above 100 Hz). On the backlash plant with a first-order Q it chatters as "
         f"in Fig. 11: {chat('hybrid', 'backlash', Q1):.1f} N m above 100 Hz (mean of the seeds; the DC-matched GACPP: "
         f"{chat('gacpp-dc', 'backlash', Q1):.1f} N m), in stance {hst['rms_nm']:.1f} N m RMS with peaks of "
         f"{hst['peak_nm']:.0f} N m near {hst['spectrum_peak_hz']:.0f} Hz, in swing {hsw['rms_nm']:.1f} N m near "
         f"{hsw['spectrum_peak_hz']:.0f} Hz (seed 1); its tracking stays good ({_f(hb1['rms_error_deg'])} deg), and the "
-        f"chatter is above the 10 % criterion in {int(hb1['seeds']) - int(hb1['stable_runs'])} of {hb1['seeds']} seeds. "
-        f"With the default Q the same plant gives {chat('hybrid', 'backlash', Q2):.2f} N m: the chatter needs both the "
-        "play and a Q that leaves the inverse model's gain near Nyquist unattenuated (next section). The paper's "
-        "RMS error of 1.6040 (unit not stated) is not reproduced on any plant: every hybrid row is below 0.1 deg. "
-        "![Fig. 11, walkon](figures/fig11_hybrid.png) ![Fig. 11, backlash, first-order Q](figures/fig11_hybrid_backlash.png)",
+        f"chatter is above the 10 % criterion in {int(hb1['seeds']) - int(hb1['stable_runs'])} of {hb1['seeds']} "
+        f"seeds. With the default Q the same plant gives {chat('hybrid', 'backlash', Q2):.2f} N m: the chatter needs "
+        "both the play and a Q that leaves the inverse model's gain near Nyquist unattenuated (next section). The "
+        "paper's RMS error of 1.6040 (unit not stated) is not reproduced on any plant: every hybrid row is below 0.1 "
+        "deg. ![Fig. 11, walkon](figures/fig11_hybrid.png) ![Fig. 11, backlash, first-order "
+        "Q](figures/fig11_hybrid_backlash.png)",
         ""]
 
     # 3. GACPP
     g_w = row("gacpp", "walkon")
     lines += [
         "**3. GACPP: RMS error 80.74 % below the hybrid DOB (Fig. 12).** *Not* reproduced with the paper's allowance "
-        f"filter on any plant: walkon {_f(rms('gacpp', 'walkon'))} deg ({rms('gacpp', 'walkon') / rms('hybrid', 'walkon'):.0f} "
-        f"times the hybrid DOB's), backlash with a first-order Q {_f(rms('gacpp', 'backlash', Q1))} deg "
-        f"({rms('gacpp', 'backlash', Q1) / rms('hybrid', 'backlash', Q1):.0f} times), ideal {_f(rms('gacpp', 'ideal'))} deg; "
-        f"stable for {g_w['stable_runs']} of {g_w['seeds']} walkon seed(s). What does reproduce is the paper's observation "
-        "that the allowance filter stops the chatter: on the backlash plant with a first-order Q the paper's form has "
-        f"{chat('gacpp', 'backlash', Q1):.1f} N m above 100 Hz against the hybrid's {chat('hybrid', 'backlash', Q1):.1f}. "
-        "Two reasons for the accuracy, both analytic:", "",
+        f"filter on any plant: walkon {_f(rms('gacpp', 'walkon'))} deg "
+        f"({rms('gacpp', 'walkon') / rms('hybrid', 'walkon'):.0f} times the hybrid DOB's), backlash with a first-order "
+        f"Q {_f(rms('gacpp', 'backlash', Q1))} deg ({rms('gacpp', 'backlash', Q1) / rms('hybrid', 'backlash', Q1):.0f} "
+        f"times), ideal {_f(rms('gacpp', 'ideal'))} deg; stable for {g_w['stable_runs']} of {g_w['seeds']} walkon "
+        "seed(s). What does reproduce is the paper's observation that the allowance filter stops the chatter: on the "
+        f"backlash plant with a first-order Q the paper's form has {chat('gacpp', 'backlash', Q1):.1f} N m above 100 "
+        f"Hz against the hybrid's {chat('hybrid', 'backlash', Q1):.1f}. Two reasons for the accuracy, both "
+        "analytic:", "",
         f"* *The low-frequency residual.* With alpha0 = -1 the DOB leaves |Zd/G| = b0/b1 of a slow disturbance at the "
         f"output: {an['stance']['zd_over_g']['gacpp-paper']['0.1Hz']:.3f} in stance and "
         f"{an['swing']['zd_over_g']['gacpp-paper']['0.1Hz']:.3f} in swing at 0.1 Hz (conventional DOB: "
@@ -186,17 +188,18 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
         "edge the loop oscillates at the torque limit for a step (the 'no' seeds).", "",
         "The **DC-matched allowance filter** Psi = b0/(z - p) (`controller.allowance=dc`, the default) also moves the "
         "zero of Ga to the origin and keeps the conventional DOB's low-frequency rejection: walkon "
-        f"{_f(rms('gacpp-dc', 'walkon'))} deg (hybrid DOB: {_f(rms('hybrid', 'walkon'))} deg), backlash with a first-order "
-        f"Q {_f(rms('gacpp-dc', 'backlash', Q1))} deg at {chat('gacpp-dc', 'backlash', Q1):.1f} N m of chatter, "
-        f"{'stable for every seed' if _yes(dc1['stable']) else 'not stable for every seed'}. It is accurate where the "
-        "paper's form is not and quiet where the hybrid DOB is not; it is not 80 % more accurate than the hybrid DOB, "
-        "which is already accurate here. ![Fig. 12, paper form](figures/fig12_gacpp.png) "
-        "![Fig. 12, DC-matched](figures/fig12_gacpp_dc.png) ![Fig. 12, paper form, backlash](figures/fig12_gacpp_backlash.png) "
+        f"{_f(rms('gacpp-dc', 'walkon'))} deg (hybrid DOB: {_f(rms('hybrid', 'walkon'))} deg), backlash with a "
+        f"first-order Q {_f(rms('gacpp-dc', 'backlash', Q1))} deg at {chat('gacpp-dc', 'backlash', Q1):.1f} N m of "
+        f"chatter, {'stable for every seed' if _yes(dc1['stable']) else 'not stable for every seed'}. It is accurate "
+        "where the paper's form is not and quiet where the hybrid DOB is not; it is not 80 % more accurate than the "
+        "hybrid DOB, which is already accurate here. ![Fig. 12, paper form](figures/fig12_gacpp.png) ![Fig. 12, "
+        "DC-matched](figures/fig12_gacpp_dc.png) ![Fig. 12, paper form, backlash](figures/fig12_gacpp_backlash.png) "
         "![Fig. 12, DC-matched, backlash](figures/fig12_gacpp_dc_backlash.png)", "",
-        f"**4. Fig. 10: the phases' filtered references agree at the switching instants.** Reproduced: the stance and "
-        f"swing feedforward blocks fed the same reference differ by at most {rep['fig10']['max_gap_at_switch_deg']:.4f} "
-        f"deg at the switches, against {rep['fig10']['max_gap_deg']:.1f} deg in mid-swing; the pattern switches where "
-        "the planned velocity is zero. ![Fig. 10](figures/fig10_switching.png)", "",
+        "**4. Fig. 10: the phases' filtered references agree at the switching instants.** Reproduced: the stance and "
+        "swing feedforward blocks fed the same reference differ by at most "
+        f"{rep['fig10']['max_gap_at_switch_deg']:.4f} deg at the switches, against {rep['fig10']['max_gap_deg']:.1f} "
+        "deg in mid-swing; the pattern switches where the planned velocity is zero. ![Fig. "
+        "10](figures/fig10_switching.png)", "",
         "**5. Fig. 3: the allowance filter moves the sampling zeros to the origin.** Reproduced for every Table-2 "
         "combination (both forms). ![Fig. 3](figures/fig3_pole_zero.png)", ""]
 
@@ -233,15 +236,14 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
         "default of `gacpp identify`: the delay from 0 to 5 samples whose per-step fits leave the smallest residual, "
         "`gacpp.core.identify.delay`), it is found, and the fit is that of the given delay. Fig. 8 shows the case "
         f"'{rep['ident_fig8_case']}' (stance {icell(fig8, 'stance')}). ![Fig. 8](figures/fig8_adaptation.png)", "",
-        "*Table 2's J is an effective parameter, not the hardware's inertia.* The paper's actuator is a 127-mm frameless "
-        "torque motor (MF0127020) with a cycloidal reducer. A rotor ring of that size has an inertia of the order "
-        "of 1e-3 kg m^2 (a steel-and-magnet ring of some 0.6 kg at 35-50 mm radius: 1.2e-3 kg m^2; an estimate, "
-        "not a datasheet value); reflected through a reducer of ratio N it is N^2 times that, 0.5 kg m^2 at "
-        "N = 20 and 1.9 kg m^2 at N = 40, the ratios that turn such a motor's few N m into 115 N m. Table 2's "
-        "stance J of 0.0365 kg m^2 is 13 to 50 times smaller: it is the inertia of an effective load-side model "
-        "(whatever the drive's inner loops and the identification's model absorbed), not a mass property, and this "
-        "project's plants follow Table 2 (their motor side, 0.0015 kg m^2, is bounded by Table 2's smallest swing "
-        "J), not the hardware.", ""]
+        "*Table 2's J is an effective parameter, not the hardware's inertia.* The paper's actuator is a 127-mm "
+        "frameless torque motor (MF0127020) with a cycloidal reducer. A rotor ring of that size has an inertia of the "
+        "order of 1e-3 kg m^2 (a steel-and-magnet ring of some 0.6 kg at 35-50 mm radius: 1.2e-3 kg m^2; an estimate, "
+        "not a datasheet value); reflected through a reducer of ratio N it is N^2 times that, 0.5 kg m^2 at N = 20 and "
+        "1.9 kg m^2 at N = 40, the ratios that turn such a motor's few N m into 115 N m. Table 2's stance J of 0.0365 "
+        "kg m^2 is 13 to 50 times smaller: it is the inertia of an effective load-side model (whatever the drive's "
+        "inner loops and the identification's model absorbed), not a mass property, and this project's plants follow "
+        "Table 2 (their motor side, 0.0015 kg m^2, is bounded by Table 2's smallest swing J), not the hardware.", ""]
 
     # the chatter mechanism
     L1, L2 = rep["loop_q1"], rep["loop_q2"]
@@ -269,33 +271,35 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
     sz_sw = abs(an["swing"]["sampling_zero"])
     paper_slow = L2["gacpp-paper"]["swing"]["slow"]
     lines += [
-        "", "The inverse model of the hybrid DOB carries the sampling zero as a pole (-0.508 in stance, "
-        f"-{sz_sw:.3f} in swing). With a first-order Q the loop's unmodelled lag, delay and compliance push the swing "
-        f"pole out to a real pole of modulus {L1['hybrid']['swing']['near_nyquist']['modulus']:.2f}: a lightly damped "
-        "oscillation at exactly 500 Hz. The allowance filter removes it: the paper's form and the DC-matched form "
-        f"have no pole at Nyquist, their largest above 250 Hz being {L1['gacpp-paper']['swing']['near_nyquist']['modulus']:.2f} "
-        f"and {L1['gacpp-dc']['swing']['near_nyquist']['modulus']:.2f} at "
-        f"{L1['gacpp-dc']['swing']['near_nyquist']['frequency_hz']:.0f} Hz. In stance every variant has the transmission "
-        f"mode near {L1['hybrid']['stance']['near_nyquist']['frequency_hz']:.0f} Hz at about the same modulus "
+        "", f"The inverse model of the hybrid DOB carries the sampling zero as a pole (-0.508 in stance, -{sz_sw:.3f} "
+        "in swing). With a first-order Q the loop's unmodelled lag, delay and compliance push the swing pole out to a "
+        f"real pole of modulus {L1['hybrid']['swing']['near_nyquist']['modulus']:.2f}: a lightly damped oscillation at "
+        "exactly 500 Hz. The allowance filter removes it: the paper's form and the DC-matched form have no pole at "
+        f"Nyquist, their largest above 250 Hz being {L1['gacpp-paper']['swing']['near_nyquist']['modulus']:.2f} and "
+        f"{L1['gacpp-dc']['swing']['near_nyquist']['modulus']:.2f} at "
+        f"{L1['gacpp-dc']['swing']['near_nyquist']['frequency_hz']:.0f} Hz. In stance every variant has the "
+        f"transmission mode near {L1['hybrid']['stance']['near_nyquist']['frequency_hz']:.0f} Hz at about the same "
+        "modulus "
         f"({min(L1[v]['stance']['near_nyquist']['modulus'] for v in ('hybrid', 'gacpp-paper', 'gacpp-dc')):.2f}-"
-        f"{max(L1[v]['stance']['near_nyquist']['modulus'] for v in ('hybrid', 'gacpp-paper', 'gacpp-dc')):.2f}); "
-        "what differs there is the gain from the measured angle "
-        f"to the torque near Nyquist, {L1['hybrid']['stance']['hf_noise_gain'] / L1['gacpp-dc']['stance']['hf_noise_gain']:.1f} "
-        "times the DC-matched form's for the hybrid DOB with a first-order Q: the encoder's quantum and the impacts "
-        "of the play are turned into torque at the transmission mode (the backlash plant's stance chatter sits at "
+        f"{max(L1[v]['stance']['near_nyquist']['modulus'] for v in ('hybrid', 'gacpp-paper', 'gacpp-dc')):.2f}); what "
+        "differs there is the gain from the measured angle to the torque near Nyquist, "
+        f"{L1['hybrid']['stance']['hf_noise_gain'] / L1['gacpp-dc']['stance']['hf_noise_gain']:.1f} times the "
+        "DC-matched form's for the hybrid DOB with a first-order Q: the encoder's quantum and the impacts of the play "
+        "are turned into torque at the transmission mode (the backlash plant's stance chatter sits at "
         f"{hst['spectrum_peak_hz']:.0f} Hz; its transmission is inside the play at "
         f"{100 * rep['in_play_mid_stance']['hybrid']:.1f} % of the mid-stance samples with the hybrid DOB, "
         f"{100 * rep['in_play_mid_stance']['gacpp-dc']:.1f} % with the DC-matched form: the play opens and closes even "
-        "under the stance load). With the default Q of relative degree 2 the hybrid's 500-Hz pole stays at "
-        f"the bare sampling zero ({L2['hybrid']['swing']['near_nyquist']['modulus']:.3f}) and its gain near Nyquist "
-        f"falls {L1['hybrid']['stance']['hf_noise_gain'] / L2['hybrid']['stance']['hf_noise_gain']:.0f}-fold: no chatter; "
+        "under the stance load). With the default Q of relative degree 2 the hybrid's 500-Hz pole stays at the bare "
+        f"sampling zero ({L2['hybrid']['swing']['near_nyquist']['modulus']:.3f}) and its gain near Nyquist falls "
+        f"{L1['hybrid']['stance']['hf_noise_gain'] / L2['hybrid']['stance']['hf_noise_gain']:.0f}-fold: no chatter; "
         f"the least damped loop is then the paper form's in swing, a pole of modulus {paper_slow['modulus']:.2f} near "
         f"{paper_slow['frequency_hz']:.0f} Hz (damping ratio {paper_slow['damping']:.2f}, vector margin "
         f"{L2['gacpp-paper']['swing']['vector_margin']:.2f}). `tests/test_analysis.py` asserts each of these. A review "
         "had measured 0.93 (hybrid, swing), 0.62 (paper form) and 0.52 (DC-matched) for the swing poles; on this plant "
         f"they are {L1['hybrid']['swing']['near_nyquist']['modulus']:.2f}, "
-        f"{L1['gacpp-paper']['swing']['near_nyquist']['modulus']:.2f} and {L1['gacpp-dc']['swing']['near_nyquist']['modulus']:.2f} "
-        "(a softer transmission, `gacpp analyze --set plant.transmission_stiffness=1.5e4`, brings the hybrid's to "
+        f"{L1['gacpp-paper']['swing']['near_nyquist']['modulus']:.2f} and "
+        f"{L1['gacpp-dc']['swing']['near_nyquist']['modulus']:.2f} (a softer transmission, `gacpp analyze --set "
+        "plant.transmission_stiffness=1.5e4`, brings the hybrid's to "
         f"{rep['loop_q1_soft']['hybrid']['swing']['near_nyquist']['modulus']:.2f}, the paper form's to "
         f"{rep['loop_q1_soft']['gacpp-paper']['swing']['near_nyquist']['modulus']:.2f} and the DC-matched form's to "
         f"{rep['loop_q1_soft']['gacpp-dc']['swing']['near_nyquist']['modulus']:.2f}).",
@@ -390,14 +394,16 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
     def gain(v, scen, key):
         return float(P[(v, scen, "False")][key]) - float(P[(v, scen, "True")][key])
 
-    lines += ["", f"On the deterministic ideal plant the exact preview changes the error by {-gain('hybrid', 'ideal', 'rms_error_deg'):+.4f} "
-              f"deg (hybrid) and {-gain('gacpp-dc', 'ideal', 'rms_error_deg'):+.4f} deg (DC-matched). On walkon the hybrid DOB's "
-              f"error goes from {_f(P[('hybrid', 'walkon', 'False')]['rms_error_deg_seed1'], 3)} to "
-              f"{_f(P[('hybrid', 'walkon', 'True')]['rms_error_deg_seed1'], 3)} deg on seed 1 (a review had 0.073 -> 0.059) "
-              f"and by {-gain('hybrid', 'walkon', 'rms_error_deg'):+.4f} deg on the mean of the seeds, the DC-matched form's by "
-              f"{-gain('gacpp-dc', 'walkon', 'rms_error_deg_seed1'):+.4f} deg on seed 1 and "
+    lines += ["", "On the deterministic ideal plant the exact preview changes the error by "
+              f"{-gain('hybrid', 'ideal', 'rms_error_deg'):+.4f} deg (hybrid) and "
+              f"{-gain('gacpp-dc', 'ideal', 'rms_error_deg'):+.4f} deg (DC-matched). On walkon the hybrid DOB's error "
+              f"goes from {_f(P[('hybrid', 'walkon', 'False')]['rms_error_deg_seed1'], 3)} to "
+              f"{_f(P[('hybrid', 'walkon', 'True')]['rms_error_deg_seed1'], 3)} deg on seed 1 (a review had 0.073 -> "
+              f"0.059) and by {-gain('hybrid', 'walkon', 'rms_error_deg'):+.4f} deg on the mean of the seeds, the "
+              f"DC-matched form's by {-gain('gacpp-dc', 'walkon', 'rms_error_deg_seed1'):+.4f} deg on seed 1 and "
               f"{-gain('gacpp-dc', 'walkon', 'rms_error_deg'):+.4f} deg on the mean: the effect is of the order of the "
-              "errors' spread from seed to seed (most of the error is the swing phases'), and its sign depends on the seed.",
+              "errors' spread from seed to seed (most of the error is the swing phases'), and its sign depends on the "
+              "seed.",
               ""]
 
     # ablation
@@ -440,9 +446,10 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
               "Walkon plant, seed 1, RMS error in deg against the Q cut-off (`docs/sweep_q.csv`):", ""]
     lines += sweep_table(sq, "q_cutoff_hz", "Q cut-off [Hz]")
     lines += ["", f"Highest stable cut-off: hybrid {last_stable(sq, 'q_cutoff_hz', 'hybrid')}, GACPP (paper form) "
-              f"{last_stable(sq, 'q_cutoff_hz', 'gacpp')}, GACPP (DC-matched) {last_stable(sq, 'q_cutoff_hz', 'gacpp-dc')}, "
-              f"conventional DOB {last_stable(sq, 'q_cutoff_hz', 'dob-mean')}. Above its limit the hybrid DOB chatters as the "
-              "paper describes: the sampling zero's pole in its inverse model.", "![Q sweep](figures/sweep_q.png)", "",
+              f"{last_stable(sq, 'q_cutoff_hz', 'gacpp')}, GACPP (DC-matched) "
+              f"{last_stable(sq, 'q_cutoff_hz', 'gacpp-dc')}, conventional DOB "
+              f"{last_stable(sq, 'q_cutoff_hz', 'dob-mean')}. Above its limit the hybrid DOB chatters as the paper "
+              "describes: the sampling zero's pole in its inverse model.", "![Q sweep](figures/sweep_q.png)", "",
               "Against the sampling period (`docs/sweep_ts.csv`; the plant's computation/bus delay is one sample "
               "throughout; the sampling zero moves towards -1 as Ts shrinks):", ""]
     lines += sweep_table(sts, "Ts_ms", "Ts [ms]")
@@ -460,13 +467,13 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
         + "; ".join(f"{s}{' (' + {Q1: 'first-order Q', Q2: 'default Q'}[q] + ')' if q else ''}: "
                     f"{', '.join(dobs_unstable[(s, q)]) or 'none'}" for s, q in plants)
         + "); the hybrid framework removes the instability (the hybrid DOB never reaches the torque limit: at most "
-        f"{max(float(row('hybrid', s, q)['max_abs_tau_nm']) for s, q in plants):.0f} N m); the allowance filter puts the "
-        "zeros of Ga at the origin (Fig. 3); the two phases' filtered references agree at the switches (Fig. 10).",
-        "* **Holds only on the backlash plant with a first-order Q:** the hybrid DOB without allowance filter "
-        f"chatters ({chat('hybrid', 'backlash', Q1):.1f} N m above 100 Hz), and the allowance filter removes the chatter "
-        f"(paper form {chat('gacpp', 'backlash', Q1):.1f}, DC-matched {chat('gacpp-dc', 'backlash', Q1):.1f} N m). On the "
-        f"ideal and walkon plants, and on the backlash plant with the default Q ({chat('hybrid', 'backlash', Q2):.2f} N m), "
-        "the hybrid DOB does not chatter.",
+        f"{max(float(row('hybrid', s, q)['max_abs_tau_nm']) for s, q in plants):.0f} N m); the allowance filter puts "
+        "the zeros of Ga at the origin (Fig. 3); the two phases' filtered references agree at the switches (Fig. 10).",
+        "* **Holds only on the backlash plant with a first-order Q:** the hybrid DOB without allowance filter chatters "
+        f"({chat('hybrid', 'backlash', Q1):.1f} N m above 100 Hz), and the allowance filter removes the chatter (paper "
+        f"form {chat('gacpp', 'backlash', Q1):.1f}, DC-matched {chat('gacpp-dc', 'backlash', Q1):.1f} N m). On the "
+        f"ideal and walkon plants, and on the backlash plant with the default Q ({chat('hybrid', 'backlash', Q2):.2f} "
+        "N m), the hybrid DOB does not chatter.",
         "* **Holds in part:** identification of J and B per phase (Fig. 8, Table 2): swing B in every case of the "
         f"table (within {max(_num(r['swing_B_err_max_pct']) for r in ident if _delay(r) == 1):.1f} % with the "
         "torque delay aligned), swing J with a rigid transmission, stance J with an encoder finer than 14 bits, "

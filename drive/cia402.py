@@ -313,8 +313,8 @@ class Cia402Drive:
                                    f"(profile {device & 0xFFFF}, expected 402)")
         modes = self._sdo_read(P.SUPPORTED_MODES, 0, "I")
         if not modes & P.SUPPORTED_CST:
-            raise DriveConfigError(f"drive {self._where()}: supported drive modes 0x6502 = 0x{modes:08X} do not include "
-                                   "cyclic synchronous torque (bit 9)")
+            raise DriveConfigError(f"drive {self._where()}: supported drive modes 0x6502 = 0x{modes:08X} do not "
+                                   "include cyclic synchronous torque (bit 9)")
         rated_mnm = self._sdo_read(P.RATED_TORQUE, 0, "I")
         if cfg.rated_torque > 0:
             self.rated_torque = float(cfg.rated_torque)

@@ -142,9 +142,9 @@ def _bindings(mds: dict, maps: dict | None, step_size: float, *, container: bool
             refusals.append(f"the {role} FMU is Model Exchange only, and fmpy's container steps co-simulation "
                             "FMUs; package it as SSP, or run it with gacpp simulate")
         if b.substeps > 1 or any(p.variable == "(step)" for p in b.problems):
-            refusals.append(f"the {role} FMU cannot step at the system's {step_size:g} s ({b.notes[-1] if b.notes else ''})"
-                            "; the packaged systems step every component once per communication step: run it with "
-                            "gacpp simulate")
+            refusals.append(f"the {role} FMU cannot step at the system's {step_size:g} s "
+                            f"({b.notes[-1] if b.notes else ''}); the packaged systems step every component once per "
+                            "communication step: run it with gacpp simulate")
         bindings[role] = b
     if problems:
         raise ContractError(f"{mds[problems[0].role].modelName}.fmu", problems)
