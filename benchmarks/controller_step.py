@@ -48,7 +48,8 @@ def main() -> None:
             empty()
 
     print(f"empty_python_call_us: {_per_call_us(lambda: run_empty, n, reps):.3f}")
-    for mode, extra in [(m, {}) for m in MODES] + [("gacpp", {"switching": "parallel"}), ("gacpp", {"allowance": "dc"})]:
+    variants = [(m, {}) for m in MODES] + [("gacpp", {"switching": "parallel"}), ("gacpp", {"allowance": "dc"})]
+    for mode, extra in variants:
         name = mode + "".join(f"_{v}" for v in extra.values())
 
         def make_ctrl(mode=mode, extra=extra):

@@ -183,7 +183,8 @@ def main() -> None:
         for k in range(args.repeats):
             for engine in ("fmu", "inprocess"):
                 res[engine].append(_run(engine, args.duration, args.build_dir, Path(tmp) / f"{engine}{k}"))
-    med = {e: (statistics.median(w for w, _ in v), statistics.median(l for _, l in v)) for e, v in res.items()}
+    med = {e: (statistics.median(wall for wall, _ in v), statistics.median(loop for _, loop in v))
+           for e, v in res.items()}
     d = args.duration
     print(f"duration_s: {d:g}")
     print(f"fmu_command_wall_s: {med['fmu'][0]:.3f}")
@@ -192,7 +193,7 @@ def main() -> None:
     print(f"inprocess_command_wall_s: {med['inprocess'][0]:.3f}")
     print(f"ratio_command_fmu_to_inprocess: {med['fmu'][0] / med['inprocess'][0]:.2f}")
     print(f"ratio_loop_fmu_to_inprocess: {med['fmu'][1] / med['inprocess'][1]:.2f}")
-    print(f"fmu_command_fixed_s: {statistics.median(w - l for w, l in res['fmu']):.3f}")
+    print(f"fmu_command_fixed_s: {statistics.median(wall - loop for wall, loop in res['fmu']):.3f}")
     for name, seconds in fixed_cost_figures(args.build_dir, d).items():
         print(f"{name}: {seconds:.3f}")
     _print_plant(plant_step_figures(args.build_dir, args.plant_steps, max(args.repeats, 3)))

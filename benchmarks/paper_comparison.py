@@ -194,6 +194,147 @@ def _loop(q_order: int, q_rel: int, **plant) -> dict:
             for name, rows in res["variants"].items()} | {"plant": res["plant"]}
 
 
+def _table(runner, seeds, duration: float, out: Path, figs: Path) -> list[dict]:
+    """1. The table: every variant on every plant of TABLE (comparison.csv and its figure)."""
+    rows = []
+    for scen, extra, setting in TABLE:
+        rows += run_comparison(scen, seeds=(1,) if scen == "ideal" else seeds, duration=duration,
+                               runner=runner, extra_sets=extra, setting=setting)
+    write_comparison(rows, figs, figure=True)
+    (figs / "comparison.csv").replace(out / "comparison.csv")
+    print(format_table(rows), flush=True)
+    return rows
+
+
+def _ablation(seeds, duration: float) -> list[dict]:
+    """2. Ablation: walkon with one effect off at a time."""
+    abl = []
+    for effect in ("none",) + ABLATION:
+        extra = [] if effect == "none" else [f"plant.{effect}=false"]
+        for r in run_comparison("walkon", seeds=seeds, duration=duration, variants=list(DOB_VARIANTS),
+                                extra_sets=extra, runner=_inproc):
+            abl.append({"effect_off": effect, "variant": r["variant"], "rms_error_deg": r["rms_error_deg"],
+                        "chatter_index": r["chatter_index"], "stable": r["stable"], "stable_runs": r["stable_runs"]})
+    return abl
+
+
+def _sweeps(quick: bool, duration: float, figs: Path) -> tuple[list[dict], list[dict]]:
+    """3. Sweeps of the Q cut-off and of Ts (walkon, seed 1): their rows and figures."""
+    q_values = [10, 30, 45, 70, 100, 150] if quick else [10, 20, 30, 45, 60, 80, 100, 120, 150]
+    ts_values = [0.25e-3, 0.5e-3, 1e-3, 2e-3] if quick else [0.25e-3, 0.5e-3, 0.75e-3, 1e-3, 1.5e-3, 2e-3]
+    columns = ("rms_error_deg", "stable", "chatter_index")
+    sq, st = {}, {}
+    sweep_rows_q, sweep_rows_ts = [], []
+    for name in DOB_VARIANTS:
+        mode, sets = VARIANTS[name]
+        sq[name] = sweep(q_values, lambda q: _inproc(mode, "walkon", duration,
+                                                     [*sets, f"controller.q_cutoff_hz={q}", "plant.seed=1"]))
+        # the plant's computation/bus delay stays one sample of the controller's period
+        st[name] = sweep(ts_values, lambda ts: _inproc(mode, "walkon", duration,
+                                                       [*sets, f"controller.Ts={ts}", f"plant.delay_s={ts}",
+                                                        "plant.seed=1"]))
+        sweep_rows_q += [{"variant": name, "q_cutoff_hz": r["value"], **{k: r[k] for k in columns}} for r in sq[name]]
+        sweep_rows_ts += [{"variant": name, "Ts_ms": r["value"] * 1e3, **{k: r[k] for k in columns}}
+                          for r in st[name]]
+    fig_sweep(figs / "sweep_q.png", sq, "Q cut-off [Hz]", "walkon plant, seed 1: RMS error against the Q cut-off")
+    for rows_ in st.values():
+        for r in rows_:
+            r["value"] *= 1e3
+    fig_sweep(figs / "sweep_ts.png", st, "sampling period Ts [ms]", "walkon plant, seed 1: RMS error against Ts")
+    return sweep_rows_q, sweep_rows_ts
+
+
+def _alpha0_ladder(seeds, duration: float) -> list[dict]:
+    """4. The alpha0 ladder of the paper's allowance filter, and the hybrid DOB beside it."""
+    ladder = []
+    for scen, extra, setting in (("walkon", [], "Q order 3, rel. degree 2"),
+                                 ("backlash", Q1, "Q order 1, rel. degree 1"),
+                                 ("backlash", [], "Q order 3, rel. degree 2")):
+        for a0 in ALPHA0:
+            m = _mean_over_seeds("gacpp", scen, duration, [*PAPER_PRESET, *extra, f"controller.alpha0={a0}"], seeds)
+            ladder.append({"scenario": scen, "setting": setting, "variant": "gacpp", "alpha0": a0, **m})
+        m = _mean_over_seeds("hybrid", scen, duration, [*VARIANTS["hybrid"][1], *extra], seeds)
+        ladder.append({"scenario": scen, "setting": setting, "variant": "hybrid", "alpha0": math.nan, **m})
+    return ladder
+
+
+def _damping(seeds, duration: float) -> tuple[list[dict], list[dict]]:
+    """5. The contact damping of the backlash plant (the scenario's calibrated value is 0.05), and
+    which of its two changes makes the chatter: the play, the light contact damping, or both."""
+    damping = []
+    for c in DAMPING:
+        for name in DOB_VARIANTS:
+            mode, sets = VARIANTS[name]
+            m = _mean_over_seeds(mode, "backlash", duration, [*sets, *Q1, f"plant.transmission_damping={c}"], seeds)
+            damping.append({"transmission_damping": c, "variant": name, **m})
+    ingredients = []
+    for label, scen, extra in (("no play, damping 0.5 (walkon)", "walkon", []),
+                               ("no play, damping 0.05", "walkon", ["plant.transmission_damping=0.05"]),
+                               ("3-arcmin play, damping 0.5", "backlash", ["plant.transmission_damping=0.5"]),
+                               ("3-arcmin play, damping 0.05 (backlash)", "backlash", [])):
+        for name in ("hybrid", "gacpp", "gacpp-dc"):
+            mode, sets = VARIANTS[name]
+            m = _mean_over_seeds(mode, scen, duration, [*sets, *Q1, *extra], seeds)
+            ingredients.append({"plant": label, "variant": name, **m})
+    return damping, ingredients
+
+
+def _preview(seeds, duration: float) -> list[dict]:
+    """6. The feedforward's reference preview: extrapolated (the paper preset) or exact."""
+    preview = []
+    for scen in ("ideal", "walkon"):
+        for name in ("hybrid", "gacpp-dc"):
+            mode, sets = VARIANTS[name]
+            for exact in (False, True):
+                s1 = _inproc(mode, scen, duration, [*sets, f"controller.ff_preview={exact}", "plant.seed=1"])
+                m = _mean_over_seeds(mode, scen, duration, [*sets, f"controller.ff_preview={exact}"],
+                                     (1,) if scen == "ideal" else seeds)
+                preview.append({"variant": name, "scenario": scen, "exact_preview": exact,
+                                "rms_error_deg_seed1": s1["rms_error_deg"], **m})
+    return preview
+
+
+#: 7. the figures of runs: (file stem, variant, scenario, extra sets)
+RUN_FIGURES = (
+    ("fig9_dob", "dob-mean", "walkon", []), ("fig11_hybrid", "hybrid", "walkon", []),
+    ("fig12_gacpp", "gacpp", "walkon", []), ("fig12_gacpp_dc", "gacpp-dc", "walkon", []),
+    ("fig11_hybrid_backlash", "hybrid", "backlash", Q1),
+    ("fig12_gacpp_backlash", "gacpp", "backlash", Q1),
+    ("fig12_gacpp_dc_backlash", "gacpp-dc", "backlash", Q1),
+)
+
+
+def _run_figures(duration: float, figs: Path) -> tuple[dict, dict]:
+    """7. The figures of runs (seed 1, 5 s as in Fig. 12), and the chatter bursts of the backlash
+    plant (``duration`` of seed 1); returns the runs by figure and the bursts by variant."""
+    runs = {}
+    bursts = {}
+    for fname, variant, scen, extra in RUN_FIGURES:
+        mode, sets = VARIANTS[variant]
+        res = simulate_inprocess(make_setup(mode, scen, 5.0, [*sets, *extra, "plant.seed=1"]))
+        plot_run(res.data, {**res.summary, "mode": f"{variant} ({scen}{', first-order Q' if extra else ''})"},
+                 figs / f"{fname}.png")
+        runs[fname] = res
+    for variant in ("hybrid", "gacpp", "gacpp-dc"):
+        mode, sets = VARIANTS[variant]
+        res = simulate_inprocess(make_setup(mode, "backlash", duration, [*sets, *Q1, "plant.seed=1"]))
+        bursts[variant] = _bursts(res.data, res.summary["Ts"])
+    return runs, bursts
+
+
+def _fmu_runner():
+    """The table's runner on the FMU engine, the FMUs of these sources built first."""
+    from gacpp.cosim.fmu_engine import run_cosimulation
+    from gacpp.fmu.registry import ensure_built
+
+    ensure_built("build")  # the FMUs of these sources, not those of an older build
+
+    def runner(mode, scenario, duration, sets):
+        return run_cosimulation(mode=mode, scenario=scenario, duration=duration, sets=sets).summary
+
+    return runner
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="docs")
@@ -207,117 +348,21 @@ def main() -> int:
     seeds = (1,) if args.quick else (1, 2, 3)
     t0 = time.perf_counter()
 
-    runner = _inproc
-    if args.engine == "fmu":
-        from gacpp.cosim.fmu_engine import run_cosimulation
-        from gacpp.fmu.registry import ensure_built
-
-        ensure_built("build")  # the FMUs of these sources, not those of an older build
-
-        def runner(mode, scenario, duration, sets):
-            return run_cosimulation(mode=mode, scenario=scenario, duration=duration, sets=sets).summary
-
-    # 1. the table
-    rows = []
-    for scen, extra, setting in TABLE:
-        rows += run_comparison(scen, seeds=(1,) if scen == "ideal" else seeds, duration=args.duration,
-                               runner=runner, extra_sets=extra, setting=setting)
-    write_comparison(rows, figs, figure=True)
-    (figs / "comparison.csv").replace(out / "comparison.csv")
-    print(format_table(rows), flush=True)
-
-    # 2. ablation: walkon with one effect off at a time
-    abl = []
-    for effect in ("none",) + ABLATION:
-        extra = [] if effect == "none" else [f"plant.{effect}=false"]
-        for r in run_comparison("walkon", seeds=seeds, duration=args.duration, variants=list(DOB_VARIANTS),
-                                extra_sets=extra, runner=_inproc):
-            abl.append({"effect_off": effect, "variant": r["variant"], "rms_error_deg": r["rms_error_deg"],
-                        "chatter_index": r["chatter_index"], "stable": r["stable"], "stable_runs": r["stable_runs"]})
+    runner = _fmu_runner() if args.engine == "fmu" else _inproc
+    rows = _table(runner, seeds, args.duration, out, figs)
+    abl = _ablation(seeds, args.duration)
     _write_csv(out / "ablation.csv", abl)
-
-    # 3. sweeps (walkon, seed 1)
-    q_values = [10, 30, 45, 70, 100, 150] if args.quick else [10, 20, 30, 45, 60, 80, 100, 120, 150]
-    ts_values = [0.25e-3, 0.5e-3, 1e-3, 2e-3] if args.quick else [0.25e-3, 0.5e-3, 0.75e-3, 1e-3, 1.5e-3, 2e-3]
-    sq, st = {}, {}
-    sweep_rows_q, sweep_rows_ts = [], []
-    for name in DOB_VARIANTS:
-        mode, sets = VARIANTS[name]
-        sq[name] = sweep(q_values, lambda q: _inproc(mode, "walkon", args.duration, [*sets, f"controller.q_cutoff_hz={q}", "plant.seed=1"]))
-        # the plant's computation/bus delay stays one sample of the controller's period
-        st[name] = sweep(ts_values, lambda ts: _inproc(mode, "walkon", args.duration,
-                                                      [*sets, f"controller.Ts={ts}", f"plant.delay_s={ts}", "plant.seed=1"]))
-        sweep_rows_q += [{"variant": name, "q_cutoff_hz": r["value"], **{k: r[k] for k in ("rms_error_deg", "stable", "chatter_index")}} for r in sq[name]]
-        sweep_rows_ts += [{"variant": name, "Ts_ms": r["value"] * 1e3, **{k: r[k] for k in ("rms_error_deg", "stable", "chatter_index")}} for r in st[name]]
+    sweep_rows_q, sweep_rows_ts = _sweeps(args.quick, args.duration, figs)
     _write_csv(out / "sweep_q.csv", sweep_rows_q)
     _write_csv(out / "sweep_ts.csv", sweep_rows_ts)
-    fig_sweep(figs / "sweep_q.png", sq, "Q cut-off [Hz]", "walkon plant, seed 1: RMS error against the Q cut-off")
-    for rows_ in st.values():
-        for r in rows_:
-            r["value"] *= 1e3
-    fig_sweep(figs / "sweep_ts.png", st, "sampling period Ts [ms]", "walkon plant, seed 1: RMS error against Ts")
-
-    # 4. alpha0 ladder of the paper's allowance filter, and the hybrid DOB beside it
-    ladder = []
-    for scen, extra, setting in (("walkon", [], "Q order 3, rel. degree 2"), ("backlash", Q1, "Q order 1, rel. degree 1"),
-                                 ("backlash", [], "Q order 3, rel. degree 2")):
-        for a0 in ALPHA0:
-            m = _mean_over_seeds("gacpp", scen, args.duration, [*PAPER_PRESET, *extra, f"controller.alpha0={a0}"], seeds)
-            ladder.append({"scenario": scen, "setting": setting, "variant": "gacpp", "alpha0": a0, **m})
-        m = _mean_over_seeds("hybrid", scen, args.duration, [*VARIANTS["hybrid"][1], *extra], seeds)
-        ladder.append({"scenario": scen, "setting": setting, "variant": "hybrid", "alpha0": math.nan, **m})
+    ladder = _alpha0_ladder(seeds, args.duration)
     _write_csv(out / "alpha0.csv", ladder)
-
-    # 5. contact damping of the backlash plant (the scenario's calibrated value is 0.05)
-    damping = []
-    for c in DAMPING:
-        for name in DOB_VARIANTS:
-            mode, sets = VARIANTS[name]
-            m = _mean_over_seeds(mode, "backlash", args.duration, [*sets, *Q1, f"plant.transmission_damping={c}"], seeds)
-            damping.append({"transmission_damping": c, "variant": name, **m})
+    damping, ingredients = _damping(seeds, args.duration)
     _write_csv(out / "damping.csv", damping)
-    # ... and which of its two changes makes the chatter: the play, the light contact damping, or both
-    ingredients = []
-    for label, scen, extra in (("no play, damping 0.5 (walkon)", "walkon", []),
-                               ("no play, damping 0.05", "walkon", ["plant.transmission_damping=0.05"]),
-                               ("3-arcmin play, damping 0.5", "backlash", ["plant.transmission_damping=0.5"]),
-                               ("3-arcmin play, damping 0.05 (backlash)", "backlash", [])):
-        for name in ("hybrid", "gacpp", "gacpp-dc"):
-            mode, sets = VARIANTS[name]
-            m = _mean_over_seeds(mode, scen, args.duration, [*sets, *Q1, *extra], seeds)
-            ingredients.append({"plant": label, "variant": name, **m})
     in_play = {name: _time_in_play(name, args.duration) for name in ("hybrid", "gacpp-dc")}
-
-    # 6. the feedforward's reference preview: extrapolated (the paper preset) or exact
-    preview = []
-    for scen in ("ideal", "walkon"):
-        for name in ("hybrid", "gacpp-dc"):
-            mode, sets = VARIANTS[name]
-            for exact in (False, True):
-                s1 = _inproc(mode, scen, args.duration, [*sets, f"controller.ff_preview={exact}", "plant.seed=1"])
-                m = _mean_over_seeds(mode, scen, args.duration, [*sets, f"controller.ff_preview={exact}"],
-                                     (1,) if scen == "ideal" else seeds)
-                preview.append({"variant": name, "scenario": scen, "exact_preview": exact,
-                                "rms_error_deg_seed1": s1["rms_error_deg"], **m})
+    preview = _preview(seeds, args.duration)
     _write_csv(out / "preview.csv", preview)
-
-    # 7. figures of runs (seed 1, 5 s as in Fig. 12)
-    runs = {}
-    bursts = {}
-    for fname, variant, scen, extra in (("fig9_dob", "dob-mean", "walkon", []), ("fig11_hybrid", "hybrid", "walkon", []),
-                                        ("fig12_gacpp", "gacpp", "walkon", []), ("fig12_gacpp_dc", "gacpp-dc", "walkon", []),
-                                        ("fig11_hybrid_backlash", "hybrid", "backlash", Q1),
-                                        ("fig12_gacpp_backlash", "gacpp", "backlash", Q1),
-                                        ("fig12_gacpp_dc_backlash", "gacpp-dc", "backlash", Q1)):
-        mode, sets = VARIANTS[variant]
-        res = simulate_inprocess(make_setup(mode, scen, 5.0, [*sets, *extra, "plant.seed=1"]))
-        plot_run(res.data, {**res.summary, "mode": f"{variant} ({scen}{', first-order Q' if extra else ''})"},
-                 figs / f"{fname}.png")
-        runs[fname] = res
-    for variant in ("hybrid", "gacpp", "gacpp-dc"):  # the chatter of the backlash plant, 10 s of seed 1
-        mode, sets = VARIANTS[variant]
-        res = simulate_inprocess(make_setup(mode, "backlash", args.duration, [*sets, *Q1, "plant.seed=1"]))
-        bursts[variant] = _bursts(res.data, res.summary["Ts"])
+    runs, bursts = _run_figures(args.duration, figs)
     f10 = fig10_switching(figs / "fig10_switching.png", runs["fig11_hybrid"].data["theta_ref"],
                           runs["fig11_hybrid"].data["stance"])
     pz = fig3_pole_zero(figs / "fig3_pole_zero.png")
@@ -329,7 +374,8 @@ def main() -> int:
 
     summary = {
         "table": rows, "ablation": abl, "sweep_q": sweep_rows_q, "sweep_ts": sweep_rows_ts, "alpha0": ladder,
-        "damping": damping, "ingredients": ingredients, "in_play_mid_stance": in_play, "preview": preview, "identification": ident_rows, "ident_fig8_case": IDENT[IDENT_FIG8][0],
+        "damping": damping, "ingredients": ingredients, "in_play_mid_stance": in_play, "preview": preview,
+        "identification": ident_rows, "ident_fig8_case": IDENT[IDENT_FIG8][0],
         "fig10": f10, "fig3": pz, "analysis": analyze(), "bursts_backlash_q1": bursts,
         "loop_q1": _loop(1, 1), "loop_q2": _loop(3, 2), "loop_q1_soft": _loop(1, 1, transmission_stiffness=1.5e4),
         "stability_delay1": [r.__dict__ | {"stable": r.stable} for r in stability_table(delay_samples=1)],
@@ -339,7 +385,6 @@ def main() -> int:
     print(f"wrote {out}/comparison.csv, ablation.csv, sweep_q.csv, sweep_ts.csv, alpha0.csv, damping.csv, preview.csv, "
           f"identification.csv, reproduction.json, figures/ in {time.perf_counter() - t0:.0f} s")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -82,6 +82,9 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
     def stable(r):
         return "yes" if _yes(r["stable"]) else f"no ({r['stable_runs']}/{r['seeds']} seeds)"
 
+    def swing_pole(v):
+        return max(r["max_pole"] for r in rep["stability_delay1"] if r["variant"] == v and r["phase"] == "swing")
+
     n_seeds = len(rep["seeds"])
     lines = ["# Reproducing the paper's comparison, and going past it", "",
              "Everything below comes from two commands (a few minutes on the reference machine):", "",
@@ -113,7 +116,8 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
              f"(`{Q1}`) and with the default Q (`{Q2}`: the binomial (3 tau s + 1)/(tau s + 1)^3). Its contact "
              "damping was calibrated on the baselines (below, 'The backlash plant').", "",
              "## The table (`docs/comparison.csv`)", "",
-             "| variant | plant | Q | RMS error [deg] | max abs tau [N m] | saturation | chatter [N m] | stable | paper |",
+             "| variant | plant | Q | RMS error [deg] | max abs tau [N m] | saturation | chatter [N m] | stable "
+             "| paper |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in table:
         q = {"": "", Q1: "first-order", Q2: "rel. degree 2"}.get(r["setting"], r["setting"])
@@ -140,7 +144,7 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
         + ". ![Fig. 9](figures/fig9_dob.png)", ""]
 
     # 2. hybrid DOB
-    hb1, hb2, dc1 = row("hybrid", "backlash", Q1), row("hybrid", "backlash", Q2), row("gacpp-dc", "backlash", Q1)
+    hb1, dc1 = row("hybrid", "backlash", Q1), row("gacpp-dc", "backlash", Q1)
     bursts = rep["bursts_backlash_q1"]
     hst, hsw = bursts["hybrid"]["stance"], bursts["hybrid"]["swing"]
     lines += [
@@ -181,9 +185,9 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
         "checks them.",
         "* *Less margin in swing.* With the one-sample delay of the walkon plant the paper's form has its largest "
         "swing closed-loop pole at "
-        f"{max(r['max_pole'] for r in rep['stability_delay1'] if r['variant'] == 'gacpp-paper' and r['phase'] == 'swing'):.4f}"
+        f"{swing_pole('gacpp-paper'):.4f}"
         " for the Table-2 extremes (hybrid: "
-        f"{max(r['max_pole'] for r in rep['stability_delay1'] if r['variant'] == 'hybrid' and r['phase'] == 'swing'):.4f}"
+        f"{swing_pole('hybrid'):.4f}"
         "); on the two-mass plant its swing loop rings near 58 Hz (next section); with a drawn swing inertia near the "
         "edge the loop oscillates at the torque limit for a step (the 'no' seeds).", "",
         "The **DC-matched allowance filter** Psi = b0/(z - p) (`controller.allowance=dc`, the default) also moves the "
@@ -204,7 +208,7 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
         "combination (both forms). ![Fig. 3](figures/fig3_pole_zero.png)", ""]
 
     # 6. identification
-    I = {r["case"]: r for r in ident}
+    by_case = {r["case"]: r for r in ident}
 
     def icell(r, ph):
         if int(r[f"{ph}_valid"]) == 0 or r.get(f"{ph}_identifiable", "True") != "True":
@@ -212,7 +216,7 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
         return (f"{r[f'{ph}_valid']}/{r[f'{ph}_steps']} steps, J {_num(r[f'{ph}_J_err_pct']):+.1f} +- "
                 f"{_num(r[f'{ph}_J_err_sd_pct']):.1f} %, B within {_num(r[f'{ph}_B_err_max_pct']):.1f} %")
 
-    fig8 = I[rep["ident_fig8_case"]]
+    fig8 = by_case[rep["ident_fig8_case"]]
     lines += [
         "**6. Fig. 8 / Table 2: identification of J and B per phase.** Reproduced where the data carry the stance "
         "inertia, refused with a reason where they do not. A drive logs the torque *command*, which acts one bus "
@@ -318,10 +322,12 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
         cells = []
         for v in ("dob-mean", "hybrid", "gacpp", "gacpp-dc"):
             r = next(x for x in damping if x["transmission_damping"] == c and x["variant"] == v)
-            cells.append(f"{_f(r['rms_error_deg'], 3)} deg, {float(r['chatter_index']):.2f} N m ({r['stable_runs']}/{r['seeds']})")
+            cells.append(f"{_f(r['rms_error_deg'], 3)} deg, {float(r['chatter_index']):.2f} N m "
+                         f"({r['stable_runs']}/{r['seeds']})")
         lines.append(f"| {float(c):g} | " + " | ".join(cells) + " |")
     def dch(c, v):
-        return float(next(x for x in damping if _num(x["transmission_damping"]) == c and x["variant"] == v)["chatter_index"])
+        return float(next(x for x in damping
+                          if _num(x["transmission_damping"]) == c and x["variant"] == v)["chatter_index"])
 
     cs = sorted({_num(r["transmission_damping"]) for r in damping})
     lines += ["", f"As the contact damping falls from {cs[-1]:g} to {cs[0]:g} N m s/rad the hybrid DOB's chatter grows "
@@ -356,7 +362,8 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
     for a0 in ("-1", "-0.75", "-0.5", "-0.25", "0"):
         cells = []
         for scen, setting in sets:
-            r = next(x for x in ladder_rows(scen, setting) if x["variant"] == "gacpp" and _num(x["alpha0"]) == float(a0))
+            r = next(x for x in ladder_rows(scen, setting)
+                     if x["variant"] == "gacpp" and _num(x["alpha0"]) == float(a0))
             cells.append(f"{_f(r['rms_error_deg'], 3)} / {float(r['chatter_index']):.2f}")
         lines.append(f"| {a0} | " + " | ".join(cells) + " |")
     cells = []
@@ -367,8 +374,8 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
     beats = {}
     for scen, setting in sets:
         h = next(x for x in ladder_rows(scen, setting) if x["variant"] == "hybrid")
-        beats[(scen, setting)] = [x["alpha0"] for x in ladder_rows(scen, setting)
-                                  if x["variant"] == "gacpp" and float(x["rms_error_deg"]) < float(h["rms_error_deg"]) - 1e-9]
+        beats[(scen, setting)] = [x["alpha0"] for x in ladder_rows(scen, setting) if x["variant"] == "gacpp"
+                                  and float(x["rms_error_deg"]) < float(h["rms_error_deg"]) - 1e-9]
     lines += ["", "The residual b0/b1 shrinks with |alpha0| (the zero of Ga moves from the origin back to the sampling "
               "zero), and the RMS error with it, almost linearly. "
               + ("No alpha0 in [-1, 0] is more accurate than the hybrid DOB on any of these plants"
@@ -408,7 +415,8 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
 
     # ablation
     lines += ["## Which plant effects the ranking depends on (`docs/ablation.csv`)", "",
-              f"The walkon plant with one effect switched off at a time ({n_seeds} seeds, mean RMS error in deg, stable seeds):", "",
+              f"The walkon plant with one effect switched off at a time ({n_seeds} seeds, mean RMS error in deg, "
+              "stable seeds):", "",
               "| effect off | dob-mean | hybrid | gacpp | gacpp-dc |", "|---|---|---|---|---|"]
     effects = list(dict.fromkeys(r["effect_off"] for r in abl))
     for e in effects:
@@ -417,13 +425,16 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
             r = next(x for x in abl if x["effect_off"] == e and x["variant"] == v)
             cells.append(f"{_f(r['rms_error_deg'])} ({r['stable_runs']}/{n_seeds})")
         lines.append(f"| {e} | " + " | ".join(cells) + " |")
-    lines += ["", "No single effect changes the ranking: the conventional DOB is unstable whatever is removed, the hybrid "
-              "and DC-matched forms are stable and within a few hundredths of a degree of each other, and the paper's "
-              "allowance filter keeps its ~1.5 deg gravity residual. Quantisation is what makes the hybrid DOB's torque "
-              "noisy (its chatter index drops from "
-              f"{float(next(x for x in abl if x['effect_off'] == 'none' and x['variant'] == 'hybrid')['chatter_index']):.2f} to "
-              f"{float(next(x for x in abl if x['effect_off'] == 'quantization' and x['variant'] == 'hybrid')['chatter_index']):.2f} "
-              "N m without it).", ""]
+
+    def hybrid_chatter(effect_off):
+        return float(next(x["chatter_index"] for x in abl
+                          if x["effect_off"] == effect_off and x["variant"] == "hybrid"))
+
+    lines += ["", "No single effect changes the ranking: the conventional DOB is unstable whatever is removed, the "
+              "hybrid and DC-matched forms are stable and within a few hundredths of a degree of each other, and the "
+              "paper's allowance filter keeps its ~1.5 deg gravity residual. Quantisation is what makes the hybrid "
+              f"DOB's torque noisy (its chatter index drops from {hybrid_chatter('none'):.2f} to "
+              f"{hybrid_chatter('quantization'):.2f} N m without it).", ""]
 
     # sweeps
     def sweep_table(rows, key, label):
@@ -454,12 +465,14 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
               "throughout; the sampling zero moves towards -1 as Ts shrinks):", ""]
     lines += sweep_table(sts, "Ts_ms", "Ts [ms]")
     lines += ["", "The paper's form keeps its gravity residual at every period (b0/b1 grows towards 1 as the sampling "
-              "zero approaches -1, so its residual gets worse with faster sampling).", "![Ts sweep](figures/sweep_ts.png)", ""]
+              "zero approaches -1, so its residual gets worse with faster sampling).",
+              "![Ts sweep](figures/sweep_ts.png)", ""]
 
     # plain statement
     plants = (("ideal", ""), ("walkon", ""), ("backlash", Q1), ("backlash", Q2))
     ratios = [rms("gacpp", s, q) / rms("hybrid", s, q) for s, q in plants]
     dc_stable = all(_yes(row("gacpp-dc", s, q)["stable"]) for s, q in plants)
+    rigid14 = by_case["rigid, no lag, 14 bit, dither"]
     lines += [
         "## Which of the paper's claims hold, on which plant", "",
         "* **Holds on every plant:** the conventional DOB with the stance or the mean model is unstable and "
@@ -477,9 +490,9 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
         "* **Holds in part:** identification of J and B per phase (Fig. 8, Table 2): swing B in every case of the "
         f"table (within {max(_num(r['swing_B_err_max_pct']) for r in ident if _delay(r) == 1):.1f} % with the "
         "torque delay aligned), swing J with a rigid transmission, stance J with an encoder finer than 14 bits, "
-        f"excitation and a rigid transmission (at 14 bits {I['rigid, no lag, 14 bit, dither']['stance_valid']} of "
-        f"{I['rigid, no lag, 14 bit, dither']['stance_steps']} stance steps pass"
-        + ("" if I['rigid, no lag, 14 bit, dither'].get("stance_identifiable", "True") == "True" else
+        f"excitation and a rigid transmission (at 14 bits {rigid14['stance_valid']} of "
+        f"{rigid14['stance_steps']} stance steps pass"
+        + ("" if rigid14.get("stance_identifiable", "True") == "True" else
            ", too few: the phase is refused")
         + "); elsewhere the phase is refused with its reason.",
         "* **Does not hold on any plant:** the hybrid DOB's RMS error of 1.6040 (every hybrid row is below "
@@ -488,7 +501,8 @@ def render(d: Path) -> str:  # noqa: C901 - one document, read top to bottom
         "b0/b1 residual; "
         + ("no alpha0 in [-1, 0] does better than the hybrid DOB" if not any(beats.values()) else
            "only some alpha0 close to 0 come near the hybrid DOB")
-        + ". The DC-matched form is about as accurate as the hybrid DOB and quieter than either, not 80 % more accurate.",
+        + ". The DC-matched form is about as accurate as the hybrid DOB and quieter than either, not 80 % more "
+          "accurate.",
         "", "## Why the simulation and the paper disagree", "",
         "* The paper's numbers come from one wearer on hardware; the unmodelled effects it blames (encoder "
         "resolution, actuator bandwidth, compliance, computation delay, the wearer's own torques) are set here from "

@@ -11,11 +11,15 @@ Pacing
 exactly one cycle period per SYNC, so the co-simulation runs as fast as the machine allows and
 is deterministic.  With the emulator in this process, the wait for the TPDOs goes on past
 ``tpdo_timeout`` as long as the emulator still answers SYNCs (a stall of this machine is not a
-missed cycle; an emulated silence is); with a drive elsewhere, ``tpdo_timeout`` applies.  ``wallclock``: the SYNC of the step ending at ``t + h`` waits for that instant
-of the wall clock (counted from the first step), as a real drive needs.  A step that starts after
-its SYNC instant sends the SYNC at once and shifts the grid by the delay (no burst of SYNCs to
-catch up); such cycles (late by over a tenth of a period) are counted in
-:attr:`DriveAdapter.overruns`, and the first one is reported as a warning.  ``auto``: lock-step with the emulator, wall clock otherwise.
+missed cycle; an emulated silence is); with a drive elsewhere, ``tpdo_timeout`` applies.
+
+``wallclock``: the SYNC of the step ending at ``t + h`` waits for that instant of the wall clock
+(counted from the first step), as a real drive needs.  A step that starts after its SYNC instant
+sends the SYNC at once and shifts the grid by the delay (no burst of SYNCs to catch up); such
+cycles (late by over a tenth of a period) are counted in :attr:`DriveAdapter.overruns`, and the
+first one is reported as a warning.
+
+``auto``: lock-step with the emulator, wall clock otherwise.
 """
 
 from __future__ import annotations

@@ -232,7 +232,8 @@ class Cia402Drive:
         try:
             data = self.node.sdo.upload(index, sub)
         except SdoAbortedError as exc:
-            raise DriveConfigError(f"drive {self._where()}: reading 0x{index:04X}:{sub:02X} was refused ({exc})") from None
+            raise DriveConfigError(f"drive {self._where()}: reading 0x{index:04X}:{sub:02X} was refused "
+                                   f"({exc})") from None
         except SdoCommunicationError as exc:
             raise DriveNotFoundError(f"drive {self._where()}: no SDO answer for 0x{index:04X}:{sub:02X} "
                                      f"within {self.config.sdo_timeout} s ({exc})") from None
@@ -274,7 +275,8 @@ class Cia402Drive:
             node = canopen.RemoteNode(int(cfg.node_id), str(od))
         except Exception as exc:
             bus.shutdown()
-            raise DriveConfigError(f"drive {self._where()}: object dictionary {str(od)!r} cannot be read: {exc}") from None
+            raise DriveConfigError(f"drive {self._where()}: object dictionary {str(od)!r} cannot be read: "
+                                   f"{exc}") from None
         network.add_node(node)
         node.sdo.RESPONSE_TIMEOUT = float(cfg.sdo_timeout)
         self.network, self.node = network, node
@@ -321,7 +323,8 @@ class Cia402Drive:
         elif rated_mnm > 0:
             self.rated_torque = rated_mnm / 1000.0
         else:
-            raise DriveConfigError(f"drive {self._where()}: the rated torque 0x6076 is 0; set the parameter rated_torque")
+            raise DriveConfigError(f"drive {self._where()}: the rated torque 0x6076 is 0; set the parameter "
+                                   "rated_torque")
         permille = round(cfg.max_torque * 1000.0 / self.rated_torque)
         if not 1 <= permille <= 0xFFFF:
             raise DriveConfigError(f"drive {self._where()}: max_torque = {cfg.max_torque} N m is {permille} per mille "
@@ -396,7 +399,8 @@ class Cia402Drive:
                     raise DriveConfigError(f"drive {self._where()}: mapping {'R' if kind == 'r' else 'T'}PDO {n} was "
                                            f"refused ({exc})") from None
                 except SdoCommunicationError as exc:
-                    raise DriveNotFoundError(f"drive {self._where()}: no SDO answer while mapping the PDOs ({exc})") from None
+                    raise DriveNotFoundError(f"drive {self._where()}: no SDO answer while mapping the PDOs "
+                                             f"({exc})") from None
                 finally:
                     if pdo.cob_id is not None and pdo.cob_id in self.network.subscribers:
                         try:  # the cyclic data is handled below, not by canopen's PdoMap

@@ -329,7 +329,8 @@ class EmulatedDrive:
         with self._lock:
             return {
                 "plant": self.plant.get_state(),
-                "state": int(self._state), "cw": self._cw, "mode": self._mode, "target": self._target, "fine": self._fine,
+                "state": int(self._state), "cw": self._cw, "mode": self._mode, "target": self._target,
+                "fine": self._fine,
                 "stance": self._stance, "error_code": self._error_code, "error_register": self._error_register,
                 "errors": list(self._errors), "fault_done": self._fault_done, "silent_left": self._silent_left,
                 "silent_started": self._silent_started, "sync_count": self.sync_count,
@@ -598,7 +599,8 @@ class EmulatedDrive:
         od = self.node.object_dictionary
         rpdos, tpdos = {}, []
         for n in range(512):
-            for comm, mapping, out in ((P.RPDO_COMM + n, P.RPDO_MAP + n, False), (P.TPDO_COMM + n, P.TPDO_MAP + n, True)):
+            for comm, mapping, out in ((P.RPDO_COMM + n, P.RPDO_MAP + n, False),
+                                       (P.TPDO_COMM + n, P.TPDO_MAP + n, True)):
                 if comm not in od or mapping not in od:
                     continue
                 cob = self._param(comm, 1)

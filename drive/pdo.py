@@ -67,7 +67,8 @@ class PdoLayout:
             try:
                 var = _variable(od, index, sub)
             except KeyError:
-                raise ValueError(f"PDO mapping: object 0x{index:04X}:{sub:02X} is not in the object dictionary") from None
+                raise ValueError(f"PDO mapping: object 0x{index:04X}:{sub:02X} is not in the object "
+                                 "dictionary") from None
             code = _CODES.get(var.data_type)
             if code is None or code[1] != bits:
                 raise ValueError(f"PDO mapping: object 0x{index:04X}:{sub:02X} ({var.name}) mapped with {bits} bits; "

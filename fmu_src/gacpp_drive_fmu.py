@@ -54,7 +54,9 @@ def _close(holder: list) -> None:
 
 def _resolution(value: float):
     """A scale of 0x6064 / 0x606C: a sign (the drive's counting direction) and 1e-12 ... 1 in magnitude."""
-    return None if 1e-12 <= abs(value) <= 1.0 else "must be between 1e-12 and 1 in magnitude (its sign sets the direction)"
+    if 1e-12 <= abs(value) <= 1.0:
+        return None
+    return "must be between 1e-12 and 1 in magnitude (its sign sets the direction)"
 
 
 #: the largest object dictionary (EDS/DCF) read [bytes]: real ones are well under 1 MB
@@ -102,7 +104,8 @@ class CanopenDriveSlave(FmuSlaveBase):
                       description="missed cycles in a row that hold the last values; one more is an error"),
         Var.parameter("boot_timeout", 1.0, unit="s", max=10.0, validator=positive,
                       description="wait for the boot-up after the NMT reset at initialisation"),
-        Var.parameter("sdo_timeout", 0.3, unit="s", max=5.0, validator=positive, description="wait for each SDO answer"),
+        Var.parameter("sdo_timeout", 0.3, unit="s", max=5.0, validator=positive,
+                      description="wait for each SDO answer"),
         Var.parameter("pacing", 0, type="Integer", min=0, max=2,
                       description="SYNC timing (0 = auto, 1 = lockstep, 2 = wallclock): auto is lockstep with the "
                                   "emulator and wallclock with a real drive"),
@@ -130,7 +133,8 @@ class CanopenDriveSlave(FmuSlaveBase):
                                   "field without a parameter here, fault_at (s), fault_code, silent_at (s), "
                                   "silent_cycles (0 = for good)"),
         # ---- inputs
-        Var.input("tau", 0.0, unit="N.m", description="joint torque command, held over the step (clamped to max_torque)"),
+        Var.input("tau", 0.0, unit="N.m",
+                  description="joint torque command, held over the step (clamped to max_torque)"),
         Var.input("stance", True, type="Boolean",
                   description="load side: body (stance) or free shank (swing); sent to the emulated drive only"),
         Var.input("fault_reset", False, type="Boolean",

@@ -374,7 +374,8 @@ ILLEGAL = {
     "set an output": (
         _init, lambda p: p.set_real("theta", 1.5), "fmi2SetReal: output 'theta' cannot be set (value 1.5 refused)"),
     "NaN input": (
-        _init, lambda p: p.set_real("tau", float("nan")), "fmi2SetReal: input 'tau' = nan refused: the value is not finite"),
+        _init, lambda p: p.set_real("tau", float("nan")),
+        "fmi2SetReal: input 'tau' = nan refused: the value is not finite"),
     "infinite input": (
         _init, lambda p: p.set_real("tau", float("-inf")), "input 'tau' = -inf refused: the value is not finite"),
     "Boolean neither true nor false": (
@@ -383,7 +384,8 @@ ILLEGAL = {
     "negative inertia": (
         lambda p: None, lambda p: p.set_real("J_stance", -1.0), "parameter 'J_stance' = -1.0 refused: it must be > 0"),
     "NaN parameter": (
-        lambda p: None, lambda p: p.set_real("g", float("nan")), "parameter 'g' = nan refused: the value is not finite"),
+        lambda p: None, lambda p: p.set_real("g", float("nan")),
+        "parameter 'g' = nan refused: the value is not finite"),
     "zero torque limit": (
         lambda p: None, lambda p: p.set_real("tau_max", 0.0), "parameter 'tau_max' = 0.0 refused: it must be > 0"),
     "fixed parameter after initialisation": (

@@ -109,7 +109,8 @@ def test_contract_mismatch_is_refused_with_names(project_fmus, tmp_path):
     start = xml.index('name="theta"')
     seg = xml[start:xml.index("</ScalarVariable>", start)]
     bad_unit = _tamper(plant, tmp_path / "deg.fmu", seg.encode(), seg.replace('unit="rad"', 'unit="deg"').encode())
-    with pytest.raises(ContractError, match=r"variable 'theta': expected causality output, type Real, unit rad; found unit deg, which has no entry"):
+    with pytest.raises(ContractError, match=r"variable 'theta': expected causality output, type Real, unit rad; "
+                                            r"found unit deg, which has no entry"):
         CoSimulation({**_roles(project_fmus), "plant": bad_unit})
     renamed = _tamper(plant, tmp_path / "renamed.fmu", b'name="omega"', b'name="omega_knee"')
     with pytest.raises(ContractError, match="variable 'omega'.*no such variable"):

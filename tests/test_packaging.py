@@ -296,7 +296,8 @@ def test_ssp_structure(ssp, fmus):
     for c in conns:
         assert c.get("startElement") in comps and c.get("endElement") in comps
     connectors = {(comp.get("name"), c.get("name")): c
-                  for comp in root.findall(".//ssd:Component", ns) for c in comp.findall("ssd:Connectors/ssd:Connector", ns)}
+                  for comp in root.findall(".//ssd:Component", ns)
+                  for c in comp.findall("ssd:Connectors/ssd:Connector", ns)}
     assert connectors[("plant", "theta")].find("ssc:Real", ns).get("unit") == "rad"
     assert connectors[("controller", "tau")].find("ssc:Real", ns).get("unit") == "N.m"
     assert connectors[("pattern", "stance")].find("ssc:Boolean", ns) is not None

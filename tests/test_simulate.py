@@ -103,7 +103,8 @@ def test_paper_ranking_on_the_ideal_plant():
     hybrid DOB: stable; GACPP with the paper's allowance filter: stable, but left with the
     b0/b1 gravity residual; DC-matched allowance filter: the residual is gone."""
     s = {name: simulate_inprocess(make_setup(mode, "ideal", 4.0, sets)).summary
-         for name, mode, sets in (("dob", "dob", []), ("hybrid", "hybrid", []), ("paper", "gacpp", ["controller.allowance=paper"]),
+         for name, mode, sets in (("dob", "dob", []), ("hybrid", "hybrid", []),
+                                  ("paper", "gacpp", ["controller.allowance=paper"]),
                                   ("dc", "gacpp", ["controller.allowance=dc"]))}
     assert not s["dob"]["stable"] and s["dob"]["saturation_fraction"] > 0.1
     assert s["hybrid"]["stable"] and s["paper"]["stable"] and s["dc"]["stable"]
@@ -196,7 +197,8 @@ def test_the_paper_preset_is_one_flag_away_and_an_unstable_run_says_what_to_try(
     assert "swing phase from 5.000 s" in lines[0] and "try the recommended preset" in lines[0]
     summary = json.loads((tmp_path / "p" / "summary.json").read_text())
     assert summary["stable"] is False and summary["preset"] == "paper"
-    assert summary["setup"]["controller"]["allowance"] == "paper" and summary["setup"]["controller"]["ff_preview"] is False
+    assert summary["setup"]["controller"]["allowance"] == "paper"
+    assert summary["setup"]["controller"]["ff_preview"] is False
     ok = _cli("simulate", "--engine", "inprocess", "--duration", "5", "--out", str(tmp_path / "r"))
     assert ok.returncode == 0 and "unstable:" not in ok.stdout
     assert json.loads((tmp_path / "r" / "summary.json").read_text())["stable"] is True

@@ -362,7 +362,8 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
 
 def _platforms(fmu: Path) -> set[str]:
     with zipfile.ZipFile(fmu) as z:
-        return {n.split("/")[1] for n in z.namelist() if n.startswith("binaries/") and n.count("/") >= 2 and n.split("/")[1]}
+        return {n.split("/")[1] for n in z.namelist()
+                if n.startswith("binaries/") and n.count("/") >= 2 and n.split("/")[1]}
 
 
 def _copy_zip(src: Path, dst: Path, drop=()) -> None:

@@ -153,10 +153,12 @@ def reference_signals(duration: float = REF_DURATION) -> dict[str, dict]:
     ctrl_inputs = {"time": time[:-1], "theta_ref": d["theta_ref"], "theta_ref_preview": d["theta_ref_preview"],
                    "theta": d["theta"], "stance": d["stance"].astype(int)}
     ctrl_outputs = ("tau", "d_hat", "r", "theta_hat", "u_c", "dither")
-    ctrl_out = {"time": time[:-1], **{k: v[:-1] for k, v in shifted(ctrl_outputs, dict.fromkeys(ctrl_outputs, 0.0)).items()}}
+    ctrl_shifted = shifted(ctrl_outputs, dict.fromkeys(ctrl_outputs, 0.0))
+    ctrl_out = {"time": time[:-1], **{k: v[:-1] for k, v in ctrl_shifted.items()}}
     plant_inputs = {"time": time[:-1], "tau": d["tau"], "stance": d["stance"].astype(int)}
     # plant outputs at t_k are the recorded plant signals at t_k (they are the state after step k-1)
-    plant_out = {"time": time[:-1], **{k: d[k] for k in ("theta", "omega", "theta_true", "tau_applied", "d_human", "J", "B")}}
+    plant_out = {"time": time[:-1],
+                 **{k: d[k] for k in ("theta", "omega", "theta_true", "tau_applied", "d_human", "J", "B")}}
     return {
         "GaitPattern": {"out": pattern_out, "in": None},
         "GacppController": {"out": ctrl_out, "in": ctrl_inputs},

@@ -41,8 +41,8 @@ from gacpp.fmu.packaging import package_system
 from gacpp.fmu.references import REF_DURATION, reference_signals, write_reference_files
 from gacpp.fmu.sources import fmu_src_file, sources_digest, sources_fingerprint
 
-__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "FMI3_DIR", "role_fmus", "build_all", "build_python_fmu",
-           "build_native_fmu", "is_current", "ensure_built"]
+__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "FMI3_DIR", "role_fmus", "build_all",
+           "build_python_fmu", "build_native_fmu", "is_current", "ensure_built"]
 
 logger = logging.getLogger(__name__)
 

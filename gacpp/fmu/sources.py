@@ -23,7 +23,8 @@ from typing import Sequence
 
 from gacpp.errors import MissingFileError
 
-__all__ = ["SUBPACKAGES", "package_dir", "fmu_src_file", "stage_gacpp", "sources_digest", "sources_fingerprint", "SLAVE_BASE"]
+__all__ = ["SUBPACKAGES", "package_dir", "fmu_src_file", "stage_gacpp", "sources_digest", "sources_fingerprint",
+           "SLAVE_BASE"]
 
 #: subpackages of gacpp an FMU can carry
 SUBPACKAGES = ("core", "plants", "drive")

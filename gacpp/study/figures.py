@@ -1,4 +1,5 @@
-"""Figures that correspond to the paper's (Figs. 3, 8, 10; Figs. 9, 11, 12 are gacpp.plotting.plot_run) and the two sweeps it does not show.
+"""Figures that correspond to the paper's (Figs. 3, 8, 10; Figs. 9, 11, 12 are
+gacpp.study.plotting.plot_run) and the two sweeps it does not show.
 
 Every function writes one PNG and returns the numbers it plotted, so that a document can quote
 them and a test can check them.
@@ -28,12 +29,14 @@ def fig3_pole_zero(path: str | Path, Ts: float = 1e-3) -> dict:
     data = pole_zero_data(Ts)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.8))
     th = np.linspace(0, 2 * np.pi, 400)
-    for ax, title, key in ((axes[0], "(a) G = Bo/Ao", "zero_G"), (axes[1], "(b) G + Psi (paper, alpha0 = -1)", "zero_Ga_paper")):
+    for ax, title, key in ((axes[0], "(a) G = Bo/Ao", "zero_G"),
+                           (axes[1], "(b) G + Psi (paper, alpha0 = -1)", "zero_Ga_paper")):
         ax.plot(np.cos(th), np.sin(th), "k:", lw=0.8)
         for phase, color in (("stance", "C0"), ("swing", "C1")):
             rows = data[phase]
             ax.plot([r[key] for r in rows], [0] * len(rows), "o", mfc="none", color=color, label=f"{phase} zeros")
-            ax.plot([r["poles"][1] for r in rows] + [1.0], [0] * (len(rows) + 1), "x", color=color, label=f"{phase} poles")
+            ax.plot([r["poles"][1] for r in rows] + [1.0], [0] * (len(rows) + 1), "x", color=color,
+                    label=f"{phase} poles")
         ax.set_title(title)
         ax.set_aspect("equal")
         ax.set_xlim(-1.2, 1.2)
@@ -120,7 +123,8 @@ def fig_sweep(path: str | Path, results: dict[str, list[dict]], xlabel: str, tit
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for i, (name, rows) in enumerate(results.items()):
         x = [r["value"] for r in rows]
-        y = [r["rms_error_deg"] if r["rms_error_deg"] is not None and math.isfinite(r["rms_error_deg"]) else np.nan for r in rows]
+        y = [r["rms_error_deg"] if r["rms_error_deg"] is not None and math.isfinite(r["rms_error_deg"]) else np.nan
+             for r in rows]
         ax.plot(x, y, "-", color=f"C{i}", lw=1, label=name)
         for xi, yi, r in zip(x, y, rows):
             ax.plot([xi], [yi], "o", color=f"C{i}", mfc=f"C{i}" if r["stable"] else "none",
@@ -173,7 +177,8 @@ def fig_robustness(path: str | Path, result: dict) -> dict:
         ax.plot(gb[~bad], gj[~bad], "o", color="C0", ms=3, mfc="none", mew=0.8, label="guards' reach: stable")
         verdict = "all stable" if gr["all_stable"] else f"worst |z| {gr['worst']['modulus']:.3f}"
         rng = gr["stable_b_range"]
-        keep = "" if rng is None or gr["all_stable"] else f"\nstable for every J while B is x{rng[0]:.3g}..x{rng[1]:.3g}"
+        keep = ("" if rng is None or gr["all_stable"]
+                else f"\nstable for every J while B is x{rng[0]:.3g}..x{rng[1]:.3g}")
         ax.set_title(f"{phase}: guards' reach {verdict}{keep}", fontsize=10)
         ax.plot([1.0], [1.0], "w*", ms=10, mec="k")
         ax.set_xscale("log")
