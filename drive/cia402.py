@@ -289,6 +289,24 @@ class Cia402Drive:
         self._connected = True
 
     def _connect_node(self) -> None:
+        """Reset the node's communication, check that it is a CiA 402 drive with cyclic synchronous
+        torque, configure its torque limit, timing and PDOs, and enter that mode."""
+        self._await_boot()
+        self.node.emcy.add_callback(self._on_emcy)
+        self._check_profile()
+        self._set_torque_limit()
+        self._set_timing()
+        self._map_pdos()
+        self._enter_cst()
+        self._check_scaling()
+        if self.config.check_watchdog:
+            self._check_watchdog()
+        self._state()
+        self._read_actual()
+        self._comm_ok = True  # the drive answers
+
+    def _await_boot(self) -> None:
+        """NMT reset communication and wait for the boot-up; without one, an SDO answer will do (with a warning)."""
         cfg, node, network = self.config, self.node, self.network
         booted = threading.Event()
 
@@ -308,7 +326,9 @@ class Cia402Drive:
                     f"no CANopen drive answered as {self._where()}: no boot-up within {cfg.boot_timeout} s after "
                     f"NMT reset communication and no SDO answer for 0x1000") from None
             self.events.append(("warning", f"drive {self._where()} sent no boot-up after NMT reset communication"))
-        node.emcy.add_callback(self._on_emcy)
+
+    def _check_profile(self) -> None:
+        """The device type is CiA 402, and its supported modes include cyclic synchronous torque."""
         device = self._sdo_read(P.DEVICE_TYPE, 0, "I")
         if device & 0xFFFF != P.CIA402_PROFILE:
             raise DriveConfigError(f"drive {self._where()}: device type 0x{device:08X} is not a CiA 402 drive "
@@ -317,6 +337,10 @@ class Cia402Drive:
         if not modes & P.SUPPORTED_CST:
             raise DriveConfigError(f"drive {self._where()}: supported drive modes 0x6502 = 0x{modes:08X} do not "
                                    "include cyclic synchronous torque (bit 9)")
+
+    def _set_torque_limit(self) -> None:
+        """The rated torque (the parameter, else 0x6076) and max_torque written to 0x6072 in per mille of it."""
+        cfg = self.config
         rated_mnm = self._sdo_read(P.RATED_TORQUE, 0, "I")
         if cfg.rated_torque > 0:
             self.rated_torque = float(cfg.rated_torque)
@@ -333,6 +357,10 @@ class Cia402Drive:
             self.events.append(("warning", f"max_torque {cfg.max_torque} N m exceeds the target torque range "
                                            f"+-{_INT16 * self.rated_torque / 1000:.3f} N m of 0x6071"))
         self._sdo_write(P.MAX_TORQUE, 0, "H", permille)
+
+    def _set_timing(self) -> None:
+        """The SYNC period as the cycle and interpolation periods (where the drive has them), and the SYNC's COB-ID."""
+        cfg = self.config
         self._write_optional(P.CYCLE_PERIOD, 0, "I", round(cfg.sync_period * 1e6))
         value, exponent = _interpolation_period(cfg.sync_period)
         if self._has(P.INTERPOLATION_PERIOD, 1) and self._has(P.INTERPOLATION_PERIOD, 2):
@@ -340,7 +368,9 @@ class Cia402Drive:
             self._write_optional(P.INTERPOLATION_PERIOD, 2, "b", exponent)
         if self._has(P.COB_ID_SYNC):
             self._sync_cob = self._sdo_read(P.COB_ID_SYNC, 0, "I") & 0x7FF
-        self._map_pdos()
+
+    def _enter_cst(self) -> None:
+        """0x6060 = cyclic synchronous torque, and wait until 0x6061 shows it."""
         self._sdo_write(P.MODES_OF_OPERATION, 0, "b", P.MODE_CST)
         deadline = time.monotonic() + _STATE_TIMEOUT
         while self._sdo_read(P.MODES_DISPLAY, 0, "b") != P.MODE_CST:
@@ -348,12 +378,6 @@ class Cia402Drive:
                 raise DriveConfigError(f"drive {self._where()}: modes of operation display 0x6061 does not show 10 "
                                        "(cyclic synchronous torque) after 0x6060 = 10")
             time.sleep(0.005)
-        self._check_scaling()
-        if cfg.check_watchdog:
-            self._check_watchdog()
-        self._state()
-        self._read_actual()
-        self._comm_ok = True  # the drive answers
 
     def _write_optional(self, index: int, sub: int, fmt: str, value: int) -> None:
         if not self._has(index, sub):
@@ -570,47 +594,15 @@ class Cia402Drive:
             raise DriveError(f"drive {self._where()}: cycle() before enable()")
         ev = self.events = []
         st = P.decode_state(self._sw)
-        edge = bool(fault_reset) and not self._prev_reset
-        self._prev_reset = bool(fault_reset)
-        cw = None
-        if edge:
-            self._stopped = False
-            self._comm_lost = False
-            if st in _FAULTS:
-                cw = P.CW_FAULT_RESET
-                self._resetting = True
-            else:
-                self._fault = False
-                self._fault_code = 0
-            self._reenable = True
-            ev.append(("info", f"explicit fault reset of drive {self._where()}"))
-        if cw is None:
-            if self._latched():
-                cw = P.CW_SHUTDOWN
-            elif self._reenable:
-                cw = P.next_controlword(st)
-                if cw is None:
-                    cw = P.CW_SHUTDOWN if st is S.QUICK_STOP_ACTIVE else self._cw & ~P.CW_FAULT_RESET
-            else:
-                cw = P.CW_ENABLE_OPERATION
-        self._cw = cw
-        torque = self.quantize(tau) if self._torque_allowed(st) else 0
-        allowed = self._torque_allowed(st)
-        fine = 0.0
-        if allowed:
-            limit = self.config.max_torque
-            fine = limit if tau > limit else -limit if tau < -limit else float(tau)
-        values = {P.CONTROLWORD: cw, P.TARGET_TORQUE: torque, P.LOAD_PHASE: 1 if stance else 0, P.FINE_TORQUE: fine}
-        network = self.network
-        for cob, layout in self._rpdos:
-            network.send_message(cob, layout.pack([values[i] for i, _ in layout.keys]))
+        self._cw = cw = self._controlword(st, fault_reset, ev)
+        self._send_command(cw, tau, stance, st)
         t_rpdo = time.perf_counter()
         if deadline is not None:
             _wait_until(deadline)
         self._got = set()
         self._event.clear()
         t_sync = time.perf_counter()
-        network.send_message(self._sync_cob, b"")
+        self.network.send_message(self._sync_cob, b"")
         received = self._event.wait(self.config.tpdo_timeout)
         if not received and keep_waiting is not None:
             give_up = time.monotonic() + _MAX_PATIENCE
@@ -625,54 +617,102 @@ class Cia402Drive:
             if code & 0xFF00:
                 emcy.append(code)
         if received:
-            self._decode()
-            self._misses = 0
-            self._comm_ok = True
-            st = P.decode_state(self._sw)
-            if self._resetting:
-                self._resetting = False
-                if st in _FAULTS:
-                    ev.append(("error", f"drive {self._where()} is still in fault {P.describe_error(self._err)} after "
-                                        "the fault reset"))
-                else:
-                    self._fault = False
-                    self._fault_code = 0
-            if st in _FAULTS or emcy:
-                if not self._fault:
-                    self._fault = True
-                    self._fault_code = self._err or (emcy[-1] if emcy else 0)
-                    source = "EMCY" if emcy and st not in _FAULTS else "statusword"
-                    ev.append(("error", f"drive {self._where()}: fault {P.describe_error(self._fault_code)} "
-                                        f"({source}, state '{st.name.lower()}'); torque set to zero; a rising edge "
-                                        "of fault_reset resets it"))
-            elif st is S.OPERATION_ENABLED:
-                if self._reenable and not self._latched():
-                    self._reenable = False
-                    ev.append(("info", f"drive {self._where()} is in 'operation enabled' again"))
-            elif not (self._reenable or self._latched()):
-                self._stopped = True
-                ev.append(("error", f"drive {self._where()} left 'operation enabled' on its own (now "
-                                    f"'{st.name.lower()}', statusword 0x{self._sw:04X}, error code "
-                                    f"{P.describe_error(self._err)}); torque set to zero; a rising edge of "
-                                    "fault_reset re-enables it"))
+            self._on_answer(emcy, ev)
         else:
-            self._misses += 1
-            self._comm_ok = False
-            allowed = int(self.config.allowed_misses)
-            if emcy and not self._fault:
-                self._fault = True
-                self._fault_code = emcy[-1]
-                ev.append(("error", f"drive {self._where()}: EMCY {P.describe_error(emcy[-1])}; torque set to zero"))
-            if self._misses > allowed:
-                if not self._comm_lost:
-                    self._comm_lost = True
-                    ev.append(("error", f"no TPDO from drive {self._where()} for {self._misses} cycles in a row "
-                                        f"(allowed_misses = {allowed}, tpdo_timeout = {self.config.tpdo_timeout} s): "
-                                        "torque set to zero; a rising edge of fault_reset resumes"))
-            else:
-                ev.append(("warning", f"no TPDO from drive {self._where()} within {self.config.tpdo_timeout} s "
-                                      f"(miss {self._misses} of {allowed} allowed): last values held"))
+            self._on_miss(emcy, ev)
         return self.sample()
+
+    def _controlword(self, st: P.DriveState, fault_reset: bool, ev: list) -> int:
+        """The controlword of this cycle: a rising edge of ``fault_reset`` clears the latches (and
+        resets a drive fault); a latch shuts down; after a reset the CiA 402 path back to
+        'operation enabled'."""
+        edge = bool(fault_reset) and not self._prev_reset
+        self._prev_reset = bool(fault_reset)
+        if edge:
+            self._stopped = False
+            self._comm_lost = False
+            self._reenable = True
+            ev.append(("info", f"explicit fault reset of drive {self._where()}"))
+            if st in _FAULTS:
+                self._resetting = True
+                return P.CW_FAULT_RESET
+            self._fault = False
+            self._fault_code = 0
+        if self._latched():
+            return P.CW_SHUTDOWN
+        if self._reenable:
+            cw = P.next_controlword(st)
+            if cw is None:
+                cw = P.CW_SHUTDOWN if st is S.QUICK_STOP_ACTIVE else self._cw & ~P.CW_FAULT_RESET
+            return cw
+        return P.CW_ENABLE_OPERATION
+
+    def _send_command(self, cw: int, tau: float, stance: bool, st: P.DriveState) -> None:
+        """The RPDOs: controlword, target torque (zero unless torque is allowed), load phase and fine torque."""
+        allowed = self._torque_allowed(st)
+        torque = self.quantize(tau) if allowed else 0
+        fine = 0.0
+        if allowed:
+            limit = self.config.max_torque
+            fine = limit if tau > limit else -limit if tau < -limit else float(tau)
+        values = {P.CONTROLWORD: cw, P.TARGET_TORQUE: torque, P.LOAD_PHASE: 1 if stance else 0, P.FINE_TORQUE: fine}
+        network = self.network
+        for cob, layout in self._rpdos:
+            network.send_message(cob, layout.pack([values[i] for i, _ in layout.keys]))
+
+    def _on_answer(self, emcy: list[int], ev: list) -> None:
+        """The TPDOs came: decode them, end a fault reset, and latch a fault (statusword or EMCY) or
+        a drive that left 'operation enabled' on its own."""
+        self._decode()
+        self._misses = 0
+        self._comm_ok = True
+        st = P.decode_state(self._sw)
+        if self._resetting:
+            self._resetting = False
+            if st in _FAULTS:
+                ev.append(("error", f"drive {self._where()} is still in fault {P.describe_error(self._err)} after "
+                                    "the fault reset"))
+            else:
+                self._fault = False
+                self._fault_code = 0
+        if st in _FAULTS or emcy:
+            if not self._fault:
+                self._fault = True
+                self._fault_code = self._err or (emcy[-1] if emcy else 0)
+                source = "EMCY" if emcy and st not in _FAULTS else "statusword"
+                ev.append(("error", f"drive {self._where()}: fault {P.describe_error(self._fault_code)} "
+                                    f"({source}, state '{st.name.lower()}'); torque set to zero; a rising edge "
+                                    "of fault_reset resets it"))
+        elif st is S.OPERATION_ENABLED:
+            if self._reenable and not self._latched():
+                self._reenable = False
+                ev.append(("info", f"drive {self._where()} is in 'operation enabled' again"))
+        elif not (self._reenable or self._latched()):
+            self._stopped = True
+            ev.append(("error", f"drive {self._where()} left 'operation enabled' on its own (now "
+                                f"'{st.name.lower()}', statusword 0x{self._sw:04X}, error code "
+                                f"{P.describe_error(self._err)}); torque set to zero; a rising edge of "
+                                "fault_reset re-enables it"))
+
+    def _on_miss(self, emcy: list[int], ev: list) -> None:
+        """No TPDOs: the last values are held, an EMCY latches a fault, and more than
+        ``allowed_misses`` misses in a row latch the loss of communication."""
+        self._misses += 1
+        self._comm_ok = False
+        allowed = int(self.config.allowed_misses)
+        if emcy and not self._fault:
+            self._fault = True
+            self._fault_code = emcy[-1]
+            ev.append(("error", f"drive {self._where()}: EMCY {P.describe_error(emcy[-1])}; torque set to zero"))
+        if self._misses > allowed:
+            if not self._comm_lost:
+                self._comm_lost = True
+                ev.append(("error", f"no TPDO from drive {self._where()} for {self._misses} cycles in a row "
+                                    f"(allowed_misses = {allowed}, tpdo_timeout = {self.config.tpdo_timeout} s): "
+                                    "torque set to zero; a rising edge of fault_reset resumes"))
+        else:
+            ev.append(("warning", f"no TPDO from drive {self._where()} within {self.config.tpdo_timeout} s "
+                                  f"(miss {self._misses} of {allowed} allowed): last values held"))
 
     def _decode(self) -> None:
         for cob, layout in self._tpdos:

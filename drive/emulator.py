@@ -651,26 +651,13 @@ class EmulatedDrive:
                 self._crash("SYNC", exc)
 
     def _cycle(self) -> None:
+        """One SYNC: the RPDOs received since the last one take effect, the injected faults and
+        silences start, the plant integrates one period, and the TPDOs due are sent."""
         self.sync_count += 1
         self._last_rx = time.monotonic()
         if not self._params:
             self._refresh_params()
-        # the RPDOs received since the last SYNC take effect now
-        for cob, layout in self._rpdos.items():
-            data = self._latest.get(cob)
-            if data is None:
-                continue
-            for (index, _sub), value in zip(layout.keys, layout.unpack(data)):
-                if index == P.CONTROLWORD:
-                    self._controlword(value)
-                elif index == P.TARGET_TORQUE:
-                    self._target = value
-                elif index == P.LOAD_PHASE:
-                    self._stance = bool(value)
-                elif index == P.FINE_TORQUE:
-                    self._fine = value if math.isfinite(value) else None
-                elif index == P.MODES_OF_OPERATION and value in (0, P.MODE_CST):
-                    self._mode = value
+        self._apply_rpdos()
         if self._qs_pending and self._state is S.QUICK_STOP_ACTIVE:
             self._qs_pending = False  # a torque drive has nothing to ramp down: done at once
             self._state = S.SWITCH_ON_DISABLED
@@ -699,6 +686,24 @@ class EmulatedDrive:
                 self._send_raw(cob, layout.pack([self._process_value(i) if i in _PROCESS else self._param(i, s)
                                                  for i, s in layout.keys]))
         self.last_tpdo_sync = count
+
+    def _apply_rpdos(self) -> None:
+        """The values of the RPDOs received since the last SYNC (they take effect at the SYNC)."""
+        for cob, layout in self._rpdos.items():
+            data = self._latest.get(cob)
+            if data is None:
+                continue
+            for (index, _sub), value in zip(layout.keys, layout.unpack(data)):
+                if index == P.CONTROLWORD:
+                    self._controlword(value)
+                elif index == P.TARGET_TORQUE:
+                    self._target = value
+                elif index == P.LOAD_PHASE:
+                    self._stance = bool(value)
+                elif index == P.FINE_TORQUE:
+                    self._fine = value if math.isfinite(value) else None
+                elif index == P.MODES_OF_OPERATION and value in (0, P.MODE_CST):
+                    self._mode = value
 
     def _crash(self, what: str, exc: BaseException) -> None:
         self.error = f"{what} handler failed: {type(exc).__name__}: {exc}"

@@ -286,12 +286,15 @@ class CanopenDriveSlave(FmuSlaveBase):
                     self._adapter_key = None
 
     def _apply_safe_outputs(self):
-        """The error state begins: besides the safe outputs, stop the drive's torque."""
+        """The error state begins: besides the safe outputs, stop the drive's torque and release
+        the bus. A connection that never enabled the drive is released too: left to the
+        finaliser, it would be closed whenever the garbage collector runs, in whatever thread,
+        while another instance may be talking to the same drive."""
         super()._apply_safe_outputs()
         adapter = getattr(self, "_holder", [None])[0]
-        if adapter is not None and adapter.enabled:
+        if adapter is not None:
             try:
-                adapter.shutdown()
+                adapter.shutdown()  # disables the drive only when it was enabled
             except Exception:  # pragma: no cover - best effort on the error path
                 pass
             self._holder[0] = None

@@ -147,6 +147,36 @@ def _is_real(value: object) -> bool:
         value, (bool, np.bool_))
 
 
+def _csv_values(path: str, line: int, row: list[str], index: dict[str, int]) -> dict[str, float]:
+    """``{"time", "theta_ref", "stance"}`` of one data row of a gait CSV (stance as 1.0/0.0;
+    ``true``/``false`` accepted), each a finite number; ValueError naming the file, line and column."""
+    values = {}
+    for col in ("time", "theta_ref", "stance"):
+        j = index[col]
+        if j >= len(row):
+            raise ValueError(
+                f"gait CSV {path!r}: line {line} has no value in column {col!r}")
+        text = row[j].strip()
+        if col == "stance" and text.lower() in ("true", "false"):
+            values[col] = 1.0 if text.lower() == "true" else 0.0
+            continue
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(
+                f"gait CSV {path!r}: line {line}, column {col!r}: {text!r} is not a "
+                "number") from None
+        if not math.isfinite(value):
+            raise ValueError(
+                f"gait CSV {path!r}: line {line}, column {col!r}: value {text!r} is "
+                "not finite; expected a finite number")
+        values[col] = value
+    if values["stance"] not in (0.0, 1.0):
+        raise ValueError(
+            f"gait CSV {path!r}: line {line}, column 'stance': {values['stance']!r}; "
+            "expected 1 (stance) or 0 (swing)")
+    return values
+
 class GaitPattern:
     """Planned knee angle and gait phase as a pure function of time.
 
@@ -245,31 +275,7 @@ class GaitPattern:
         thetas: list[float] = []
         stances: list[bool] = []
         for line, row in data:
-            values = {}
-            for col in ("time", "theta_ref", "stance"):
-                j = index[col]
-                if j >= len(row):
-                    raise ValueError(
-                        f"gait CSV {path!r}: line {line} has no value in column {col!r}")
-                text = row[j].strip()
-                if col == "stance" and text.lower() in ("true", "false"):
-                    values[col] = 1.0 if text.lower() == "true" else 0.0
-                    continue
-                try:
-                    value = float(text)
-                except ValueError:
-                    raise ValueError(
-                        f"gait CSV {path!r}: line {line}, column {col!r}: {text!r} is not a "
-                        "number") from None
-                if not math.isfinite(value):
-                    raise ValueError(
-                        f"gait CSV {path!r}: line {line}, column {col!r}: value {text!r} is "
-                        "not finite; expected a finite number")
-                values[col] = value
-            if values["stance"] not in (0.0, 1.0):
-                raise ValueError(
-                    f"gait CSV {path!r}: line {line}, column 'stance': {values['stance']!r}; "
-                    "expected 1 (stance) or 0 (swing)")
+            values = _csv_values(path, line, row, index)
             if times and not values["time"] > times[-1]:
                 raise ValueError(
                     f"gait CSV {path!r}: line {line}, column 'time': {values['time']!r} does "

@@ -207,7 +207,8 @@ class Fuzzer:
             self.call("fmi2FreeInstance", lib.fmi2FreeInstance, c)
 
     def one(self, c, states) -> None:
-        lib, rng, h = self.lib, self.rng, self.h
+        """One random call (or a few, for a state's serialisation round trip) on instance ``c``."""
+        lib, rng = self.lib, self.rng
         r = rng.random()
         if r < 0.12:
             self.call("fmi2SetupExperiment", lib.fmi2SetupExperiment, c, rng.random() < 0.5, 1e-6,
@@ -218,46 +219,11 @@ class Fuzzer:
         elif r < 0.32:
             self.call("fmi2ExitInitializationMode", lib.fmi2ExitInitializationMode, c)
         elif r < 0.50:
-            t, hh = self.t, h
-            q = rng.random()
-            if q < 0.1:
-                t = rng.choice([t + 5 * h, -h, math.nan, 1e300])
-            elif q < 0.2:
-                hh = rng.choice([0.0, -h, h * 2, h / 3, math.nan, math.inf, 1e-300])
-            st = self.call(f"fmi2DoStep(t={t!r}, h={hh!r})", lib.fmi2DoStep, c, t, hh, 1)
-            if st == 0:
-                self.t = t + hh
+            self.do_step(c)
         elif r < 0.62:
-            kind = rng.choice(("Real", "Integer", "Boolean", "String"))
-            vr = self.vrs(kind)
-            n = len(vr)
-            vra = (ctypes.c_uint * n)(*vr)
-            if kind == "Real":
-                out = (ctypes.c_double * n)()
-                st = self.call(f"fmi2GetReal({vr})", lib.fmi2GetReal, c, vra, n, out)
-                if st <= 1 and not all(math.isfinite(x) for x in out):
-                    raise FuzzFailure(f"fmi2GetReal({vr}) returned {st} with values {list(out)}")
-            elif kind == "String":
-                out = (ctypes.c_char_p * n)()
-                self.call(f"fmi2GetString({vr})", lib.fmi2GetString, c, vra, n, out)
-            else:
-                out = (ctypes.c_int * n)()
-                self.call(f"fmi2Get{kind}({vr})", getattr(lib, f"fmi2Get{kind}"), c, vra, n, out)
+            self.get_values(c)
         elif r < 0.80:
-            kind = rng.choice(("Real", "Integer", "Boolean", "String"))
-            vr = self.vrs(kind)
-            n = len(vr)
-            vra = (ctypes.c_uint * n)(*vr)
-            by_vr = {v.valueReference: v for v in self.by_type[kind]}
-            fallback = self.by_type[kind][0] if self.by_type[kind] else None
-            values = [self.value(by_vr.get(x) or fallback) if (by_vr.get(x) or fallback) else 0 for x in vr]
-            if kind == "Real":
-                arr = (ctypes.c_double * n)(*[float(x) for x in values])
-            elif kind == "String":
-                arr = (ctypes.c_char_p * n)(*[x if isinstance(x, bytes) else b"" for x in values])
-            else:
-                arr = (ctypes.c_int * n)(*[int(x) for x in values])
-            self.call(f"fmi2Set{kind}({vr}, {values})", getattr(lib, f"fmi2Set{kind}"), c, vra, n, arr)
+            self.set_values(c)
         elif r < 0.86:
             s = ctypes.c_void_p()
             if self.call("fmi2GetFMUstate", lib.fmi2GetFMUstate, c, ctypes.byref(s)) <= 1 and s:
@@ -272,19 +238,75 @@ class Fuzzer:
         elif r < 0.975:
             self.call("fmi2Terminate", lib.fmi2Terminate, c)
         else:
-            what = rng.choice(("CancelStep", "GetStatus", "GetRealStatus", "GetBooleanStatus", "GetIntegerStatus",
-                               "GetStringStatus", "EnterEventMode", "SetTime"))
-            if what == "CancelStep":
-                self.call("fmi2CancelStep", lib.fmi2CancelStep, c)
-            elif what == "EnterEventMode":
-                if self.me[what] is not None:
-                    self.call("fmi2EnterEventMode", self.me[what], c)
-            elif what == "SetTime":
-                if self.me[what] is not None:
-                    self.call("fmi2SetTime", self.me[what], c, 0.5)
-            else:
-                buf = ctypes.create_string_buffer(16)
-                self.call(f"fmi2{what}", getattr(lib, f"fmi2{what}"), c, rng.randrange(0, 4), buf)
+            self.rare_call(c)
+
+    def do_step(self, c) -> None:
+        """fmi2DoStep, mostly on the communication grid, sometimes at a wrong time or with a bad step."""
+        lib, rng, h = self.lib, self.rng, self.h
+        t, hh = self.t, h
+        q = rng.random()
+        if q < 0.1:
+            t = rng.choice([t + 5 * h, -h, math.nan, 1e300])
+        elif q < 0.2:
+            hh = rng.choice([0.0, -h, h * 2, h / 3, math.nan, math.inf, 1e-300])
+        st = self.call(f"fmi2DoStep(t={t!r}, h={hh!r})", lib.fmi2DoStep, c, t, hh, 1)
+        if st == 0:
+            self.t = t + hh
+
+    def get_values(self, c) -> None:
+        """fmi2GetXXX of random value references; a Real answered OK must be finite."""
+        lib, rng = self.lib, self.rng
+        kind = rng.choice(("Real", "Integer", "Boolean", "String"))
+        vr = self.vrs(kind)
+        n = len(vr)
+        vra = (ctypes.c_uint * n)(*vr)
+        if kind == "Real":
+            out = (ctypes.c_double * n)()
+            st = self.call(f"fmi2GetReal({vr})", lib.fmi2GetReal, c, vra, n, out)
+            if st <= 1 and not all(math.isfinite(x) for x in out):
+                raise FuzzFailure(f"fmi2GetReal({vr}) returned {st} with values {list(out)}")
+        elif kind == "String":
+            out = (ctypes.c_char_p * n)()
+            self.call(f"fmi2GetString({vr})", lib.fmi2GetString, c, vra, n, out)
+        else:
+            out = (ctypes.c_int * n)()
+            self.call(f"fmi2Get{kind}({vr})", getattr(lib, f"fmi2Get{kind}"), c, vra, n, out)
+
+    def set_values(self, c) -> None:
+        """fmi2SetXXX of random value references to random (often hostile) values."""
+        lib, rng = self.lib, self.rng
+        kind = rng.choice(("Real", "Integer", "Boolean", "String"))
+        vr = self.vrs(kind)
+        n = len(vr)
+        vra = (ctypes.c_uint * n)(*vr)
+        by_vr = {v.valueReference: v for v in self.by_type[kind]}
+        fallback = self.by_type[kind][0] if self.by_type[kind] else None
+        values = [self.value(by_vr.get(x) or fallback) if (by_vr.get(x) or fallback) else 0 for x in vr]
+        if kind == "Real":
+            arr = (ctypes.c_double * n)(*[float(x) for x in values])
+        elif kind == "String":
+            arr = (ctypes.c_char_p * n)(*[x if isinstance(x, bytes) else b"" for x in values])
+        else:
+            arr = (ctypes.c_int * n)(*[int(x) for x in values])
+        self.call(f"fmi2Set{kind}({vr}, {values})", getattr(lib, f"fmi2Set{kind}"), c, vra, n, arr)
+
+    def rare_call(self, c) -> None:
+        """A call that a co-simulation FMU must refuse or answer trivially (status queries, cancel,
+        Model Exchange functions)."""
+        lib, rng = self.lib, self.rng
+        what = rng.choice(("CancelStep", "GetStatus", "GetRealStatus", "GetBooleanStatus", "GetIntegerStatus",
+                           "GetStringStatus", "EnterEventMode", "SetTime"))
+        if what == "CancelStep":
+            self.call("fmi2CancelStep", lib.fmi2CancelStep, c)
+        elif what == "EnterEventMode":
+            if self.me[what] is not None:
+                self.call("fmi2EnterEventMode", self.me[what], c)
+        elif what == "SetTime":
+            if self.me[what] is not None:
+                self.call("fmi2SetTime", self.me[what], c, 0.5)
+        else:
+            buf = ctypes.create_string_buffer(16)
+            self.call(f"fmi2{what}", getattr(lib, f"fmi2{what}"), c, rng.randrange(0, 4), buf)
 
     def serialize_roundtrip(self, c, state, states) -> None:
         lib, rng = self.lib, self.rng

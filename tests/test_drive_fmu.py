@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from can.interfaces.virtual import channels as virtual_channels
 from support import FmuHost
 from test_drive import RES, S, _emulator_process, _eventually, _port, _stop
 
@@ -198,6 +199,7 @@ def test_drive_fmu_on_a_drive_elsewhere_fault_at_start_and_refused_input(drive_f
         assert any("in fault 0x5441 (safe torque off input active)" in m and "fault_reset = true" in m
                    for _, _, m in h.logs)
         assert emu.state is S.FAULT  # the adapter did not reset it
+        assert len(virtual_channels[channel]) == 1  # the failed instance let go of the bus: only the emulator is on it
         h.close()
         h = FmuHost(drive_fmu, "drive")
         h.set("fault_reset", True)  # explicit, at the start

@@ -176,36 +176,11 @@ class _Slot:
         self.type = var.type
         self.pytype = _TYPES[var.type][1]
         self.causality = var.causality
-        variability = var.variability
-        if variability is None:
-            if var.causality in ("parameter", "calculatedParameter"):
-                variability = "fixed"
-            else:
-                variability = "continuous" if var.type == "Real" else "discrete"
-        if variability not in _VARIABILITIES:
-            raise ValueError(f"variable {var.name!r}: variability {variability!r} is not one of {_VARIABILITIES}")
-        if variability == "continuous" and var.type != "Real":
-            raise ValueError(f"variable {var.name!r}: a {var.type} cannot be continuous (use discrete)")
-        self.variability = variability
-        initial = var.initial
-        if var.causality == "input":
-            if initial is not None:
-                raise ValueError(f"input {var.name!r}: inputs take no initial attribute")
-        elif initial is None:
-            initial = "exact" if var.causality == "parameter" else "calculated"
-        if initial is not None and initial not in _INITIALS:
-            raise ValueError(f"variable {var.name!r}: initial {initial!r} is not one of {_INITIALS}")
-        self.initial = initial
+        self.variability = variability = _variability(var)
+        self.initial = initial = _initial(var)
         self.has_start = var.causality in ("parameter", "input") or initial in ("exact", "approx") \
             or variability == "constant"
-        if self.has_start and var.start is None:
-            raise ValueError(f"variable {var.name!r} ({var.causality}, initial={initial}) needs a start value")
-        if not self.has_start and var.start is not None:
-            raise ValueError(f"variable {var.name!r} has initial=calculated and must not have a start value")
-        if var.unit is not None and var.type != "Real":
-            raise ValueError(f"variable {var.name!r}: only Real variables carry a unit")
-        if (var.min is not None or var.max is not None) and var.type not in ("Real", "Integer"):
-            raise ValueError(f"variable {var.name!r}: min/max apply to Real and Integer only")
+        _check_attributes(var, self.has_start, initial)
         self.start = None if var.start is None else _coerce(self.pytype, var.start)
         self.unit = var.unit
         self.description = var.description
@@ -218,14 +193,7 @@ class _Slot:
             raise ValueError(f"variable {var.name!r}: depends_on applies to outputs only")
         self.vr = vr
         self.kind = {"calculatedParameter": "calculated parameter"}.get(var.causality, var.causality)
-        if var.causality == "input":
-            self.set_modes = frozenset({Mode.INSTANTIATED, Mode.INITIALIZATION, Mode.STEP})
-        elif var.causality == "parameter" and variability == "tunable":
-            self.set_modes = frozenset({Mode.INSTANTIATED, Mode.INITIALIZATION, Mode.STEP})
-        elif var.causality == "parameter":
-            self.set_modes = frozenset({Mode.INSTANTIATED, Mode.INITIALIZATION})
-        else:
-            self.set_modes = frozenset()
+        self.set_modes = _set_modes(var.causality, variability)
         # FMI 2.0 allows fmi2GetXXX from initialization mode on. Parameters and inputs, whose value
         # is fixed by their start, are also served in the state instantiated (a harmless
         # extension); outputs never are, even with a start value: the role contract lists a get of
@@ -249,6 +217,55 @@ class _Slot:
             if reason:
                 return str(reason)
         return None
+
+
+def _variability(var: Var) -> str:
+    """The declared variability, or FMI 2.0's default for the causality and type; checked."""
+    variability = var.variability
+    if variability is None:
+        if var.causality in ("parameter", "calculatedParameter"):
+            variability = "fixed"
+        else:
+            variability = "continuous" if var.type == "Real" else "discrete"
+    if variability not in _VARIABILITIES:
+        raise ValueError(f"variable {var.name!r}: variability {variability!r} is not one of {_VARIABILITIES}")
+    if variability == "continuous" and var.type != "Real":
+        raise ValueError(f"variable {var.name!r}: a {var.type} cannot be continuous (use discrete)")
+    return variability
+
+
+def _initial(var: Var) -> Optional[str]:
+    """The declared ``initial``, or the default for the causality (none for an input); checked."""
+    initial = var.initial
+    if var.causality == "input":
+        if initial is not None:
+            raise ValueError(f"input {var.name!r}: inputs take no initial attribute")
+    elif initial is None:
+        initial = "exact" if var.causality == "parameter" else "calculated"
+    if initial is not None and initial not in _INITIALS:
+        raise ValueError(f"variable {var.name!r}: initial {initial!r} is not one of {_INITIALS}")
+    return initial
+
+
+def _check_attributes(var: Var, has_start: bool, initial: Optional[str]) -> None:
+    """A start value exactly when the variable has one; a unit, min and max only where FMI 2.0 allows them."""
+    if has_start and var.start is None:
+        raise ValueError(f"variable {var.name!r} ({var.causality}, initial={initial}) needs a start value")
+    if not has_start and var.start is not None:
+        raise ValueError(f"variable {var.name!r} has initial=calculated and must not have a start value")
+    if var.unit is not None and var.type != "Real":
+        raise ValueError(f"variable {var.name!r}: only Real variables carry a unit")
+    if (var.min is not None or var.max is not None) and var.type not in ("Real", "Integer"):
+        raise ValueError(f"variable {var.name!r}: min/max apply to Real and Integer only")
+
+
+def _set_modes(causality: str, variability: str) -> frozenset:
+    """The states in which fmi2SetXXX may set a variable of this causality and variability."""
+    if causality == "input" or (causality == "parameter" and variability == "tunable"):
+        return frozenset({Mode.INSTANTIATED, Mode.INITIALIZATION, Mode.STEP})
+    if causality == "parameter":
+        return frozenset({Mode.INSTANTIATED, Mode.INITIALIZATION})
+    return frozenset()
 
 
 def _coerce(pytype: type, value: Any) -> Any:

@@ -129,17 +129,28 @@ def conform(template: Any, value: Any, path: str) -> Any:
             raise ValueError(f"{path}: expected the keys {sorted(template)}, found {got}")
         return {k: conform(template[k], value[k], f"{path}[{k!r}]") for k in template}
     if isinstance(template, (list, tuple)):
-        if not isinstance(value, list):
-            raise ValueError(f"{path}: expected a list, found {type(value).__name__}")
-        if isinstance(template, tuple) and len(value) != len(template):
-            raise ValueError(f"{path}: expected {len(template)} items, found {len(value)}")
-        if not template:
-            items = [conform(None, v, f"{path}[{i}]") for i, v in enumerate(value)]
-        else:
-            items = [conform(template[min(i, len(template) - 1)], v, f"{path}[{i}]") for i, v in enumerate(value)]
-        return tuple(items) if isinstance(template, tuple) else items
+        return _conform_sequence(template, value, path)
     if template is None:  # no example to follow (None, or the item of an empty list): plain scalars
         return _scalars(value, path, 0)
+    return _conform_scalar(template, value, path)
+
+
+def _conform_sequence(template: list | tuple, value: Any, path: str) -> list | tuple:
+    """:func:`conform` of a list or tuple: a list, of the tuple's length; each item like the
+    template's item at its place (or its last one)."""
+    if not isinstance(value, list):
+        raise ValueError(f"{path}: expected a list, found {type(value).__name__}")
+    if isinstance(template, tuple) and len(value) != len(template):
+        raise ValueError(f"{path}: expected {len(template)} items, found {len(value)}")
+    if not template:
+        items = [conform(None, v, f"{path}[{i}]") for i, v in enumerate(value)]
+    else:
+        items = [conform(template[min(i, len(template) - 1)], v, f"{path}[{i}]") for i, v in enumerate(value)]
+    return tuple(items) if isinstance(template, tuple) else items
+
+
+def _conform_scalar(template: Any, value: Any, path: str) -> Any:
+    """:func:`conform` of a scalar: a bool, an integer, a number or text where the template has one."""
     if type(template) is bool:
         if type(value) is not bool:
             raise ValueError(f"{path}: expected true or false, found {value!r}")

@@ -264,6 +264,27 @@ def write_archive(final: Path, entries: Mapping[str, bytes], *, date_time: tuple
     return final
 
 
+def _project_paths(project_files: Sequence[PathLike], script: Path) -> list[Path]:
+    """``project_files`` resolved, each checked to exist and to be neither the script nor its folder."""
+    project = []
+    for p in project_files:
+        p = Path(p).resolve()
+        if not p.exists():
+            raise MissingFileError(f"project file not found: {p}")
+        if p == script or p == script.parent:
+            raise FmuBuildError(f"project_files must not contain the script or its directory: {p}")
+        project.append(p)
+    return project
+
+
+def _rename_binaries(entries: dict[str, bytes], old_identifier: str, identifier: str) -> None:
+    """The binaries of ``entries`` named after ``old_identifier`` renamed with the model."""
+    for name in [n for n in entries if n.startswith("binaries/")]:
+        p = Path(name)
+        if p.stem == old_identifier:
+            entries[(p.parent / f"{identifier}{p.suffix}").as_posix()] = entries.pop(name)
+
+
 def build_fmu(
     script: PathLike,
     dest_dir: PathLike,
@@ -356,14 +377,7 @@ def build_fmu(
         raise MissingFileError(f"slave script not found: {script}")
     if script.suffix != ".py":
         raise FmuBuildError(f"slave script {script} must be a .py file")
-    project = []
-    for p in project_files:
-        p = Path(p).resolve()
-        if not p.exists():
-            raise MissingFileError(f"project file not found: {p}")
-        if p == script or p == script.parent:
-            raise FmuBuildError(f"project_files must not contain the script or its directory: {p}")
-        project.append(p)
+    project = _project_paths(project_files, script)
     reserved = {p.name if p.is_dir() else p.stem for p in project} | {"pythonfmu", "gacpp"}
     _check_module_name(script.stem, script, reserved)
     if isinstance(readme, Path) and not readme.is_file():
@@ -393,11 +407,8 @@ def build_fmu(
         root = ET.fromstring(xml)
         identifier = root.find("CoSimulation").get("modelIdentifier")
         old_identifier = ET.fromstring(entries["modelDescription.xml"]).find("CoSimulation").get("modelIdentifier")
-        if identifier != old_identifier:  # rename the binaries with the model
-            for name in [n for n in entries if n.startswith("binaries/")]:
-                p = Path(name)
-                if p.stem == old_identifier:
-                    entries[(p.parent / f"{identifier}{p.suffix}").as_posix()] = entries.pop(name)
+        if identifier != old_identifier:
+            _rename_binaries(entries, old_identifier, identifier)
         dropped = _keep_own_platform(entries)
         if dropped:
             logger.debug("%s: pythonfmu's binaries for %s left out (no FMI shim for them)", identifier, dropped)

@@ -123,26 +123,56 @@ def finalize_model_description(
     guid, generation_date
         New values for these attributes; ``None`` removes generationDateAndTime.
     """
+    root = _parse(xml)
+    if model_name is not None:
+        _rename(root, model_name)
+    mv = root.find("ModelVariables")
+    svs = [] if mv is None else mv.findall("ScalarVariable")
+    _set_units(svs, units or {})
+    _unit_definitions(root, svs, unit_definitions or {}, require_units)
+    if default_experiment is not None:
+        attrs = _default_experiment_attrs(default_experiment)
+        for old in root.findall("DefaultExperiment"):
+            root.remove(old)
+        _insert_ordered(root, ET.Element("DefaultExperiment", attrs))
+    _model_structure(root, svs)
+    if guid is not _KEEP:
+        root.set("guid", str(guid))
+    if generation_date is not _KEEP:
+        if generation_date is None:
+            root.attrib.pop("generationDateAndTime", None)
+        else:
+            root.set("generationDateAndTime", str(generation_date))
+
+    ET.indent(root, space="  ")
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
+
+
+def _parse(xml: bytes) -> ET.Element:
+    """The root of an FMI 2.0 model description, or a build error saying why it is not one."""
     try:
         root = ET.fromstring(xml)
     except ET.ParseError as exc:
         raise FmuBuildError(f"modelDescription.xml is not well-formed XML: {exc}") from None
     if root.tag != "fmiModelDescription" or root.get("fmiVersion") != "2.0":
         raise FmuBuildError("modelDescription.xml is not an FMI 2.0 model description")
+    return root
 
-    if model_name is not None:
-        if not model_name.isidentifier() or not model_name.isascii():
-            raise FmuBuildError(f"model_name {model_name!r} must be an ASCII C identifier")
-        root.set("modelName", model_name)
-        for tag in ("ModelExchange", "CoSimulation"):
-            for el in root.findall(tag):
-                el.set("modelIdentifier", model_name)
 
-    mv = root.find("ModelVariables")
-    svs = [] if mv is None else mv.findall("ScalarVariable")
+def _rename(root: ET.Element, model_name: str) -> None:
+    """The modelName and every modelIdentifier set to ``model_name`` (an ASCII C identifier)."""
+    if not model_name.isidentifier() or not model_name.isascii():
+        raise FmuBuildError(f"model_name {model_name!r} must be an ASCII C identifier")
+    root.set("modelName", model_name)
+    for tag in ("ModelExchange", "CoSimulation"):
+        for el in root.findall(tag):
+            el.set("modelIdentifier", model_name)
+
+
+def _set_units(svs: list[ET.Element], units: Mapping[str, str]) -> None:
+    """The ``unit`` of the Real variables named in ``units``; one already declared must agree."""
     by_name = {sv.get("name"): sv for sv in svs}
-
-    for name, unit in (units or {}).items():
+    for name, unit in units.items():
         sv = by_name.get(name)
         if sv is None:
             raise FmuBuildError(f"units: the model has no variable {name!r} (variables: {sorted(by_name)})")
@@ -154,7 +184,13 @@ def finalize_model_description(
             raise FmuBuildError(f"units: variable {name!r} declares unit {current!r}, the build asked for {unit!r}")
         el.set("unit", unit)
 
-    table = {**SI_UNITS, **{k: dict(v) for k, v in (unit_definitions or {}).items()}}
+
+def _unit_definitions(root: ET.Element, svs: list[ET.Element], extra: Mapping[str, Mapping[str, float]],
+                      require_units: bool) -> None:
+    """``UnitDefinitions`` of every unit the variables use, with its SI base-unit exponents
+    (:data:`SI_UNITS` and ``extra``); refuses an unknown unit and, with ``require_units``, a Real
+    parameter, input or output without a unit."""
+    table = {**SI_UNITS, **{k: dict(v) for k, v in extra.items()}}
     used = sorted({el.get("unit") for sv in svs for el in sv if el.get("unit") is not None})
     unknown = [u for u in used if u not in table]
     if unknown:
@@ -181,12 +217,20 @@ def finalize_model_description(
             ET.SubElement(unit_el, "BaseUnit", {k: _num(spec[k]) for k in _BASE_UNIT_KEYS if k in spec})
         _insert_ordered(root, node)
 
-    if default_experiment is not None:
-        attrs = _default_experiment_attrs(default_experiment)
-        for old in root.findall("DefaultExperiment"):
-            root.remove(old)
-        _insert_ordered(root, ET.Element("DefaultExperiment", attrs))
 
+def _initial_of(sv: ET.Element) -> str:
+    """A variable's ``initial``, as declared or FMI 2.0's default for its causality and variability."""
+    if sv.get("initial"):
+        return sv.get("initial")
+    if sv.get("causality") == "output":
+        return "exact" if sv.get("variability") == "constant" else "calculated"
+    return "calculated" if sv.get("causality") == "calculatedParameter" else "exact"
+
+
+def _model_structure(root: ET.Element, svs: list[ET.Element]) -> None:
+    """``ModelStructure`` with ``Outputs`` listing every output and ``InitialUnknowns`` every
+    output computed at initialisation and every calculated parameter; an ``InitialUnknowns``
+    already there must list exactly those."""
     structure = root.find("ModelStructure")
     if structure is None:
         structure = ET.Element("ModelStructure")
@@ -204,15 +248,8 @@ def finalize_model_description(
                 ET.SubElement(out_node, "Unknown", {"index": str(index[sv.get("name")])})
             structure.insert(0, out_node)
 
-    def initial_of(sv: ET.Element) -> str:
-        if sv.get("initial"):
-            return sv.get("initial")
-        if sv.get("causality") == "output":
-            return "exact" if sv.get("variability") == "constant" else "calculated"
-        return "calculated" if sv.get("causality") == "calculatedParameter" else "exact"
-
     expected = sorted(index[sv.get("name")] for sv in svs
-                      if (sv.get("causality") == "output" and initial_of(sv) in ("approx", "calculated"))
+                      if (sv.get("causality") == "output" and _initial_of(sv) in ("approx", "calculated"))
                       or sv.get("causality") == "calculatedParameter")
     iu_node = structure.find("InitialUnknowns")
     if iu_node is not None:
@@ -223,17 +260,6 @@ def finalize_model_description(
         iu_node = ET.SubElement(structure, "InitialUnknowns")
         for i in expected:
             ET.SubElement(iu_node, "Unknown", {"index": str(i)})
-
-    if guid is not _KEEP:
-        root.set("guid", str(guid))
-    if generation_date is not _KEEP:
-        if generation_date is None:
-            root.attrib.pop("generationDateAndTime", None)
-        else:
-            root.set("generationDateAndTime", str(generation_date))
-
-    ET.indent(root, space="  ")
-    return ET.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
 
 
 def readme_entries(readme: Union[str, Path, None], title: str) -> dict[str, bytes]:

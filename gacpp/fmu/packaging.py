@@ -445,56 +445,11 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, m
             _typed(c, v)
     elements = ET.SubElement(system, _q("ssd", "Elements"))
     for role in ROLES:
-        md = mds[role]
-        comp = ET.SubElement(elements, _q("ssd", "Component"), {
-            "name": role, "type": "application/x-fmu-sharedlibrary", "source": f"resources/{paths[role].name}",
-            "implementation": "ModelExchange" if bindings[role].interface == "me" else "CoSimulation",
-            "description": f"{role}: {md.modelName}" + (f" ({md.description})" if md.description else "")})
-        conns = ET.SubElement(comp, _q("ssd", "Connectors"))
-        for v in md.modelVariables:
-            if v.causality not in ("input", "output"):
-                continue
-            c = ET.SubElement(conns, _q("ssd", "Connector"), {"name": v.name, "kind": v.causality})
-            if v.description:
-                c.set("description", v.description)
-            _typed(c, v)
-            u = variable_unit(v)
-            if u is not None and u not in units:
-                units[u] = _unit_definition(md, u)
-        mine = {name: value for (r, name), value in values.items() if r == role}
-        if mine:
-            binding = ET.SubElement(ET.SubElement(comp, _q("ssd", "ParameterBindings")), _q("ssd", "ParameterBinding"))
-            pset = ET.SubElement(ET.SubElement(binding, _q("ssd", "ParameterValues")), _q("ssv", "ParameterSet"),
-                                 {"version": "1.0", "name": "gacpp"})
-            plist = ET.SubElement(pset, _q("ssv", "Parameters"))
-            for name, value in mine.items():
-                v = _variables(md)[name]
-                _typed(ET.SubElement(plist, _q("ssv", "Parameter"), {"name": name}), v, "ssv", value)
-    connections = ET.SubElement(system, _q("ssd", "Connections"))
-    ports = {(role, p.variable.name): p for role, b in bindings.items() for p in b.ports.values()}
-    for src, out, dst, inp in links_of(bindings):
-        link = ET.SubElement(connections, _q("ssd", "Connection"), {
-            "startElement": src, "startConnector": out, "endElement": dst, "endConnector": inp})
-        factor, offset = _link_transformation(ports.get((src, out)), ports.get((dst, inp)))
-        if (factor, offset) != (1.0, 0.0):
-            ET.SubElement(link, _q("ssc", "LinearTransformation"), {"factor": repr(factor), "offset": repr(offset)})
-    for role, v, name in exposed:
-        ET.SubElement(connections, _q("ssd", "Connection"), {
-            "startElement": role, "startConnector": v.name, "endConnector": name})
-
+        _ssd_component(elements, role, mds[role], paths[role], bindings[role],
+                       {name: value for (r, name), value in values.items() if r == role}, units)
+    _ssd_connections(system, bindings, exposed)
     if units:
-        ue = ET.SubElement(root, _q("ssd", "Units"))
-        for name in sorted(units):
-            bu = ET.SubElement(ET.SubElement(ue, _q("ssc", "Unit"), {"name": name}), _q("ssc", "BaseUnit"))
-            base = getattr(units[name], "baseUnit", None)
-            if base is not None:
-                for a in _BASE_UNIT:
-                    if getattr(base, a, 0):
-                        bu.set(a, str(getattr(base, a)))
-                if getattr(base, "factor", 1.0) not in (None, 1.0):
-                    bu.set("factor", repr(float(base.factor)))
-                if getattr(base, "offset", 0.0) not in (None, 0.0):
-                    bu.set("offset", repr(float(base.offset)))
+        _ssd_units(root, units)
     de = ET.SubElement(root, _q("ssd", "DefaultExperiment"), {"startTime": "0.0", "stopTime": repr(float(stop_time))})
     ann = ET.SubElement(ET.SubElement(de, _q("ssd", "Annotations")), _q("ssc", "Annotation"),
                         {"type": "com.opensimulationplatform"})
@@ -511,6 +466,67 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, m
             z.write(paths[role], f"resources/{paths[role].name}")
     logger.info("wrote %s", target)
     return target
+
+
+def _ssd_component(elements, role: str, md, path: Path, binding, mine: dict, units: dict) -> None:
+    """One component of the SSD: its FMU under ``resources/``, a connector per input and output
+    (typed like the variable), ``mine`` (``{name: value}``) as an inline parameter binding; the
+    units its connectors use are added to ``units``."""
+    comp = ET.SubElement(elements, _q("ssd", "Component"), {
+        "name": role, "type": "application/x-fmu-sharedlibrary", "source": f"resources/{path.name}",
+        "implementation": "ModelExchange" if binding.interface == "me" else "CoSimulation",
+        "description": f"{role}: {md.modelName}" + (f" ({md.description})" if md.description else "")})
+    conns = ET.SubElement(comp, _q("ssd", "Connectors"))
+    for v in md.modelVariables:
+        if v.causality not in ("input", "output"):
+            continue
+        c = ET.SubElement(conns, _q("ssd", "Connector"), {"name": v.name, "kind": v.causality})
+        if v.description:
+            c.set("description", v.description)
+        _typed(c, v)
+        u = variable_unit(v)
+        if u is not None and u not in units:
+            units[u] = _unit_definition(md, u)
+    if mine:
+        binding_el = ET.SubElement(ET.SubElement(comp, _q("ssd", "ParameterBindings")), _q("ssd", "ParameterBinding"))
+        pset = ET.SubElement(ET.SubElement(binding_el, _q("ssd", "ParameterValues")), _q("ssv", "ParameterSet"),
+                             {"version": "1.0", "name": "gacpp"})
+        plist = ET.SubElement(pset, _q("ssv", "Parameters"))
+        for name, value in mine.items():
+            v = _variables(md)[name]
+            _typed(ET.SubElement(plist, _q("ssv", "Parameter"), {"name": name}), v, "ssv", value)
+
+
+def _ssd_connections(system, bindings: dict, exposed: list) -> None:
+    """The SSD's connections: those of the contract (with the unit conversion of a mapped port as
+    a LinearTransformation), then one per system output of ``exposed``."""
+    connections = ET.SubElement(system, _q("ssd", "Connections"))
+    ports = {(role, p.variable.name): p for role, b in bindings.items() for p in b.ports.values()}
+    for src, out, dst, inp in links_of(bindings):
+        link = ET.SubElement(connections, _q("ssd", "Connection"), {
+            "startElement": src, "startConnector": out, "endElement": dst, "endConnector": inp})
+        factor, offset = _link_transformation(ports.get((src, out)), ports.get((dst, inp)))
+        if (factor, offset) != (1.0, 0.0):
+            ET.SubElement(link, _q("ssc", "LinearTransformation"), {"factor": repr(factor), "offset": repr(offset)})
+    for role, v, name in exposed:
+        ET.SubElement(connections, _q("ssd", "Connection"), {
+            "startElement": role, "startConnector": v.name, "endConnector": name})
+
+
+def _ssd_units(root, units: dict) -> None:
+    """The SSD's ``Units``: each unit by name with its base-unit exponents, factor and offset."""
+    ue = ET.SubElement(root, _q("ssd", "Units"))
+    for name in sorted(units):
+        bu = ET.SubElement(ET.SubElement(ue, _q("ssc", "Unit"), {"name": name}), _q("ssc", "BaseUnit"))
+        base = getattr(units[name], "baseUnit", None)
+        if base is not None:
+            for a in _BASE_UNIT:
+                if getattr(base, a, 0):
+                    bu.set(a, str(getattr(base, a)))
+            if getattr(base, "factor", 1.0) not in (None, 1.0):
+                bu.set("factor", repr(float(base.factor)))
+            if getattr(base, "offset", 0.0) not in (None, 0.0):
+                bu.set("offset", repr(float(base.offset)))
 
 
 # ------------------------------------------------------------------------------------------------

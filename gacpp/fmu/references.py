@@ -28,7 +28,6 @@ PathLike = Union[str, os.PathLike]
 REF_DURATION = 2.0
 
 
-
 def _columns(data: Any, what: str) -> dict[str, list]:
     names = getattr(getattr(data, "dtype", None), "names", None)
     if names:
