@@ -154,12 +154,18 @@ static void log_text(cs_instance *inst, cs_status status, const char *text)
     cs_host_log(inst, status, CATEGORY_NAMES[cat], text);
 }
 
+/* A message that did not fit its buffer (n: what snprintf returned) ends in "..." */
+static void mark_cut(char *buf, size_t size, int n)
+{
+    if (n >= 0 && (size_t)n >= size && size >= 4) memcpy(buf + size - 4, "...", 4);
+}
+
 static void log_msg(cs_instance *inst, cs_status status, const char *fmt, ...)
 {
     char text[CS_MESSAGE_SIZE];
     va_list ap;
     va_start(ap, fmt);
-    vsnprintf(text, sizeof text, fmt, ap);
+    mark_cut(text, sizeof text, vsnprintf(text, sizeof text, fmt, ap));
     va_end(ap);
     log_text(inst, status, text);
 }
@@ -193,7 +199,7 @@ static cs_status fail(cs_instance *inst, const char *fmt, ...)
     char text[CS_MESSAGE_SIZE];
     va_list ap;
     va_start(ap, fmt);
-    vsnprintf(text, sizeof text, fmt, ap);
+    mark_cut(text, sizeof text, vsnprintf(text, sizeof text, fmt, ap));
     va_end(ap);
     enter_error(inst, text, 0);
     log_text(inst, CS_S_ERROR, text);
@@ -459,7 +465,8 @@ static cs_status set_debug_logging(cs_instance *inst, const char *call, int logg
             if (categories[i] != NULL && strcmp(categories[i], CATEGORY_NAMES[j]) == 0) break;
         if (j == N_CATEGORIES)
             return fail(inst, "%s: unknown log category '%s' (known: logStatusWarning, logStatusDiscard, "
-                        "logStatusError, logStatusFatal, logAll)", call, categories[i] != NULL ? categories[i] : "(null)");
+                        "logStatusError, logStatusFatal, logAll)", call,
+                        categories[i] != NULL ? categories[i] : "(null)");
     }
     if (n == 0) { /* every category */
         inst->logging_on = logging_on ? 1 : 0;
@@ -624,7 +631,8 @@ static cs_status check_get(cs_instance *inst, const char *call, const cs_vr vr[]
         const cs_variable *v = &M->variables[vr[i]];
         if (!readable(inst, v))
             return fail(inst, "%s: %s '%s' has no value in the state %s (outputs are defined from "
-                        CS_TXT_ENTER_INIT " on)", call, KIND_NAMES[v->causality], v->name, MODE_NAMES[inst->core->mode]);
+                        CS_TXT_ENTER_INIT " on)", call, KIND_NAMES[v->causality], v->name,
+                        MODE_NAMES[inst->core->mode]);
     }
     if (inst->core->mode == M_INITIALIZATION && inst->core->init_dirty) {
         inst->core->init_dirty = 0;
@@ -806,13 +814,15 @@ static cs_status do_step(cs_instance *inst, double t, double h)
     r = M->step(inst, t, h, why, sizeof why);
     if (r == CS_ERROR) return fail(inst, CS_TXT_DO_STEP "(t=%s, h=%s): %s", cs_num(t, a), cs_num(h, b), why);
     if (r == CS_DISCARD) {
-        snprintf(text, sizeof text, CS_TXT_DO_STEP "(t=%s, h=%s) failed: %s", cs_num(t, a), cs_num(h, b), why);
+        mark_cut(text, sizeof text, snprintf(text, sizeof text, CS_TXT_DO_STEP "(t=%s, h=%s) failed: %s",
+                                             cs_num(t, a), cs_num(h, b), why));
         return fail_step(inst, text);
     }
     nonfinite_outputs(inst, why, sizeof why);
     if (why[0] != '\0') {
-        snprintf(text, sizeof text, CS_TXT_DO_STEP "(t=%s, h=%s): the step produced non-finite outputs: %s",
-                 cs_num(t, a), cs_num(h, b), why);
+        mark_cut(text, sizeof text,
+                 snprintf(text, sizeof text, CS_TXT_DO_STEP "(t=%s, h=%s): the step produced non-finite outputs: %s",
+                          cs_num(t, a), cs_num(h, b), why));
         return fail_step(inst, text);
     }
     c->t_next = t + h;
@@ -895,7 +905,7 @@ static const char *payload_problem(const unsigned char *payload, cs_instance *sc
         char reason[CS_MESSAGE_SIZE];
         reason[0] = '\0';
         if (M->setup(scratch, reason, sizeof reason) != CS_OK) {
-            snprintf(why, size, "its parameters are refused: %s", reason);
+            mark_cut(why, size, snprintf(why, size, "its parameters are refused: %s", reason));
             return why;
         }
     }

@@ -26,8 +26,9 @@
  * The build (gacpp/fmu/native.py) compiles one layer, the core and one model as a single
  * translation unit, which is also what a source FMU ships (sources/<model>.c): the layer's
  * header (and, for FMI 3.0, the generated fmi3_types.h), the generated cs_facts.h, this file,
- * the model's generated table (if any), the model file, cs_core.c and the layer.  A model's own exported functions use the names FMI2_Export and
- * fmi2Component, which fmi3_layer.h gives in an FMI 3.0 build too.
+ * the model's generated table (if any), the model file, cs_core.c and the layer.  A model's own
+ * exported functions use the names FMI2_Export and fmi2Component, which fmi3_layer.h gives in an
+ * FMI 3.0 build too.
  */
 #ifndef GACPP_CS_CORE_H
 #define GACPP_CS_CORE_H

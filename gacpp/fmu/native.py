@@ -117,13 +117,14 @@ GUID_PLACEHOLDER = "@GUID@"
 # Portable C99; -ffp-contract=off keeps a*b+c from becoming an FMA on targets that have one, so
 # the numbers do not depend on the machine's instruction set (and equal the Python design's).
 # Hidden visibility: only the FMI functions (the FMI headers declare them with default
-# visibility) and what a model marks FMI2_Export are exported.
-_CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-ffp-contract=off", "-Wall", "-Wextra")
+# visibility) and what a model marks FMI2_Export are exported. A warning is a failed build.
+_CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-ffp-contract=off", "-Wall", "-Wextra",
+           "-Werror")
 # The same for win64 with MinGW-w64: the FMI headers mark the exports dllexport; libgcc linked in
 # (the DLL needs only KERNEL32 and msvcrt); stripped (MinGW's static runtime brings a symbol table
 # three times the code); no link time stamp, so that builds are reproducible.
-_WIN_CFLAGS = ("-std=c99", "-O2", "-shared", "-ffp-contract=off", "-Wall", "-Wextra", "-static-libgcc", "-s",
-               "-Wl,--no-insert-timestamp")
+_WIN_CFLAGS = ("-std=c99", "-O2", "-shared", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-static-libgcc",
+               "-s", "-Wl,--no-insert-timestamp")
 _LIBS = ("-lm",)
 _NAMESPACE = uuid.UUID("0b6f3c1e-9d2a-5c47-8e13-6a5d4b3c2f10")
 _C_VALIDATORS = {"positive": "cs_positive", "nonnegative": "cs_nonnegative"}

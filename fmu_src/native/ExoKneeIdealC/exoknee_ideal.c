@@ -51,7 +51,8 @@ typedef struct {
 static const char *positive(double v) { return v > 0.0 ? NULL : "it must be > 0"; }
 static const char *nonnegative(double v) { return v >= 0.0 ? NULL : "it must be >= 0"; }
 
-#define PARAM(name, start, check) {#name, CS_REAL, CS_PARAMETER, CS_FIXED, offsetof(Vars, name), 1, start, 0, 0, 0, 0, check, 0, 0}
+#define PARAM(name, start, check) \
+    {#name, CS_REAL, CS_PARAMETER, CS_FIXED, offsetof(Vars, name), 1, start, 0, 0, 0, 0, check, 0, 0}
 
 /* Defaults: Table 2 means, g and the torque limit of gacpp/core/paper.py (the `ideal` scenario of
  * plants.KneePlantConfig), through the generated cs_facts.h. */

@@ -107,7 +107,8 @@ static cs_result step(cs_instance *inst, double t, double h, char *why, size_t s
 static const char *memory_problem(const cs_instance *inst)
 {
     const Memory *m = (const Memory *)cs_memory(inst);
-    if (!isfinite(m->h) || !isfinite(m->t_base) || !isfinite(m->k)) return "a value of the pattern's memory is not finite";
+    if (!isfinite(m->h) || !isfinite(m->t_base) || !isfinite(m->k))
+        return "a value of the pattern's memory is not finite";
     if (m->has_h & ~1) return "a flag is neither 0 nor 1";
     return NULL;
 }
