@@ -106,11 +106,11 @@ class _PlantStepper:
 def plant_step_figures(build_dir: str, steps: int, repeats: int) -> dict[str, float] | None:
     """Microseconds per plant step (setReal tau + doStep + getReal theta, omega through fmpy's
     FMU2Slave): the C plant against the Python plant (ideal scenario), alternating."""
-    from gacpp.fmu.native import build_c_plant
+    from gacpp.fmu.native import build_native, native_spec
 
     paths = ensure_built(build_dir)
     with tempfile.TemporaryDirectory(prefix="gacpp-bench-") as tmp:
-        c_fmu = build_c_plant(tmp)
+        c_fmu = build_native(native_spec("ExoKneeIdealC"), tmp)
         if c_fmu is None:
             print("plant_step: skipped (no C compiler for the C plant)")
             return None

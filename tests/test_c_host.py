@@ -51,7 +51,7 @@ def host(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def fmus(project_fmus, tmp_path_factory) -> dict[str, Path]:
-    c_fmu = cplant.build_c_plant(tmp_path_factory.mktemp("cplant_for_host"))
+    c_fmu = cplant.build_native(cplant.native_spec("ExoKneeIdealC"), tmp_path_factory.mktemp("cplant_for_host"))
     assert c_fmu is not None
     return {"GacppController": project_fmus["GacppController"], "ExoKneePlant": project_fmus["ExoKneePlant"],
             "GaitPattern": project_fmus["GaitPattern"], "ExoKneeIdealC": c_fmu}

@@ -27,6 +27,7 @@ from gacpp.fmu import native as cplant
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(cplant.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
 
+IDEAL = cplant.native_spec("ExoKneeIdealC")
 H = 1e-3
 DURATION = 3.0  # stance, swing from 1 s, stance again from 2 s
 SETS = ["controller.allowance=dc"]
@@ -34,7 +35,7 @@ SETS = ["controller.allowance=dc"]
 
 @pytest.fixture(scope="module")
 def c_fmu(tmp_path_factory) -> Path:
-    fmu = cplant.build_c_plant(tmp_path_factory.mktemp("cplant"))
+    fmu = cplant.build_native(IDEAL, tmp_path_factory.mktemp("cplant"))
     assert fmu is not None
     return fmu
 
@@ -192,7 +193,7 @@ def test_validates_and_is_a_source_fmu(c_fmu, unzipped):
     assert [u.variable.name for u in md.outputs] == ["theta", "omega"]
     headers = Path(fmpy.__file__).parent / "c-code"
     assert (headers / "fmi2Functions.h").is_file()
-    repo_c_plant = Path(cplant.c_plant_dir())
+    repo_c_plant = cplant.model_dir(IDEAL)
     assert not list(repo_c_plant.glob("fmi2*.h"))  # never copied into the repository
 
 
@@ -228,28 +229,27 @@ def test_xml_start_values_agree_with_the_binary(plant):
 
 
 def test_build_is_reproducible(c_fmu, tmp_path):
-    again = cplant.build_c_plant(tmp_path)
+    again = cplant.build_native(IDEAL, tmp_path)
     assert again.read_bytes() == c_fmu.read_bytes()
 
 
 def test_no_compiler_means_skip(tmp_path, monkeypatch, caplog):
     monkeypatch.setattr(cplant, "find_c_compiler", lambda: None)
     with caplog.at_level(logging.WARNING, logger="gacpp.fmu.native"):
-        assert cplant.build_c_plant(tmp_path / "out") is None
+        assert cplant.build_native(IDEAL, tmp_path / "out") is None
     assert any("no C compiler" in r.getMessage() and "ExoKneeIdealC.fmu" in r.getMessage() for r in caplog.records)
     assert not (tmp_path / "out").exists()
 
 
-def test_compile_error_is_a_build_error(tmp_path, monkeypatch):
+def test_compile_error_is_a_build_error(tmp_path):
     from gacpp.fmu.builder import FmuBuildError
 
     bad = tmp_path / "src"
     bad.mkdir()
-    shutil.copy(cplant.c_plant_dir() / cplant.TEMPLATE_NAME, bad)
-    (bad / cplant.SOURCE_NAME).write_text('#define EXOKNEE_GUID "@GUID@"\nthis is not C;\n')
-    monkeypatch.setattr(cplant, "c_plant_dir", lambda: bad)
+    shutil.copy(cplant.model_dir(IDEAL) / cplant.TEMPLATE_NAME, bad)
+    (bad / IDEAL.source).write_text('#define EXOKNEE_GUID "@GUID@"\nthis is not C;\n')
     with pytest.raises(FmuBuildError, match="could not be compiled"):
-        cplant.build_c_plant(tmp_path / "out")
+        cplant.build_native(IDEAL, tmp_path / "out", source_dir=bad)
     assert not list((tmp_path / "out").glob("*"))
 
 

@@ -515,7 +515,7 @@ def test_without_mingw_the_build_is_linux64_only_and_says_so(tmp_path, monkeypat
 
     monkeypatch.setattr(native, "find_mingw", lambda: None)
     with caplog.at_level(logging.WARNING, logger="gacpp.fmu.native"):
-        fmu = native.build_c_plant(tmp_path, fmi_version=3)
+        fmu = native.build_native(native.native_spec("ExoKneeIdealC"), tmp_path, fmi_version=3)
     names = zipfile.ZipFile(fmu).namelist()
     assert "binaries/x86_64-linux/ExoKneeIdealC.so" in names and not any("windows" in n for n in names)
     assert any("no win64 binary" in r.getMessage() and "x86_64-w64-mingw32-gcc" in r.getMessage()
@@ -524,5 +524,5 @@ def test_without_mingw_the_build_is_linux64_only_and_says_so(tmp_path, monkeypat
 
 def test_fmi3_build_is_reproducible(built, tmp_path):
     """Two builds of the same sources are byte-identical, win64 DLLs included (no link time stamp)."""
-    again = native.build_c_plant(tmp_path, fmi_version=3)
+    again = native.build_native(native.native_spec("ExoKneeIdealC"), tmp_path, fmi_version=3)
     assert again.read_bytes() == built[3, "ExoKneeIdealC"].read_bytes()

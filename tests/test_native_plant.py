@@ -229,6 +229,8 @@ def test_the_fma_rounds_correctly(fmus):
     fma.restype, fma.argtypes = ctypes.c_double, [ctypes.c_double] * 3 + [ctypes.c_int]
     rng = random.Random(8)
     wrong = {-1: 0, 1: 0}
+    uses = 0 if lib.exoknee_fma_libm_exact() else 1  # the plant's choice: the C library's when it passed the check
+    other_choice = 0
     for i in range(20000):
         a, b = (math.ldexp(rng.uniform(1, 2), rng.randint(-80, 80)) * rng.choice((1, -1)) for _ in range(2))
         c = (-(a * b), -(a * b) * (1 + 2.0 ** -rng.randint(20, 60)), -math.nextafter(a * b, 0.0),
@@ -236,7 +238,8 @@ def test_the_fma_rounds_correctly(fmus):
         exact = float(Fraction(a) * Fraction(b) + Fraction(c))
         for which in wrong:
             wrong[which] += fma(a, b, c, which) != exact
-    assert wrong == {-1: 0, 1: 0}
+        other_choice += fma(a, b, c, -1) != fma(a, b, c, uses)
+    assert wrong == {-1: 0, 1: 0} and other_choice == 0
 
 
 # ------------------------------------------------------------------------- walking, recorded

@@ -134,7 +134,7 @@ def test_the_binary_agrees_with_the_model_description(fmus):
 
 def test_contract_knee_is_the_project_s_ideal_plant(fmus, tmp_path):
     """The same torques into ContractKnee and ExoKneeIdealC give the same knee to 1e-8 rad."""
-    ideal = native.build_c_plant(tmp_path)
+    ideal = native.build_native(native.native_spec("ExoKneeIdealC"), tmp_path)
     a, b = Slave(fmus["ContractKnee"]).start(), Slave(ideal).start()
     try:
         t = 0.0

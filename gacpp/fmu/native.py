@@ -77,8 +77,7 @@ from gacpp.toolchain import (
 __all__ = ["NativeFmu", "NATIVE_FMUS", "FRAMEWORK", "LAYERS", "FMI_VERSIONS", "PLATFORMS", "FACTS_NAME",
            "build_native", "native_spec", "model_dir", "translation_unit", "variables_header", "mirrored_description",
            "compile_flags", "windows_compile_flags", "guid_of", "find_c_compiler", "find_mingw", "facts",
-           "facts_header", "fill_facts", "MODEL_NAME", "FMU_NAME", "SOURCE_NAME", "TEMPLATE_NAME", "build_c_plant",
-           "c_plant_dir"]
+           "facts_header", "fill_facts", "TEMPLATE_NAME"]
 
 logger = logging.getLogger(__name__)
 
@@ -137,11 +136,6 @@ _CS_CO_SIMULATION = {  # what the framework provides, for a description taken fr
 #: the step tolerances of the Python slave base, by their names in fmu_src/base/slave.py
 _SLAVE_TOLERANCES = {"COMM_POINT_RTOL": "CS_COMM_RTOL", "STEP_SIZE_RTOL": "CS_STEP_SIZE_RTOL"}
 
-# the plant's names, as before the framework (tests/test_c_plant.py uses them)
-MODEL_NAME = NATIVE_FMUS[0].model
-FMU_NAME = f"{MODEL_NAME}.fmu"
-SOURCE_NAME = NATIVE_FMUS[0].source
-
 
 def native_spec(model: str) -> NativeFmu:
     """The entry of :data:`NATIVE_FMUS` named ``model`` (KeyError naming the known ones)."""
@@ -155,12 +149,6 @@ def model_dir(spec: NativeFmu) -> Path:
     """``fmu_src/native/<model>`` (:class:`gacpp.errors.MissingFileError` when it is not there)."""
     fmu_src_file("native", spec.model, spec.source)
     return fmu_src_file("native", spec.model)
-
-
-def c_plant_dir() -> Path:
-    """``fmu_src/native/ExoKneeIdealC``: the plant's model file, template and readme."""
-    fmu_src_file("native", MODEL_NAME, TEMPLATE_NAME)
-    return model_dir(NATIVE_FMUS[0])
 
 
 def compile_flags() -> list[str]:
@@ -494,7 +482,3 @@ def build_native(spec: NativeFmu, out_dir: str | os.PathLike, *, mirrored: str |
                 ", ".join(name.split("/")[1] for name in entries if name.startswith("binaries/")), compiler)
     return final
 
-
-def build_c_plant(out_dir: str | os.PathLike, *, fmi_version: int = 2) -> Path | None:
-    """``ExoKneeIdealC.fmu`` (see :func:`build_native`), from :func:`c_plant_dir`."""
-    return build_native(NATIVE_FMUS[0], out_dir, source_dir=c_plant_dir(), fmi_version=fmi_version)

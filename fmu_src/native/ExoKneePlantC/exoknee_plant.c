@@ -1494,10 +1494,13 @@ const cs_model CS_MODEL = {
 };
 
 /* ------------------------------------------------------------------------------- for tests */
+/* No FMI host calls these: they are exported so that the tests can hold the C computations equal
+ * to the Python ones (plants/) piece by piece, not only through the FMU's outputs. */
 
 /* The coefficient set (plants.integrators.coefficients: E, E2, qg, qe, pg, f1, f2', f3, gc, qw,
  * pw, flattened, n x n matrices row by row) of the instance's configuration for J, B, gk, the
- * cell, h and a mode; 4 n^2 + 7 n + 1 values.  0, or -1 (also before initialisation). */
+ * cell, h and a mode; 4 n^2 + 7 n + 1 values.  0, or -1 (also before initialisation).
+ * Exported for tests/test_native_plant.py, which holds it equal to the Python integrator's, bit for bit. */
 FMI2_Export int exoknee_plant_coefficients(fmi2Component comp, double J, double B, double gk, double cell, double h,
                                            int bm, int fm, double *out)
 {
@@ -1527,7 +1530,8 @@ FMI2_Export int exoknee_plant_coefficients(fmi2Component comp, double J, double 
 }
 
 /* The value of the configuration field `name` (plants.KneePlantConfig; switches 0/1) that the
- * instance's variables and start time give now.  0, or -1 for an unknown name. */
+ * instance's variables and start time give now.  0, or -1 for an unknown name.
+ * Exported for tests/test_native_plant.py, which holds it equal to plants.scenario's, field by field. */
 FMI2_Export int exoknee_plant_config(fmi2Component comp, const char *name, double *value)
 {
     const Field *f = name != NULL ? field_named(name) : NULL;
@@ -1539,7 +1543,8 @@ FMI2_Export int exoknee_plant_config(fmi2Component comp, const char *name, doubl
 }
 
 /* The plant's memory: x[0..4], t, stance (-1/0/1), segment, v, tau_cmd, J, B, commands in flight
- * (13 values).  0, or -1. */
+ * (13 values).  0, or -1.
+ * Exported for tests/test_native_plant_fmi.py, which finds the memory in a serialized state with it. */
 FMI2_Export int exoknee_plant_memory(fmi2Component comp, double *out)
 {
     const Memory *m;
@@ -1559,7 +1564,8 @@ FMI2_Export int exoknee_plant_memory(fmi2Component comp, double *out)
 }
 
 /* fma(a, b, c) as the plant computes it: emulated (1), the C library's (0), or the one the
- * plant uses here (-1); exoknee_fma_libm_exact() tells whether the C library's passed the check. */
+ * plant uses here (-1); exoknee_fma_libm_exact() tells whether the C library's passed the check.
+ * Both exported for tests/test_native_plant.py, which holds each exactly rounded and the choice right. */
 FMI2_Export double exoknee_fma(double a, double b, double c, int which)
 {
     if (which == 1) return fma_emulated(a, b, c);
@@ -1572,7 +1578,8 @@ FMI2_Export int exoknee_fma_libm_exact(void) { return libm_fma_is_exact(); }
 /* numpy's Generator(PCG64(SeedSequence(seed).spawn(child + 1)[child])) through n draws:
  * kind[i] 0 = random(), 1 = uniform(a[i], b[i]), 2 = integers(a[i], b[i]); out[i] the draws,
  * state[6] the bit generator's state after them (state high, low, inc high, low, has_uint32,
- * uinteger).  0, or -1 for a bad argument. */
+ * uinteger).  0, or -1 for a bad argument.
+ * Exported for tests/test_pcg64.py, which holds every draw and state equal to numpy's, bit for bit. */
 FMI2_Export int exoknee_pcg64(unsigned int seed, unsigned int child, int n, const int *kind, const double *a,
                               const double *b, double *out, unsigned long long *state)
 {

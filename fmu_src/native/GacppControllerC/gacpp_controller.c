@@ -1130,10 +1130,11 @@ const cs_model CS_MODEL = {
     sizeof(Design), STEP_SIZE_VR, initial_outputs, setup, step, memory_problem,
 };
 
-/* For tests/test_c_controller.py only: the designed filter `which` (F_Q ... F_PD) of one phase
- * of the design (F_MODEL: b1, b0, p of stance, swing, mean; F_PD: k0, k1), normalised as the
- * Python SwitchedFilter holds it; num and den hold MAXC values each.  Returns the number of
- * phases, or -1 (also for a NULL pointer). */
+/* The designed filter `which` (F_Q ... F_PD) of one phase of the design (F_MODEL: b1, b0, p of
+ * stance, swing, mean; F_PD: k0, k1), normalised as the Python SwitchedFilter holds it; num and
+ * den hold MAXC values each.  Returns the number of phases, or -1 (also for a NULL pointer).
+ * No FMI host calls it: exported for tests/test_c_controller.py, which holds every coefficient of
+ * the C design equal to the Python design's (gacpp/core/design.py). */
 FMI2_Export int gacpp_controller_design(fmi2Component c, int which, int phase, double *num, int *nn, double *den,
                                         int *nd)
 {
