@@ -29,6 +29,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+from gacpp.cosim.fmu_engine import run_cosimulation
+from gacpp.cosim.results import write_results
+from gacpp.fmu.native import build_native, native_spec
 from gacpp.fmu.registry import ensure_built
 from gacpp.plants import KneePlantConfig
 
@@ -51,9 +57,6 @@ class _PlantStepper:
     """One plant FMU instance through fmpy's FMU2Slave (its Python API, as a user calls it)."""
 
     def __init__(self, fmu: Path, unzip_dir: Path, params: dict):
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave
-
         md = read_model_description(str(fmu))
         unzip = extract(str(fmu), unzipdir=str(unzip_dir))
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
@@ -106,8 +109,6 @@ class _PlantStepper:
 def plant_step_figures(build_dir: str, steps: int, repeats: int) -> dict[str, float] | None:
     """Microseconds per plant step (setReal tau + doStep + getReal theta, omega through fmpy's
     FMU2Slave): the C plant against the Python plant (ideal scenario), alternating."""
-    from gacpp.fmu.native import build_native, native_spec
-
     paths = ensure_built(build_dir)
     with tempfile.TemporaryDirectory(prefix="gacpp-bench-") as tmp:
         c_fmu = build_native(native_spec("ExoKneeIdealC"), tmp)
@@ -152,8 +153,6 @@ def fixed_cost_figures(build_dir: str, duration: float) -> dict[str, float]:
             "tau=np.cos(t), d_hat=0 * t, stance=(t %% 2 < 1) * 1.0); plot_run(d, {}, sys.argv[1]); "
             "print(time.perf_counter() - t0)"
             % duration)
-    from gacpp.cosim.fmu_engine import run_cosimulation
-    from gacpp.cosim.results import write_results
 
     result = run_cosimulation(duration=duration, build_dir=build_dir)
     with tempfile.TemporaryDirectory() as tmp:

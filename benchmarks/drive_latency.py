@@ -50,6 +50,7 @@ def main() -> None:
     ap.add_argument("--scenario", choices=("walkon", "ideal"), default="walkon")
     args = ap.parse_args()
 
+    # after the arguments: --help works without the [drive] extra (python-can, canopen)
     from gacpp.core.controller import GacppController
     from gacpp.cosim.inprocess import make_setup
     from gacpp.drive import AdapterConfig, DriveAdapter, DriveConfig, EmulatorConfig

@@ -24,6 +24,9 @@ import tempfile
 import zipfile
 from pathlib import Path
 
+import fmpy
+from fmpy import read_model_description
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
@@ -46,9 +49,6 @@ def soak_fmpy(container: Path, n: int, tmp: Path) -> collections.Counter:
 
 
 def soak_c_host(fmu: Path, n: int, tmp: Path) -> collections.Counter:
-    import fmpy
-    from fmpy import read_model_description
-
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         raise SystemExit("no C compiler")

@@ -23,6 +23,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from fmpy import simulate_fmu
 
 from gacpp.cosim import ssp as ssp_tools
 from gacpp.cosim.fmu_engine import run_cosimulation
@@ -38,8 +39,6 @@ def _rms_deg(theta, ref) -> float:
 
 def runs(fmus: dict, name: str, scenario: int, folder: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per tool: (theta, theta_ref) at t_1 .. t_n."""
-    from fmpy import simulate_fmu
-
     params = {"plant": {**PACKAGED_PARAMETERS["plant"], "scenario": scenario}}
     n = int(round(packaging.STOP_TIME / H))
     roles = packaging.role_paths(fmus)

@@ -44,7 +44,9 @@ from scipy import signal
 from gacpp.core.analysis import analyze, loop_analysis, plant_model, stability_table
 from gacpp.core.controller import ControllerConfig, GacppController
 from gacpp.core.identify import identify
+from gacpp.cosim.fmu_engine import run_cosimulation
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.fmu.registry import ensure_built
 from gacpp.plants import GaitPattern, KneePlant
 from gacpp.plants.config import ARCMIN
 from gacpp.study.compare import PAPER_PRESET, VARIANTS, format_table, run_comparison, write_comparison
@@ -324,9 +326,6 @@ def _run_figures(duration: float, figs: Path) -> tuple[dict, dict]:
 
 def _fmu_runner():
     """The table's runner on the FMU engine, the FMUs of these sources built first."""
-    from gacpp.cosim.fmu_engine import run_cosimulation
-    from gacpp.fmu.registry import ensure_built
-
     ensure_built("build")  # the FMUs of these sources, not those of an older build
 
     def runner(mode, scenario, duration, sets):

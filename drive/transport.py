@@ -26,6 +26,7 @@ import time
 from typing import Any, Optional
 
 import can
+from can.interfaces.udp_multicast.utils import is_msgpack_installed, pack_message, unpack_message
 
 from .profile import DEFAULT_GROUP, DEFAULT_PORT
 
@@ -66,8 +67,6 @@ class LoopbackMulticastBus(can.BusABC):
     """
 
     def __init__(self, channel: str = f"{DEFAULT_GROUP}:{DEFAULT_PORT}", **kwargs: Any) -> None:
-        from can.interfaces.udp_multicast.utils import is_msgpack_installed
-
         is_msgpack_installed()
         group, port = parse_multicast_channel(channel)
         self._group, self._port = group, port
@@ -98,8 +97,6 @@ class LoopbackMulticastBus(can.BusABC):
         super().__init__(channel, **kwargs)
 
     def _recv_internal(self, timeout: Optional[float]) -> tuple[Optional[can.Message], bool]:
-        from can.interfaces.udp_multicast.utils import unpack_message
-
         end = None if timeout is None else time.monotonic() + timeout
         while True:
             remaining = None if end is None else max(0.0, end - time.monotonic())
@@ -120,8 +117,6 @@ class LoopbackMulticastBus(can.BusABC):
             return msg, False
 
     def send(self, msg: can.Message, timeout: Optional[float] = None) -> None:
-        from can.interfaces.udp_multicast.utils import pack_message
-
         try:
             self._tx.sendto(pack_message(msg), self._dest)
         except OSError as exc:

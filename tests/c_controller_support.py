@@ -11,8 +11,17 @@ from ctypes import byref
 from pathlib import Path
 
 import numpy as np
+from fmpy import calloc, free, read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
 
 from gacpp.core.controller import CHOICES, ControllerConfig, GacppController
+from gacpp.plants import GaitPattern, KneePlant, scenario
 
 __all__ = ["H", "D", "FILTERS", "OUTPUTS", "HATS", "Slave", "checked_fmus", "unzip_fmus", "slave_factory",
            "walking_loops", "run_inputs", "lockstep"]
@@ -45,15 +54,6 @@ class Slave:
     captured by a plain ctypes callback."""
 
     def __init__(self, unzip: Path, name: str = "s", instantiate: bool = True):
-        from fmpy import calloc, free, read_model_description
-        from fmpy.fmi2 import (
-            FMU2Slave,
-            fmi2CallbackAllocateMemoryTYPE,
-            fmi2CallbackFreeMemoryTYPE,
-            fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
-        )
-
         self.md = read_model_description(str(unzip))
         self.var = {v.name: v for v in self.md.modelVariables}
         self.logs: list[tuple[int, str]] = []
@@ -144,8 +144,6 @@ OUTPUTS = ("tau", "d_hat", "r", "theta_hat", "u_c", "dither")
 def walking_loops(s, params, n, preview=True):
     """n steps of the walking loop on two ideal plants, one under the C controller ``s``, one under
     GacppController; returns both rows of (theta, *OUTPUTS)."""
-    from gacpp.plants import GaitPattern, KneePlant, scenario
-
     cfg = ControllerConfig(**{**D.to_dict(), **params})
     ctl = GacppController(cfg)
     plants = KneePlant(scenario("ideal")), KneePlant(scenario("ideal"))
@@ -205,8 +203,6 @@ def lockstep(s, params, n, plant, *, outputs=OUTPUTS + HATS, sets=None):
     before step k; the library's controller gets :meth:`GacppController.set_nominal` of the
     phase's parameter pair (as the FMUs apply it). Returns the rows (theta, *outputs) of both
     and the library controller."""
-    from gacpp.plants import GaitPattern, KneePlant
-
     cfg = ControllerConfig(**{**D.to_dict(), **params})
     ctl = GacppController(cfg)
     assert s.init(**params) == [0] * (len(params) + 3), s.errors()

@@ -4,12 +4,13 @@ import sys
 
 import pytest
 
+from gacpp.cosim.hosting import install_logger_proxy
+from gacpp.fmu.registry import build_all
+
 
 @pytest.fixture(scope="session")
 def project_fmus(tmp_path_factory):
     """Build the three project FMUs (with reference files) into a temporary folder."""
-    from gacpp.fmu.registry import build_all
-
     out = tmp_path_factory.mktemp("build")
     paths = build_all(out)
     return {"dir": out, **paths}
@@ -30,6 +31,4 @@ def _restore_fmpy_logger_proxy():
     instance call freed memory. Point it back to the project's dispatcher
     (gacpp.cosim.hosting.fmi2_callbacks), which lives as long as the process, after each test."""
     yield
-    from gacpp.cosim.hosting import install_logger_proxy
-
     install_logger_proxy()

@@ -33,6 +33,8 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+from fmpy import extract, read_model_description
+
 HANG_S = 5.0
 c_vp, c_d, c_sz, c_u, c_b = ctypes.c_void_p, ctypes.c_double, ctypes.c_size_t, ctypes.c_uint, ctypes.c_uint8
 LOGGER = ctypes.CFUNCTYPE(None, c_vp, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p)
@@ -51,8 +53,6 @@ class FuzzFailure(Exception):
 
 
 def main(argv: list[str]) -> int:
-    from fmpy import extract, read_model_description
-
     wide = "--wide" in argv
     args = [a for a in argv if a != "--wide"]
     path, seed, n_seq, n_calls = Path(args[0]), int(args[1]), int(args[2]), int(args[3])

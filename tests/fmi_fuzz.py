@@ -31,12 +31,12 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+from fmpy import extract, read_model_description
+
 HANG_S = 5.0
 
 
 def main(argv: list[str]) -> int:
-    from fmpy import extract, read_model_description
-
     wide = "--wide" in argv
     args = [a for a in argv if a != "--wide"]
     path, seed, n_seq, n_calls = Path(args[0]), int(args[1]), int(args[2]), int(args[3])

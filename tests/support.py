@@ -10,6 +10,16 @@ import signal
 from pathlib import Path
 from typing import Optional
 
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
 from gacpp.cosim.hosting import fmi2_callbacks, release_callbacks
 
 __all__ = ["within", "FmuHost", "fmi_status"]
@@ -31,8 +41,6 @@ def within(seconds):
 
 def fmi_status(call) -> int:
     """The FMI status of ``call()``: fmpy raises FMICallException above fmi2Warning, else 0."""
-    from fmpy.fmi1 import FMICallException
-
     try:
         call()
     except FMICallException as exc:
@@ -78,9 +86,6 @@ class FmuHost:
     def __init__(self, fmu: Path | str, name: str = "inst", unzip: Path | str | None = None, *,
                  instantiate: bool = True, logging_on: bool = True, guid: Optional[str] = None,
                  formatted: bool = True):
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave
-
         self.md = read_model_description(str(fmu))
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
@@ -113,14 +118,6 @@ class FmuHost:
         self.logs.append((status, category, text))
 
     def _plain_callbacks(self):
-        from fmpy import calloc, free
-        from fmpy.fmi2 import (
-            fmi2CallbackAllocateMemoryTYPE,
-            fmi2CallbackFreeMemoryTYPE,
-            fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
-        )
-
         def log(_env, _instance, status, category, message):
             text = message.decode("utf-8", "replace") if message else ""
             self.raw.append(text)
@@ -158,8 +155,6 @@ class FmuHost:
 
     def try_set(self, name: str, value) -> int:
         """Set one variable; its FMI status, fmi2Warning included (no exception)."""
-        from fmpy.fmi1 import FMICallException
-
         try:
             self.set(name, value)
         except FMICallException as exc:

@@ -11,6 +11,7 @@ import pytest
 from gacpp.core.adapt import quality
 from gacpp.core.controller import ControllerConfig, GacppController
 from gacpp.core.identify import PhaseRLS
+from gacpp.core.models import PhaseModel, discretize
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
 from gacpp.plants import TABLE2, GaitPattern, KneePlant, scenario
 
@@ -46,8 +47,6 @@ def test_quality_in_plain_floats_equals_the_estimators_numpy_figures():
     """On data of the exact ZOH model (J = 0.004, B = 3, a random torque, a little noise on the
     angle): adapt.quality's estimate is PhaseRLS.estimate, its standard errors those of
     PhaseRLS.standard_errors (numpy) to 1e-9, its excitation in (0, 1]."""
-    from gacpp.core.models import PhaseModel, discretize
-
     rng = np.random.default_rng(4)
     m = discretize(PhaseModel(0.004, 3.0), TS)
     rls = PhaseRLS(TS, lam=0.9995, initial=(0.005, 4.9))

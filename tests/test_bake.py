@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gacpp.cosim.fmu_engine import run_cosimulation
-from gacpp.errors import PackagingError
+from gacpp.errors import FmuError, PackagingError
 from gacpp.fmu.bake import START_VALUES, bake_start_values, can_bake
 from gacpp.fmu_src.base import slave
 
@@ -67,7 +67,6 @@ def test_a_bad_baked_file_is_refused_at_instantiation_with_the_reason(project_fm
             if info.filename.endswith(START_VALUES):
                 data = b"seed = 3\nnot a line\n"
             out.writestr(info, data)
-    from gacpp.errors import FmuError
 
     with pytest.raises(FmuError, match="instantiation failed"):
         run_cosimulation(duration=0.01, fmus={"plant": bad})
@@ -95,8 +94,6 @@ def test_a_baked_c_controller_runs_the_loop_of_the_same_parameters_set_by_the_ho
     (b"Kp 600\n", "line 1: expected name = value"),
 ])
 def test_a_bad_baked_file_refuses_the_c_fmus_instantiation_with_the_reason(project_fmus, tmp_path, text, reason):
-    from gacpp.errors import FmuError
-
     if "GacppControllerC" not in project_fmus:
         pytest.skip("the C FMUs are not built here (no C compiler)")
     baked = bake_start_values(project_fmus["GacppControllerC"], {"Kp": 500.0}, tmp_path / "ok.fmu")

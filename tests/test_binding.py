@@ -7,7 +7,15 @@ own; tests/test_third_party.py runs real FMUs exported in each style.
 import math
 
 import pytest
-from fmpy.model_description import BaseUnit, CoSimulation, DefaultExperiment, ModelDescription, ModelVariable, Unit
+from fmpy.model_description import (
+    BaseUnit,
+    CoSimulation,
+    DefaultExperiment,
+    ModelDescription,
+    ModelExchange,
+    ModelVariable,
+    Unit,
+)
 
 from gacpp.cosim.binding import Conversion, bind_role, candidates, conversion_between, links_of, parse_map
 from gacpp.cosim.roles import ROLE_CONTRACT
@@ -29,8 +37,6 @@ def _md(variables, *, units=(), step=None, variable_step=True, cs=True, me=False
     if cs:
         md.coSimulation = CoSimulation(modelIdentifier="M", canHandleVariableCommunicationStepSize=variable_step)
     if me:
-        from fmpy.model_description import ModelExchange
-
         md.modelExchange = ModelExchange(modelIdentifier="M")
     if step is not None:
         md.defaultExperiment = DefaultExperiment(stepSize=str(step))
@@ -155,7 +161,6 @@ def test_model_exchange_plants_are_hosted_and_other_roles_are_not():
     assert bind_role(both, "plant", options={"interface": "me"}).interface == "me"
     c = _controller()
     c.coSimulation = None
-    from fmpy.model_description import ModelExchange
 
     c.modelExchange = ModelExchange(modelIdentifier="M")
     assert any(p.variable == "(model)" for p in bind_role(c, "controller").problems)

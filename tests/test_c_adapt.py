@@ -8,9 +8,10 @@ import math
 import numpy as np
 import pytest
 from c_controller_support import HATS, OUTPUTS, H, checked_fmus, lockstep, slave_factory, unzip_fmus
+from test_c_controller_fmi import _deserialize, _resealed
 
 from gacpp.fmu import native
-from gacpp.plants import TABLE2, scenario
+from gacpp.plants import TABLE2, GaitPattern, KneePlant, scenario
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(native.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
@@ -122,8 +123,6 @@ def _walk(s, plant, pattern, k0, n):
 def test_state_with_the_adaptation_round_trips(make):
     """A serialized state taken mid-run (estimators, anchors, torque history, models in use)
     restores bit for bit into another instance, also after a host set the models."""
-    from gacpp.plants import GaitPattern, KneePlant
-
     plant, pattern = KneePlant(wearer(seed=1)), GaitPattern()
     a = make(name="a")
     a.init(adapt=True)
@@ -156,8 +155,6 @@ def test_absurd_angles_restart_the_estimator_and_keep_the_state_finite(make):
 
 def test_the_c_memory_check_refuses_a_negative_model(make):
     """A serialized state whose nominal model is negative (behind a valid checksum) is refused."""
-    from test_c_controller_fmi import _deserialize, _resealed
-
     a = make(name="a")
     a.init(adapt=True)
     _drive(a, 0, 10)

@@ -21,10 +21,16 @@ import zipfile
 import numpy as np
 import pytest
 from c_controller_support import FILTERS, OUTPUTS, D, H, checked_fmus, slave_factory, unzip_fmus, walking_loops
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu
 
 from gacpp.core.controller import CHOICES, ControllerConfig, controller_design
 from gacpp.core.filters import normalize
+from gacpp.core.models import phase_models
+from gacpp.cosim.fmu_engine import run_cosimulation
+from gacpp.errors import FmuBuildError
 from gacpp.fmu import native
+from gacpp.plants import GaitConfig, GaitPattern
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(native.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
@@ -51,9 +57,6 @@ def make(unzipped):
 # --------------------------------------------------------------------------------------------
 
 def test_same_contract_as_the_python_controller_fmu(fmus):
-    from fmpy import read_model_description
-    from fmpy.validation import validate_fmu
-
     assert validate_fmu(str(fmus["GacppControllerC"])) == []
     c = read_model_description(str(fmus["GacppControllerC"]))
     p = read_model_description(str(fmus["GacppController"]))
@@ -81,9 +84,6 @@ def test_same_contract_as_the_python_controller_fmu(fmus):
 
 
 def test_pattern_contract_is_the_python_patterns_less_csv_path(fmus):
-    from fmpy import read_model_description
-    from fmpy.validation import validate_fmu
-
     assert validate_fmu(str(fmus["GaitPatternC"])) == []
     c = read_model_description(str(fmus["GaitPatternC"]))
     p = read_model_description(str(fmus["GaitPattern"]))
@@ -95,8 +95,6 @@ def test_pattern_contract_is_the_python_patterns_less_csv_path(fmus):
 
 
 def test_a_model_file_that_does_not_implement_the_table_is_refused(fmus, tmp_path):
-    from gacpp.errors import FmuBuildError
-
     spec = native.native_spec("GacppControllerC")
     src = tmp_path / "src"
     shutil.copytree(native.model_dir(spec), src)
@@ -170,7 +168,6 @@ def test_every_design_coefficient_equals_the_python_design(make):
         assert statuses == [0] * len(statuses), (params, s.errors())
         phases = len(design.phases)
         for ph in range(3):  # the ZOH models of stance, swing and mean
-            from gacpp.core.models import phase_models
             m = list(phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing,
                                   B_swing=cfg.B_swing).values())[ph]
             if phases:
@@ -233,8 +230,6 @@ def test_all_native_loop_equals_the_python_fmus_loop(fmus):
     """`gacpp simulate --controller-fmu GacppControllerC.fmu --plant ExoKneeIdealC.fmu --pattern
     GaitPatternC.fmu --scenario ideal` gives the loop of the Python controller and pattern FMUs
     on the same C plant, bit for bit."""
-    from gacpp.cosim.fmu_engine import run_cosimulation
-
     c = run_cosimulation(mode="gacpp", scenario="ideal", duration=3.0, fmus={
         "controller": fmus["GacppControllerC"], "plant": fmus["ExoKneeIdealC"], "pattern": fmus["GaitPatternC"]})
     p = run_cosimulation(mode="gacpp", scenario="ideal", duration=3.0, fmus={
@@ -255,8 +250,6 @@ def test_gacpp_simulate_all_native(fmus, tmp_path):
 
 
 def test_gait_pattern_equals_plants_gait_pattern(make):
-    from gacpp.plants import GaitConfig, GaitPattern
-
     for params in ({}, dict(start_in_stance=False, stance_duration=0.7, swing_duration=1.3, base_angle=0.1,
                             stance_bump=0.2, swing_bump=0.9, preview_s=3e-3)):
         s = make("GaitPatternC")

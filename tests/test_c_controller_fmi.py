@@ -13,15 +13,21 @@ import shutil
 import struct
 import subprocess
 import sys
+import tempfile
 import zipfile
 from ctypes import byref
 from pathlib import Path
 
+import fmpy
 import numpy as np
 import pytest
 from c_controller_support import OUTPUTS, H, Slave, checked_fmus, run_inputs, slave_factory, unzip_fmus
+from fmpy.fmi2 import fmi2FMUstate, fmi2Terminated
 
+from gacpp.cosim import ssp as ssp_tools
+from gacpp.cosim.roles import connections_of
 from gacpp.fmu import native
+from gacpp.fmu.packaging import build_ssp
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(native.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
@@ -129,7 +135,6 @@ def test_illegal_calls_are_refused_like_the_python_fmu(make, case):
 
 def test_no_finite_torque_is_a_failed_step_with_tau_zero(make):
     c, p = make("GacppControllerC", "c"), make("GacppController", "p")
-    from fmpy.fmi2 import fmi2Terminated
 
     for s in (c, p):
         s.init()
@@ -179,8 +184,6 @@ def test_fmu_state_round_trips_bit_for_bit(make):
 
 
 def _deserialize(s, data: bytes):
-    from fmpy.fmi2 import fmi2FMUstate
-
     out = fmi2FMUstate()
     buf = (ctypes.c_char * len(data)).from_buffer(bytearray(data))
     return s.dll.fmi2DeSerializeFMUstate(s.c, buf, len(data), byref(out)), out
@@ -295,8 +298,6 @@ def test_fmpy_simulate_with_no_options(fmus, model, tmp_path):
 
 @pytest.fixture(scope="module")
 def host(tmp_path_factory) -> Path:
-    import fmpy
-
     d = tmp_path_factory.mktemp("chost")
     shutil.copy(Path(__file__).with_name("fmi2_host.c"), d / "host.c")
     proc = subprocess.run([native.find_c_compiler(), "-std=c99", "-D_DEFAULT_SOURCE", "-O1", "-Wall", "-Wextra",
@@ -340,9 +341,6 @@ def test_runs_in_libcosim(fmus, tmp_path):
     """An SSP of the three C FMUs under OSP libcosim: the same loop as the project's Jacobi master
     on libcosim's nanosecond clock."""
     pytest.importorskip("libcosimpy")
-    from gacpp.cosim import ssp as ssp_tools
-    from gacpp.fmu.packaging import build_ssp
-
     roles = {"controller": fmus["GacppControllerC"], "plant": fmus["ExoKneeIdealC"], "pattern": fmus["GaitPatternC"]}
     path = build_ssp(roles, tmp_path)
     n = 1500
@@ -356,8 +354,6 @@ def test_runs_in_libcosim(fmus, tmp_path):
 def _jacobi(roles, n):
     """The Jacobi loop libcosim runs: outputs after initialisation exchanged, then every FMU steps
     on the values at t_k (t_k on a nanosecond grid), outputs exchanged after each step."""
-    from gacpp.cosim.roles import connections_of
-
     s = {r: Slave(Path(_unzip(p)), r) for r, p in roles.items()}
     try:
         for x in s.values():
@@ -396,8 +392,6 @@ def _value(x, name):
 
 
 def _unzip(path) -> str:
-    import tempfile
-
     d = tempfile.mkdtemp(prefix="gacpp-test-")
     with zipfile.ZipFile(path) as zf:
         zf.extractall(d)

@@ -15,14 +15,20 @@ venv's packages through the venv's ``python3`` put first on PATH (fmu_src/README
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import subprocess
 import sys
+import venv
 import zipfile
 from pathlib import Path
 
+import fmpy
 import pytest
+import pythonfmu
+from fmpy import read_model_description
+from fmpy.fmi2 import FMU2Slave
 
 from gacpp.fmu import native as cplant
 
@@ -37,8 +43,6 @@ HOST = Path(__file__).with_name("fmi2_host.c")  # the host's C source
 
 @pytest.fixture(scope="module")
 def host(tmp_path_factory) -> Path:
-    import fmpy
-
     d = tmp_path_factory.mktemp("chost")
     shutil.copy(HOST, d / "host.c")
     cc = cplant.find_c_compiler()
@@ -59,8 +63,6 @@ def fmus(project_fmus, tmp_path_factory) -> dict[str, Path]:
 
 def _inputs(model: str, k: int) -> dict:
     """Deterministic input rows (exact floats: written with repr, read back by strtod)."""
-    import math
-
     stance = (k // 400) % 2 == 0
     if model == "GacppController":
         def ref(j):
@@ -77,8 +79,6 @@ PARAMS = {"ExoKneePlant": {"seed": 3}, "ExoKneeIdealC": {"theta0": 0.1}, "GacppC
 
 
 def _fmpy_run(unzip: Path, md, inputs, outputs, params):
-    from fmpy.fmi2 import FMU2Slave
-
     vr = {v.name: v.valueReference for v in md.modelVariables}
     typ = {v.name: v.type for v in md.modelVariables}
     f = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip), modelIdentifier=md.coSimulation.modelIdentifier,
@@ -113,8 +113,6 @@ class HostRun:
     """One FMU extracted into ``tmp``, its inputs written to a CSV file, the C host run over it."""
 
     def __init__(self, fmu: Path, tmp: Path):
-        from fmpy import read_model_description
-
         self.unzip = tmp / "fmu"
         with zipfile.ZipFile(fmu) as zf:
             zf.extractall(self.unzip)
@@ -208,12 +206,9 @@ def test_deployed_without_this_repository(host, fmus, tmp_path):
     the base interpreter with nothing but pythonfmu, `pythonfmu deploy -f FMU` (pip installs the
     FMU's resources/requirements.txt), and a C host whose embedded interpreter uses that venv.
     The results equal those of fmpy in the project's environment, bit for bit."""
-    import venv
-
     env_dir = tmp_path / "fresh"
     venv.EnvBuilder(with_pip=True).create(env_dir)
     py = env_dir / "bin" / "python"
-    import pythonfmu
 
     clean = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
     pip = subprocess.run([str(py), "-m", "pip", "install", "-q", f"pythonfmu=={pythonfmu.__version__}"],

@@ -10,19 +10,36 @@ state machine through fmpy's FMU2Slave.
 from __future__ import annotations
 
 import ctypes
+import json
 import logging
 import math
 import shutil
 import subprocess
+import sys
 import zipfile
 from ctypes import byref
 from pathlib import Path
 
+import fmpy
 import numpy as np
 import pytest
+from fmpy import calloc, free, read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2FMUstate,
+    fmi2Terminated,
+)
+from fmpy.validation import validate_fmu
+from scipy.integrate import solve_ivp
 
 from gacpp.cosim.fmu_engine import run_cosimulation
 from gacpp.fmu import native as cplant
+from gacpp.fmu.builder import FmuBuildError
+from gacpp.plants import KneePlantConfig
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(cplant.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
@@ -65,15 +82,6 @@ class Plant:
 
     def __init__(self, unzip: Path, name: str = "p", logging_on: bool = True, guid: str | None = None,
                  instantiate: bool = True):
-        from fmpy import calloc, free, read_model_description
-        from fmpy.fmi2 import (
-            FMU2Slave,
-            fmi2CallbackAllocateMemoryTYPE,
-            fmi2CallbackFreeMemoryTYPE,
-            fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
-        )
-
         self.md = read_model_description(str(unzip))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.logs: list[tuple[int, str, str]] = []
@@ -165,10 +173,6 @@ def plant(unzipped):
 # --------------------------------------------------------------------------------------------
 
 def test_validates_and_is_a_source_fmu(c_fmu, unzipped):
-    import fmpy
-    from fmpy import read_model_description
-    from fmpy.validation import validate_fmu
-
     assert validate_fmu(str(c_fmu)) == []
     names = set(zipfile.ZipFile(c_fmu).namelist())
     assert {"modelDescription.xml", "binaries/linux64/ExoKneeIdealC.so", "sources/exoknee_ideal.c",
@@ -198,10 +202,6 @@ def test_validates_and_is_a_source_fmu(c_fmu, unzipped):
 
 
 def test_parameters_match_the_python_plant_ideal_scenario(unzipped):
-    from fmpy import read_model_description
-
-    from gacpp.plants import KneePlantConfig
-
     cfg = KneePlantConfig()
     md = read_model_description(str(unzipped))
     params = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
@@ -242,8 +242,6 @@ def test_no_compiler_means_skip(tmp_path, monkeypatch, caplog):
 
 
 def test_compile_error_is_a_build_error(tmp_path):
-    from gacpp.fmu.builder import FmuBuildError
-
     bad = tmp_path / "src"
     bad.mkdir()
     shutil.copy(cplant.model_dir(IDEAL) / cplant.TEMPLATE_NAME, bad)
@@ -256,8 +254,6 @@ def test_compile_error_is_a_build_error(tmp_path):
 def test_sources_compile_by_themselves(c_fmu, unzipped, tmp_path, plant):
     """The source FMU's sources/ alone (with fmpy's FMI 2.0 headers) build a binary that behaves
     exactly like the shipped one."""
-    import fmpy
-
     headers = Path(fmpy.__file__).parent / "c-code"
     cc = cplant.find_c_compiler()
     work = tmp_path / "fmu"
@@ -277,9 +273,6 @@ def test_sources_compile_by_themselves(c_fmu, unzipped, tmp_path, plant):
 
 def test_gacpp_check_role_plant_all_ok(c_fmu):
     """``gacpp check --role plant``: every check ok, none a warning (no embedded Python)."""
-    import json
-    import sys
-
     proc = subprocess.run([sys.executable, "-m", "gacpp.cli", "check", "--role", "plant", "--json", str(c_fmu)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -312,9 +305,6 @@ def test_walking_loop_matches_the_python_plant(loops):
 def test_c_plant_accuracy_against_dop853(loops):
     """The loop's held commands replayed through DOP853 (rtol 2.2e-14): the C plant's error over
     3 s is 4.9e-12 rad and 1.9e-10 rad/s (the Python plant: 3.6e-10 rad, 7.4e-9 rad/s)."""
-    from scipy.integrate import solve_ivp
-
-    from gacpp.plants import KneePlantConfig
 
     cfg = KneePlantConfig()
     _, c = loops
@@ -469,8 +459,6 @@ def test_initial_outputs_follow_parameters_set_in_initialization_mode(plant):
 
 def test_failed_step_is_a_discard(plant):
     """A state that overflows (absurd but legal parameters) is a failed step, not garbage."""
-    from fmpy.fmi2 import fmi2Terminated
-
     p = plant()
     p.init(J_stance=1e-10, tau_max=1e308)  # tau / J overflows
     assert p.set_real("tau", 1e308) == 0
@@ -539,7 +527,6 @@ def test_get_set_serialize_state_and_reset(plant):
     b.fmu.freeFMUstate(restored)
     assert b.run(200, k0=100) == first
     # a corrupted or foreign blob is refused and nothing changes
-    from fmpy.fmi2 import fmi2FMUstate
     bad = bytearray(blob)
     bad[0] ^= 0xFF
     out = fmi2FMUstate()
@@ -563,8 +550,6 @@ def test_get_set_serialize_state_and_reset(plant):
 
 
 def test_get_state_reuses_the_given_state(plant):
-    from fmpy.fmi2 import fmi2FMUstate
-
     p = plant()
     p.init()
     state = fmi2FMUstate()

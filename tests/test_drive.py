@@ -15,6 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gacpp.core.controller import GacppController
+from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.plants import GaitPattern
+
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # until `drive*` is in the package list of the editable install
     sys.path.insert(0, str(ROOT))
@@ -153,9 +157,6 @@ def _adapter(**kw) -> DriveAdapter:
 
 def _closed_loop(adapter, setup):
     """The in-process loop of gacpp.cosim.inprocess with the plant replaced by the drive."""
-    from gacpp.core.controller import GacppController
-    from gacpp.plants import GaitPattern
-
     ctrl, pattern = GacppController(setup.controller), GaitPattern(setup.gait)
     theta = adapter.sample().theta
     n = setup.n_steps
@@ -178,8 +179,6 @@ def _plant_overrides(setup) -> dict:
 
 
 def test_lockstep_loop_equals_inprocess_simulation_count_for_count():
-    from gacpp.cosim.inprocess import make_setup, simulate_inprocess
-
     setup = make_setup("gacpp", "walkon", 2.0)
     ref = simulate_inprocess(setup).data
     a = _adapter(emulator={"scenario": "walkon", "plant": _plant_overrides(setup)})
@@ -198,8 +197,6 @@ def test_lockstep_loop_equals_inprocess_simulation_count_for_count():
 def test_permille_torque_quantises_within_a_drive_increment_on_the_ideal_plant():
     """A real drive gets 0x6071 only (per mille of 4 N m here): the loop then differs from the CAN-free
     one by what that quantisation does to the plant."""
-    from gacpp.cosim.inprocess import make_setup, simulate_inprocess
-
     sets = ["plant.quantization=true", "plant.encoder_counts=524288"]  # the plant's encoder = the drive's
     setup = make_setup("gacpp", "ideal", 2.0, sets)
     ref = simulate_inprocess(setup).data

@@ -6,14 +6,23 @@ tests/test_drive.py."""
 from __future__ import annotations
 
 import math
+import re
+import zipfile
 
 import numpy as np
 import pytest
 from can.interfaces.virtual import channels as virtual_channels
+from fmpy import read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
 from support import FmuHost
 from test_drive import RES, S, _emulator_process, _eventually, _port, _stop
 
+from gacpp.cosim.binding import check_role
+from gacpp.cosim.fmu_engine import run_cosimulation
+from gacpp.cosim.master import CoSimulation, FmuError
 from gacpp.drive import EmulatedDrive, EmulatorConfig, open_bus
+from gacpp.fmu.registry import PYTHON_FMUS, build_python_fmu
 
 pytestmark = pytest.mark.integration
 
@@ -27,7 +36,6 @@ H = 1e-3  # the drive FMU's step size [s]
 @pytest.fixture(scope="module")
 def drive_fmu(tmp_path_factory, project_fmus):
     # built after the project FMUs: the session fixture imports fmu_src from the source tree first
-    from gacpp.fmu.registry import PYTHON_FMUS, build_python_fmu
 
     spec = next(f for f in PYTHON_FMUS if f.model == "CanopenDrive")
     return build_python_fmu(spec, tmp_path_factory.mktemp("drive"))
@@ -38,13 +46,6 @@ def _roles(p, plant=None):
 
 
 def test_drive_fmu_validates_fills_the_plant_role_and_is_documented(drive_fmu):
-    import zipfile
-
-    from fmpy import read_model_description
-    from fmpy.validation import validate_fmu
-
-    from gacpp.cosim.binding import check_role
-
     assert validate_fmu(str(drive_fmu)) == []
     md = read_model_description(str(drive_fmu))
     assert md.modelName == "CanopenDrive" and check_role(md, "plant") == []
@@ -74,8 +75,6 @@ def test_drive_fmu_validates_fills_the_plant_role_and_is_documented(drive_fmu):
     ("backlash", ["plant.friction=1"]),  # every scenario and switch of the plant FMU reaches the drive's plant
 ])
 def test_controller_with_drive_fmu_equals_controller_with_plant_fmu(project_fmus, drive_fmu, scenario, sets):
-    from gacpp.cosim.fmu_engine import run_cosimulation
-
     plant_sets = [s.replace("plant.emulator_options=", "plant.") for s in sets]
     ref = run_cosimulation(mode="gacpp", scenario=scenario, duration=2.0, fmus=_roles(project_fmus), sets=plant_sets)
     res = run_cosimulation(mode="gacpp", scenario=scenario, duration=2.0, fmus=_roles(project_fmus, drive_fmu),
@@ -129,8 +128,6 @@ def test_drive_fmu_silent_drive_holds_then_errors(drive_fmu):
 
 
 def test_drive_fmu_without_a_drive_fails_initialisation_naming_node_and_channel(project_fmus, drive_fmu):
-    from gacpp.cosim.master import CoSimulation, FmuError
-
     params = {"plant": {"emulate": False, "channel": "nobody-home", "node_id": 9, "boot_timeout": 0.1,
                         "sdo_timeout": 0.05}}
     cosim = CoSimulation(_roles(project_fmus, drive_fmu), params)
@@ -166,8 +163,6 @@ def test_drive_fmu_state_restores_bit_for_bit(drive_fmu):
 
 
 def test_two_process_emulator_runs_the_walking_loop(project_fmus, drive_fmu):
-    from gacpp.cosim.fmu_engine import run_cosimulation
-
     channel = f"239.74.163.2:{_port()}"
     proc, _ = _emulator_process("--channel", channel, "--scenario", "walkon", "--set", "seed=1")
     try:
@@ -187,8 +182,6 @@ def test_two_process_emulator_runs_the_walking_loop(project_fmus, drive_fmu):
 
 def test_drive_fmu_on_a_drive_elsewhere_fault_at_start_and_refused_input(drive_fmu):
     """The FMU as a client (emulate = false) of a drive this test owns on the process's virtual bus."""
-    from fmpy.fmi1 import FMICallException
-
     channel = f"test-drive-{_port()}"
     emu = EmulatedDrive(open_bus("virtual", channel), 3, config=EmulatorConfig(scenario="ideal")).start()
     try:
@@ -244,10 +237,6 @@ def test_drive_fmu_reset_repeats_the_run(drive_fmu):
     ({"max_torque": 500.0, "rated_torque": 1.0}, r"max_torque = 500.0 N m is 500000 per mille"),
 ])
 def test_drive_fmu_refuses_bad_parameters_with_their_names(drive_fmu, params, message):
-    import re
-
-    from fmpy.fmi1 import FMICallException
-
     h = FmuHost(drive_fmu, "drive")
     try:
         with pytest.raises(FMICallException):

@@ -7,6 +7,7 @@ builds in tests/test_fmi_hosts.py; the generated constants (cs_facts.h) are chec
 from __future__ import annotations
 
 import ctypes
+import logging
 import re
 import subprocess
 import sys
@@ -14,10 +15,15 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from fmpy import read_model_description
+from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Slave, fmi3LogMessageCallback
+from fmpy.validation import validate_fmu
 
 from gacpp.core import paper
 from gacpp.core.controller import CHOICES
 from gacpp.fmu import native
+from gacpp.fmu_src.base.slave import COMM_POINT_RTOL, STEP_SIZE_RTOL
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(native.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
@@ -54,9 +60,6 @@ class Slave3:
     log messages are kept."""
 
     def __init__(self, unzip: Path, name: str = "s"):
-        from fmpy import read_model_description
-        from fmpy.fmi3 import FMU3Slave
-
         self.md = read_model_description(str(unzip))
         self.var = {v.name: v for v in self.md.modelVariables}
         self.logs: list[tuple[int, str]] = []
@@ -129,8 +132,6 @@ def make(unzipped):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_fmi3_files_and_validation(model, built):
-    from fmpy.validation import validate_fmu
-
     assert validate_fmu(str(built[3, model])) == []
     names3 = set(zipfile.ZipFile(built[3, model]).namelist())
     names2 = set(zipfile.ZipFile(built[2, model]).namelist())
@@ -147,8 +148,6 @@ def test_fmi3_files_and_validation(model, built):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_fmi3_description_is_the_fmi2_description(model, built):
-    from fmpy import read_model_description
-
     d2, d3 = read_model_description(str(built[2, model])), read_model_description(str(built[3, model]))
     assert d3.fmiVersion == "3.0" and d3.modelName == d2.modelName == model and d3.guid != d2.guid
     assert d3.modelExchange is None and d3.scheduledExecution is None
@@ -195,9 +194,6 @@ def test_facts_come_from_their_python_homes(built):
     """cs_facts.h: the step tolerances of fmu_src/base/slave.py and the paper's Table 2, g and
     torque limit, as C constants in every FMU's source; the C plant's XML start values and its
     binary's defaults are the same numbers."""
-    from fmpy import read_model_description
-
-    from gacpp.fmu_src.base.slave import COMM_POINT_RTOL, STEP_SIZE_RTOL
 
     facts = native.facts()
     assert facts["CS_COMM_RTOL"] == COMM_POINT_RTOL and facts["CS_STEP_SIZE_RTOL"] == STEP_SIZE_RTOL
@@ -229,8 +225,6 @@ def _first_output(s):
 
 
 def _variables(model):
-    from fmpy import read_model_description
-
     return read_model_description(str(_BUILT[3, model])).modelVariables
 
 
@@ -357,9 +351,6 @@ def test_fmi3_refusal_texts(make):
 def test_fmi3_instantiation_refusals(model, unzipped):
     """A wrong instantiation token, event mode, required intermediate variables and the other
     interface types give NULL with the reason logged."""
-    from fmpy import read_model_description
-    from fmpy.fmi3 import fmi3LogMessageCallback
-
     md = read_model_description(str(unzipped[model]))
     lib = ctypes.CDLL(str(unzipped[model] / "binaries" / "x86_64-linux" / f"{model}.so"))
     logs = []
@@ -421,9 +412,6 @@ def test_fmi3_states_repeat_bit_for_bit(model, make, built):
     """fmi3Get/SetFMUState and fmi3Serialize/DeserializeFMUState: a restored run repeats bit for
     bit, in the same instance and in another; the serialized form is the FMI 2.0 build's (a state
     serialized by the FMI 2.0 FMU continues in the FMI 3.0 FMU), corrupt bytes are refused."""
-    from fmpy import read_model_description
-    from fmpy.fmi2 import FMU2Slave
-
     a = make(model, "a")
     assert a.init()[-2:] == [0, 0]
     for k in range(300):
@@ -511,8 +499,6 @@ def test_fmi3_random_call_sequences(model, wide, built):
 
 
 def test_without_mingw_the_build_is_linux64_only_and_says_so(tmp_path, monkeypatch, caplog):
-    import logging
-
     monkeypatch.setattr(native, "find_mingw", lambda: None)
     with caplog.at_level(logging.WARNING, logger="gacpp.fmu.native"):
         fmu = native.build_native(native.native_spec("ExoKneeIdealC"), tmp_path, fmi_version=3)

@@ -19,14 +19,21 @@ would not). Without MinGW-w64 or wine those tests are skipped with the reason.
 
 from __future__ import annotations
 
+import importlib.util
+import json
 import os
 import shutil
 import struct
 import subprocess
+import sys
 import zipfile
 from pathlib import Path
 
+import fmpy
 import pytest
+from fmpy import read_model_description
+from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Slave
 
 from gacpp.fmu import native
 
@@ -75,8 +82,6 @@ class Io:
     """One model's interface in the order the host reads it: inputs, outputs, their types."""
 
     def __init__(self, unzip: Path):
-        from fmpy import read_model_description
-
         self.md = read_model_description(str(unzip))
         self.var = {v.name: v for v in self.md.modelVariables}
         self.inputs = [v.name for v in self.md.modelVariables if v.causality == "input"]
@@ -91,10 +96,6 @@ class Io:
 
 
 def _fmpy_slave(unzip: Path, version: int, name: str):
-    from fmpy import read_model_description
-    from fmpy.fmi2 import FMU2Slave
-    from fmpy.fmi3 import FMU3Slave
-
     md = read_model_description(str(unzip))
     cls = FMU2Slave if version == 2 else FMU3Slave
     f = cls(guid=md.guid, unzipDirectory=str(unzip), modelIdentifier=md.coSimulation.modelIdentifier,
@@ -212,8 +213,6 @@ def test_fmi3_with_parameters_equals_fmi2(model, unzipped, recorded):
 # ------------------------------------------------------------------------------------------------
 
 def _compile_host(compiler: str, out: Path, windows: bool) -> Path:
-    import fmpy
-
     headers = Path(fmpy.__file__).parent / "c-code"
     shutil.copy(HOST, out / "host.c")
     exe = "host.exe" if windows else "host"
@@ -366,10 +365,6 @@ def test_ecos_runs_the_fmi3_loop_as_the_fmi2_loop(built, tmp_path):
     FMUs into the walking loop and gives the FMI 2.0 loop's numbers bit for bit, each run a
     process that exits with 0. ecospy 0.7.2 skips the controller's Enumeration parameters ("of
     unsupported type"), so there the mode can be chosen only in the FMI 2.0 FMU."""
-    import importlib.util
-    import json
-    import sys
-
     if importlib.util.find_spec("ecospy") is None:
         pytest.skip("ecospy is not installed (pip install ecospy): not a dependency of the project")
     (tmp_path / "loop.py").write_text(ECOS_LOOP)

@@ -8,6 +8,7 @@ tests/test_fmu_hosted.py.
 
 from __future__ import annotations
 
+import ctypes
 import math
 import pickle
 import sys
@@ -17,6 +18,9 @@ import numpy as np
 import pytest
 
 from gacpp.fmu_src.base import FmuSlaveBase, Mode, Var, positive
+from gacpp.fmu_src.base import state as fmustate
+from gacpp.fmu_src.base.mirror import _Mirror, _MirrorHeader
+from gacpp.fmu_src.base.state import plain
 
 ROOT = Path(__file__).resolve().parents[1]
 TOY_DIR = Path(__file__).resolve().parent / "toy_slave"
@@ -338,10 +342,6 @@ class TestValueMirror:
 
     @staticmethod
     def attach(slave):
-        import ctypes
-
-        from gacpp.fmu_src.base.mirror import _Mirror, _MirrorHeader
-
         n = len(slave._slots)
         block = (ctypes.c_char * (ctypes.sizeof(_MirrorHeader) + n * 13))()
         header = _MirrorHeader.from_buffer(block)
@@ -444,14 +444,11 @@ class TestInProcessState:
         assert "empty or invalid" in errors(s)[-1]
 
     def test_numpy_float_memory_is_converted(self):
-        from gacpp.fmu_src.base.state import plain
         assert type(plain({"a": (np.float64(1.5),)}, "m")["a"][0]) is float
         with pytest.raises(TypeError, match=r"m\['b'\]\[0\] has type numpy.int64"):
             plain({"b": [np.int64(1)]}, "m")
 
     def test_foreign_or_malicious_state_refused(self):
-        from gacpp.fmu_src.base import state as fmustate
-
         s = make()
         start(s)
         s._set_fmu_state(pickle.dumps(math.sqrt))  # a pickle (the old format): never unpickled

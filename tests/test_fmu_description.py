@@ -7,6 +7,7 @@ tests/test_fmu_base.py.
 
 from __future__ import annotations
 
+import inspect
 import math
 import subprocess
 import sys
@@ -15,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fmpy.util import read_csv, read_ref_opt_file
+from fmpy.validation import validate_fmu
 from test_fmu_base import GacppToySlave, errors, getv, make, setv
 
 from gacpp.errors import FmuBuildError, MissingFileError, PythonFmuNotFoundError
@@ -108,11 +111,9 @@ class TestDeclarations:
         out = finalize_model_description(ET.tostring(WithCalculated(instance_name="x").to_xml()))
         iu = ET.fromstring(out).find("ModelStructure/InitialUnknowns")
         assert [u.get("index") for u in iu] == ["10", "11", "14"] and iu[2].get("dependencies") == "1"
-        from fmpy.validation import validate_fmu
         assert validate_fmu(str(write_md(tmp_path, out))) == []
 
     def test_base_is_abstract_for_the_builders(self):
-        import inspect
         assert inspect.isabstract(FmuSlaveBase) and not inspect.isabstract(GacppToySlave)
 
 
@@ -151,7 +152,6 @@ class TestModelDescription:
         order = [c.tag for c in root]
         assert order.index("CoSimulation") < order.index("UnitDefinitions") < order.index("LogCategories") \
             < order.index("DefaultExperiment") < order.index("ModelVariables") < order.index("ModelStructure")
-        from fmpy.validation import validate_fmu
         assert validate_fmu(str(write_md(tmp_path, out))) == []
         assert finalize_model_description(out) == out  # idempotent
 
@@ -180,7 +180,6 @@ class TestModelDescription:
         out = finalize_model_description(ET.tostring(root))
         iu = ET.fromstring(out).find("ModelStructure/InitialUnknowns")
         assert [u.attrib for u in iu] == [{"index": "10"}, {"index": "11"}]
-        from fmpy.validation import validate_fmu
         assert validate_fmu(str(write_md(tmp_path, out))) == []
 
     def test_known_units_are_consistent(self):
@@ -200,7 +199,6 @@ class TestReferenceFiles:
         text = paths["ref"].read_text().splitlines()
         assert text[0] == '"time","theta","stance","n"'
         assert text[2] == "0.001,0.3333333333333333,0,2"
-        from fmpy.util import read_csv, read_ref_opt_file
         back = read_csv(paths["ref"])
         assert back["theta"].tolist() == res["theta"].tolist()
         assert read_ref_opt_file(paths["opt"]) == {"StartTime": 0.0, "StopTime": 0.002, "StepSize": 0.001,

@@ -24,8 +24,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fmpy import simulate_fmu
+from fmpy.fmi2 import fmi2FMUstate
+from fmpy.validation import validate_fmu
 from support import FmuHost
 
+import gacpp
 from gacpp.errors import FmuBuildError, FmuValidationError
 from gacpp.fmu import builder as fmubuild
 from gacpp.fmu.builder import build_fmu
@@ -93,7 +97,6 @@ def host(toy_fmu):
 
 class TestBuiltFmu:
     def test_validates_clean_and_contents(self, toy_fmu):
-        from fmpy.validation import validate_fmu
         assert validate_fmu(str(toy_fmu)) == []
         with zipfile.ZipFile(toy_fmu) as zf:
             names = set(zf.namelist())
@@ -110,7 +113,6 @@ class TestBuiltFmu:
         assert md.find("DefaultExperiment").get("stepSize") == "0.01"
 
     def test_legal_run_and_simulate_fmu_defaults(self, toy_fmu):
-        from fmpy import simulate_fmu
         res = simulate_fmu(str(toy_fmu))
         assert len(res) == 101 and res["time"][-1] == pytest.approx(1.0)
         for name in res.dtype.names:
@@ -259,7 +261,6 @@ class TestBuiltFmu:
     def test_unserializable_memory_is_an_error_not_a_crash(self, host):
         h = host()
         h.init(fault=3)
-        from fmpy.fmi2 import fmi2FMUstate
         state = fmi2FMUstate()
         assert h.status("fmi2GetFMUstate", byref(state)) == 3
         assert state.value is None  # the shim keeps the host's pointer when the call fails
@@ -350,7 +351,6 @@ def test_project_packages_import_from_fmu_resources(toy_fmu, tmp_path):
                          timeout=120, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     info = json.loads(out.stdout.strip().splitlines()[-1])
-    import gacpp
     assert info["version"] == gacpp.__version__
     resources = Path(info["unzip"]).resolve() / "resources"
     for module, origin in info["origin"].items():

@@ -2,6 +2,9 @@
 three FMUs driven by a plain fmpy FMU2Slave master (tests/support.py, FmuHost) against the
 in-process simulation."""
 
+import zipfile
+from importlib import metadata
+
 import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
@@ -9,6 +12,7 @@ from fmpy.validation import validate_fmu
 from support import FmuHost
 
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.fmu.registry import PYTHON_FMUS
 
 pytestmark = pytest.mark.integration
 
@@ -24,7 +28,6 @@ def test_validate_clean_and_documented(project_fmus, model):
         assert v.description, v.name
         if v.type == "Real":
             assert v.unit, f"{model}.{v.name} has no unit"
-    import zipfile
 
     with zipfile.ZipFile(path) as z:
         names = z.namelist()
@@ -39,10 +42,6 @@ def test_validate_clean_and_documented(project_fmus, model):
 def test_platforms_and_requirements(project_fmus, model):
     """A pythonfmu FMU carries the binaries of the platform the shim was built for and nothing
     else (no stock win64 DLL without the shim), and its requirements, pinned as installed."""
-    import zipfile
-    from importlib import metadata
-
-    from gacpp.fmu.registry import PYTHON_FMUS
 
     with zipfile.ZipFile(project_fmus[model]) as z:
         names = z.namelist()

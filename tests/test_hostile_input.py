@@ -12,15 +12,19 @@ import random
 import struct
 import subprocess
 import sys
+import urllib.request
 import zipfile
 import zlib
 from pathlib import Path
 
 import pytest
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from support import FmuHost
 
+from gacpp.cosim.params import coerce
 from gacpp.fmu.builder import build_fmu
+from gacpp.study.sweep import load_spec, start_local_cluster
 from gacpp.toolchain import find_c_compiler
 
 pytestmark = pytest.mark.integration
@@ -145,7 +149,6 @@ def evil_fmu(project_fmus, tmp_path):
 
 def test_a_model_identifier_with_a_path_is_refused_everywhere(project_fmus, evil_fmu, tmp_path):
     bad, marker = evil_fmu
-    from fmpy import read_model_description
     assert "elsewhere/evil" in read_model_description(str(bad), validate=False).coSimulation.modelIdentifier
     _refused(_gacpp("simulate", "--build-dir", str(project_fmus["dir"]), "--plant", str(bad),
                     "--out", str(tmp_path / "o")), "modelIdentifier", "not a plain identifier")
@@ -155,7 +158,6 @@ def test_a_model_identifier_with_a_path_is_refused_everywhere(project_fmus, evil
     assert r.returncode == 1
     binary = next(c for c in json.loads(r.stdout) if c["name"] == "binary")
     assert not binary["ok"] and "not a plain identifier" in binary["detail"]
-    from gacpp.study.sweep import load_spec
     spec = tmp_path / "s.toml"
     spec.write_text("duration = 0.1\n[vary.controller]\nKp = [500, 600]\n[sampling]\nmethod = 'grid'\n")
     with pytest.raises(ValueError, match="modelIdentifier .* not a plain identifier"):
@@ -292,7 +294,6 @@ def test_another_format_version_and_another_model_are_refused(ctl, saved, projec
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("value", [2 ** 31, 4294967300, -(2 ** 31) - 1])
 def test_integers_beyond_32_bits_are_refused_not_truncated(value):
-    from gacpp.cosim.params import coerce
     with pytest.raises(ValueError, match="32-bit|2147483647"):
         coerce("Integer", value, "plant.seed")
 
@@ -323,16 +324,13 @@ def test_drive_scaling_beyond_its_bounds_is_refused(project_fmus):
 # ------------------------------------------------------------------------------------------------
 def test_local_cluster_listens_on_loopback_only():
     pytest.importorskip("distributed")
-    import psutil
-
-    from gacpp.study.sweep import start_local_cluster
+    import psutil  # a dependency of distributed, the [sweep] extra
 
     cluster, client = start_local_cluster(1, dashboard=True)
     try:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         assert all(w.startswith("tcp://127.0.0.1:") for w in client.nthreads())
         assert "127.0.0.1" in client.dashboard_link
-        import urllib.request
         with urllib.request.urlopen(client.dashboard_link, timeout=30) as page:  # the printed URL works
             assert page.status == 200 and b"Dask" in page.read()
         me = psutil.Process()

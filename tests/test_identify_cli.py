@@ -8,6 +8,8 @@ import sys
 import numpy as np
 import pytest
 
+from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.cosim.results import write_results
 from gacpp.plants import GaitPattern, KneePlant, scenario
 
 TRUE = {"stance": (0.05, 50.0), "swing": (0.008, 3.0)}
@@ -90,9 +92,6 @@ def test_identify_missing_file(tmp_path):
 def test_identify_reads_result_csv_and_says_once_why_stance_is_refused(tmp_path):
     """`gacpp identify out/walk/result.csv` on a 14-bit walkon log: the header's units are
     understood, and the refused stance is reported once (the table's note), with its cause."""
-    from gacpp.cosim.inprocess import make_setup, simulate_inprocess
-    from gacpp.cosim.results import write_results
-
     write_results(simulate_inprocess(make_setup("pd", "walkon", 6.0, ["plant.seed=1"])), tmp_path)
     r = _run(str(tmp_path / "result.csv"))
     assert r.returncode == 0, r.stderr

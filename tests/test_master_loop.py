@@ -13,11 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
 
 from gacpp.cosim import cloop
 from gacpp.cosim.master import CoSimulation
 from gacpp.fmu.builder import build_fmu
-from gacpp.toolchain import find_c_compiler
+from gacpp.toolchain import find_c_compiler, fmi2_header_dir
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(find_c_compiler() is None, reason="needs a C compiler")]
@@ -106,9 +108,6 @@ class _Fmu:
     count = 0
 
     def __init__(self, path, tmp):
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave
-
         _Fmu.count += 1
         self.name = f"mirror-test-{_Fmu.count}"
         self.md = read_model_description(path)
@@ -198,8 +197,6 @@ def test_state_saved_after_a_mirrored_set_holds_that_input(project_fmus, tmp_pat
 
 
 def test_unloadable_cached_loop_falls_back_to_python(tmp_path, monkeypatch, caplog):
-    from gacpp.toolchain import fmi2_header_dir
-
     # a file of the right name that is no library (e.g. a cache shared with another kind of
     # machine); never loaded in this process before, so dlopen really reads it
     monkeypatch.setenv("GACPP_CACHE_DIR", str(tmp_path))
@@ -276,8 +273,6 @@ def test_cli_ctrl_c_exits_130(project_fmus, tmp_path):
 def test_a_library_planted_in_the_cache_is_never_loaded(tmp_path, monkeypatch):
     """A shared cache (XDG_CACHE_HOME writable by others) is not used; in a private one a file
     whose content does not match the hash in its name, or that another user owns, is not loaded."""
-    from gacpp.toolchain import fmi2_header_dir
-
     prefix = cloop.library_name(find_c_compiler(), fmi2_header_dir())
     evil = b"\x7fELF planted"
     shared = tmp_path / "shared"

@@ -24,8 +24,11 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+from fmpy import read_model_description
+from fmpy.fmi2 import FMU2Slave
 
 from gacpp.core.controller import GacppController
+from gacpp.cosim.fmu_engine import run_cosimulation
 from gacpp.fmu import native
 from plants import SCENARIOS, SWITCHES, GaitPattern, KneePlant, KneePlantConfig, scenario
 from plants.drivetrain import layout, linear_model
@@ -73,8 +76,6 @@ class CPlant:
     """One ExoKneePlantC instance through fmpy's FMU2Slave, stepped with the raw FMI calls."""
 
     def __init__(self, unzip, md, name: str, params: dict, start: float = 0.0):
-        from fmpy.fmi2 import FMU2Slave
-
         self.var = {v.name: v for v in md.modelVariables}
         self.f = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip), modelIdentifier="ExoKneePlantC",
                            instanceName="c")
@@ -117,7 +118,6 @@ def _py_outputs(p: KneePlant) -> tuple:
 @pytest.fixture(scope="module")
 def fmus(project_fmus, tmp_path_factory):
     assert "ExoKneePlantC" in project_fmus, "build_all did not build ExoKneePlantC"
-    from fmpy import read_model_description
 
     unzip = tmp_path_factory.mktemp("ExoKneePlantC")
     with zipfile.ZipFile(project_fmus["ExoKneePlantC"]) as zf:
@@ -320,8 +320,6 @@ def test_closed_loop_with_the_python_controller_equals(fmus, name):
 def test_all_native_master_loop_equals_the_pythonfmu_loop(fmus, name):
     """The project's master over GacppControllerC, ExoKneePlantC and GaitPatternC against the same
     loop over the pythonfmu FMUs (10 s, seed 2): every recorded signal equal bit for bit."""
-    from gacpp.cosim.fmu_engine import run_cosimulation
-
     roles = {"native": ("GacppControllerC", "ExoKneePlantC", "GaitPatternC"),
              "python": ("GacppController", "ExoKneePlant", "GaitPattern")}
     res = {kind: run_cosimulation(mode="gacpp", scenario=name, duration=10.0, sets=["plant.seed=2"],

@@ -23,7 +23,17 @@ import zipfile
 from ctypes import byref
 from pathlib import Path
 
+import fmpy
 import pytest
+from fmpy import calloc, free, read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2FMUstate,
+)
 from support import within
 
 from gacpp.fmu import native
@@ -40,15 +50,6 @@ class Slave:
     captured by a ctypes callback."""
 
     def __init__(self, unzip: Path, name: str = "s"):
-        from fmpy import calloc, free, read_model_description
-        from fmpy.fmi2 import (
-            FMU2Slave,
-            fmi2CallbackAllocateMemoryTYPE,
-            fmi2CallbackFreeMemoryTYPE,
-            fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
-        )
-
         self.md = read_model_description(str(unzip))
         self.var = {v.name: v for v in self.md.modelVariables}
         self.logs: list[tuple[int, str]] = []
@@ -223,8 +224,6 @@ def test_fmu_state_restores_bit_for_bit(make):
 
 
 def _deserialize(s, data: bytes):
-    from fmpy.fmi2 import fmi2FMUstate
-
     out = fmi2FMUstate()
     buf = (ctypes.c_char * len(data)).from_buffer(bytearray(data))
     return s.dll.fmi2DeSerializeFMUstate(s.c, buf, len(data), byref(out)), out
@@ -351,8 +350,6 @@ def test_gacpp_check_role_plant_passes(project_fmus):
 
 @pytest.fixture(scope="module")
 def host(tmp_path_factory) -> Path:
-    import fmpy
-
     d = tmp_path_factory.mktemp("chost")
     shutil.copy(Path(__file__).with_name("fmi2_host.c"), d / "host.c")
     proc = subprocess.run([native.find_c_compiler(), "-std=c99", "-D_DEFAULT_SOURCE", "-O1", "-Wall", "-Wextra",

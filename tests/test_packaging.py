@@ -26,12 +26,15 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
+from fmpy.ssp.ssd import read_ssd
 from fmpy.validation import validate_fmu
 
 from gacpp.cosim import roles
 from gacpp.cosim import ssp as ssp_tools
 from gacpp.cosim.fmu_engine import run_cosimulation
+from gacpp.cosim.ssp import ecos_binary, run_ssp_ecos
 from gacpp.fmu import packaging
+from gacpp.fmu.registry import PACKAGED_PARAMETERS, build_all
 
 pytestmark = pytest.mark.integration
 
@@ -278,8 +281,6 @@ def test_container_parameters_are_baked_as_start_values(project_fmus, tmp_path, 
 # ------------------------------------------------------------------------------------------------
 
 def test_ssp_structure(ssp, fmus):
-    from fmpy.ssp.ssd import read_ssd
-
     assert ssp.name == "GacppWalkOn.ssp"
     ssd = read_ssd(str(ssp), validate=True)  # against the SSP 1.0 schema shipped with fmpy
     comps = {c.name: c for c in ssd.system.elements}
@@ -386,8 +387,6 @@ def test_ssp_parameter_bindings_apply_in_both_tools(project_fmus, fmus, tmp_path
 def test_build_all_without_packages_builds_no_container(tmp_path):
     """``build_all(packages=False)`` leaves out the container and the SSP (the parameter was once
     overwritten by a list of folders, and both were always built)."""
-    from gacpp.fmu.registry import build_all
-
     built = build_all(tmp_path, packages=False, references=False)
     assert "GacppWalkOn.fmu" not in built and "GacppWalkOn.ssp" not in built
     assert not (tmp_path / "GacppWalkOn.fmu").exists() and not (tmp_path / "GacppWalkOn.ssp").exists()
@@ -400,8 +399,6 @@ def test_the_packaged_loop_as_built_is_the_projects_loop_in_the_container_and_li
     is that delay) give `gacpp simulate`'s trajectory: the container bit for bit, libcosim to
     1e-9 rad; fmpy.ssp differs by its zero start only (README, "The packaged systems in other
     tools")."""
-    from gacpp.fmu.registry import PACKAGED_PARAMETERS
-
     gs = master("gauss-seidel")
     n = SSP_STEPS
     container = packaging.build_container(project_fmus, tmp_path / "c", parameters=PACKAGED_PARAMETERS)
@@ -419,9 +416,6 @@ def test_ecos_runs_the_built_ssp_with_no_options_as_gacpp_simulate(project_fmus)
     """The Ecos engine applies an SSP parameter set only when it is named on its command line;
     the packaged plant has its delay off in its own start values, so ecos with no option gives the
     Gauss-Seidel loop of `gacpp simulate` (to its CSV's 6 decimals)."""
-    from gacpp.cosim.fmu_engine import run_cosimulation
-    from gacpp.cosim.ssp import ecos_binary, run_ssp_ecos
-
     if ecos_binary() is None:
         pytest.skip("ecospy is not installed")
     n = 2000

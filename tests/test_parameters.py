@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from c_controller_support import checked_fmus, slave_factory, unzip_fmus
+from fmpy import read_model_description
 
 from gacpp.core import design, parameters
 from gacpp.core.controller import ControllerConfig
@@ -195,8 +196,6 @@ def test_docs_table_is_the_table():
 
 @pytest.mark.integration
 def test_the_fmus_variables_are_the_rows(fmus):
-    from fmpy import read_model_description
-
     for model in ("GacppController", "GacppControllerC"):
         md = read_model_description(str(fmus[model]))
         var = {v.name: v for v in md.modelVariables}

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.linalg
 from plant_support import MGL_ST, MGL_SW, TS, initial_vector, pd_torque, reference_rhs, state_vector
 from scipy.integrate import solve_ivp
 
@@ -71,7 +72,6 @@ def test_accuracy_with_disturbance_and_variation():
 def _scipy_phis(L: np.ndarray, h: float) -> list[np.ndarray]:
     """Reference phi-functions: scipy.linalg.expm of the augmented matrices, after LAPACK's
     own power-of-two balancing (an exact similarity) of L."""
-    import scipy.linalg
     Lb, T = scipy.linalg.matrix_balance(L, permute=False)
     Ti = np.diag(1.0 / np.diag(T))
     n = L.shape[0]

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
 from plant_support import TS
 from support import within
 
+from gacpp.core import models, paper
 from gacpp.fmu_src.gacpp_plant_fmu import ExoKneePlantSlave
 from gacpp.plants import BOUNDS, SCENARIOS, TABLE2, GaitPattern, KneePlant, KneePlantConfig, scenario
 from gacpp.plants.integrators import phi_functions
@@ -97,8 +99,6 @@ def test_config_is_copied():
 def test_table2_has_one_home():
     """The plant's Table 2 is the paper module's (one copy, so the plant and the controller's
     nominal models cannot drift apart), and the plant's defaults are its mean values."""
-    from gacpp.core import models, paper
-
     assert TABLE2 is paper.TABLE2 and models.TABLE2 is paper.TABLE2
     cfg = KneePlantConfig()
     for phase in ("stance", "swing"):
@@ -143,8 +143,6 @@ def test_every_parameter_at_its_bounds_steps_in_bounded_time(name):
 
 
 def test_plant_fmu_declares_and_enforces_the_bounds():
-    from xml.etree import ElementTree as ET
-
     s = ExoKneePlantSlave(instance_name="p")
     s.mirror_to_python_logging = False
     svs = {sv.get("name"): sv for sv in s.to_xml().find("ModelVariables")}

@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+from gacpp.cli import build_parser
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -45,8 +47,6 @@ def _mode(path):
 
 
 def test_python_m_gacpp_and_every_command_has_an_example():
-    from gacpp.cli import build_parser
-
     r = subprocess.run([sys.executable, "-m", "gacpp", "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "examples:" in r.stdout.lower()
     parser = build_parser()
@@ -58,8 +58,6 @@ def test_python_m_gacpp_and_every_command_has_an_example():
 
 @pytest.mark.parametrize("where", ["before", "after"])
 def test_verbose_and_quiet_on_either_side_of_the_command(where):
-    from gacpp.cli import build_parser
-
     p = build_parser()
     for flag in ("-v", "-q"):
         args = p.parse_args([flag, "analyze"] if where == "before" else ["analyze", flag])

@@ -9,6 +9,7 @@ layout and a C host: tests/test_shim_build.py.
 
 from __future__ import annotations
 
+import gc
 import math
 import shutil
 import sys
@@ -17,6 +18,9 @@ from ctypes import byref
 from pathlib import Path
 
 import pytest
+from fmpy import extract, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import fmi2FMUstate, fmi2LastSuccessfulTime, fmi2Terminated
 from support import FmuHost, fmi_status
 
 from gacpp.fmu.builder import build_fmu
@@ -46,7 +50,6 @@ def shim_fmu(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def unzipped(shim_fmu, tmp_path_factory) -> Path:
-    from fmpy import extract
     return Path(extract(str(shim_fmu), str(tmp_path_factory.mktemp("unzipped"))))
 
 
@@ -123,7 +126,6 @@ ILLEGAL = {
 
 @pytest.mark.parametrize("case", list(ILLEGAL))
 def test_illegal_call_returns_error_with_the_reason(slave, case):
-    from fmpy.fmi1 import FMICallException
     prepare, illegal, text = ILLEGAL[case]
     s = slave()
     prepare(s)  # legal calls: fmpy would have raised for any status > warning
@@ -162,7 +164,6 @@ def test_warning_is_reported_as_warning(slave):
                                          (2, "the step produced non-finite outputs: y=nan"),
                                          (4, "RuntimeError: 100% broken: %s %d %n")])
 def test_failed_step_is_a_discard(slave, fault, text):
-    from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
     s = slave()
     s.init(fault=fault, fault_time=0.02)
     run(s, 2)
@@ -178,7 +179,6 @@ def test_failed_step_is_a_discard(slave, fault, text):
 def test_a_refused_step_changes_neither_the_last_successful_time_nor_terminated(slave):
     """The slave base refuses a doStep by returning False, which pythonfmu reports as fmi2Discard;
     the shim settles it as fmi2Error, and the time bookkeeping follows the settled status."""
-    from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
     s = slave()
     s.init()
     run(s, 3)
@@ -189,7 +189,6 @@ def test_a_refused_step_changes_neither_the_last_successful_time_nor_terminated(
 
 
 def test_simulate_fmu_ends_early_on_a_discard(shim_fmu):
-    from fmpy import simulate_fmu
     res = simulate_fmu(str(shim_fmu), start_values={"fault": 1, "fault_time": 0.5})
     assert res["time"][-1] == pytest.approx(0.5) and len(res) < 101
     res = simulate_fmu(str(shim_fmu), start_values={"u": 2.0, "T": 0.2})
@@ -229,7 +228,6 @@ def test_get_set_serialize_state_and_reset(slave):
 
 
 def test_failed_get_state_keeps_the_host_pointer(slave):
-    from fmpy.fmi2 import fmi2FMUstate
     s = slave()
     s.init(fault=3)  # memory that is not plain data
     state = fmi2FMUstate()
@@ -324,7 +322,6 @@ def chatty_fmu(tmp_path) -> Path:
 
 
 def test_logging_on_off_and_categories(tmp_path):
-    from fmpy import extract
     fmu = chatty_fmu(tmp_path)
     unzip = extract(str(fmu))
     s = FmuHost(fmu, "c", unzip, formatted=False)  # a plain callback: the format as the shim sends it
@@ -371,7 +368,6 @@ def test_percent_through_fmpys_formatting_proxy(shim_fmu, unzipped):
 # --------------------------------------------------------------------------------------------
 
 def _toy_slaves():
-    import gc
     return [o for o in gc.get_objects() if type(o).__name__ == "GacppToySlave"]
 
 
@@ -397,7 +393,6 @@ def test_the_shim_runs_the_common_step_and_the_results_are_the_python_paths(slav
     assert len(calls) == 1  # the first step goes through Python and arms the shim's path
     obj = next(o for o in _toy_slaves() if o.instance_name == "fast")
     assert obj.step_count == 40 and obj.current_time == pytest.approx(40 * H)
-    from fmpy.fmi2 import fmi2LastSuccessfulTime
     assert fast.fmu.getRealStatus(fmi2LastSuccessfulTime) == pytest.approx(40 * H)
     monkeypatch.setattr(type(obj), "shim_do_step", False)
     slow = slave("slow")

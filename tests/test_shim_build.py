@@ -6,6 +6,7 @@ without LD_PRELOAD. What an importer sees through fmpy: tests/test_shim.py.
 from __future__ import annotations
 
 import ctypes
+import inspect
 import logging
 import os
 import re
@@ -15,7 +16,11 @@ import sys
 import zipfile
 from pathlib import Path
 
+import fmpy
 import pytest
+from fmpy import extract
+from fmpy.fmi2 import FMU2Model, FMU2Slave
+from fmpy.validation import validate_fmu
 from support import FmuHost, fmi_status
 
 from gacpp.errors import FmuBuildError
@@ -43,7 +48,6 @@ def shim_fmu(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def unzipped(shim_fmu, tmp_path_factory) -> Path:
-    from fmpy import extract
     return Path(extract(str(shim_fmu), str(tmp_path_factory.mktemp("unzipped"))))
 
 
@@ -52,7 +56,6 @@ def unzipped(shim_fmu, tmp_path_factory) -> Path:
 # --------------------------------------------------------------------------------------------
 
 def test_fmu_layout_and_validation(shim_fmu, unzipped):
-    from fmpy.validation import validate_fmu
     assert validate_fmu(str(shim_fmu)) == []
     binaries = unzipped / "binaries" / "linux64"
     assert {p.name for p in binaries.iterdir()} == {"GacppToy.so", fmushim.SHIM_INNER_BINARY}
@@ -67,9 +70,7 @@ def test_fmu_layout_and_validation(shim_fmu, unzipped):
     assert candidates and any(Path(c).is_absolute() for c in candidates)
     assert any("libpython3" in c for c in candidates)
     lib = ctypes.CDLL(str(binaries / "GacppToy.so"))
-    import inspect
 
-    from fmpy.fmi2 import FMU2Model, FMU2Slave
     wanted = {n for cls in (FMU2Slave, FMU2Model) for n, _ in inspect.getmembers(cls) if n.startswith("fmi2")}
     assert len(wanted) >= 44
     for name in wanted:  # every co-simulation and model-exchange function fmpy looks up
@@ -263,7 +264,6 @@ def test_c_host_without_ld_preload(shim_fmu, unzipped, tmp_path, request):
     What a non-Python host needs: the embedded interpreter must find the packages the slave imports
     (numpy for gacpp), here by the venv's ``python3`` first on PATH (PYTHONHOME/PYTHONPATH also work).
     """
-    import fmpy
     source = tmp_path / "host.c"
     source.write_text(C_HOST)
     exe = tmp_path / "host"
@@ -336,7 +336,6 @@ def test_broken_shim_source_is_a_build_error(tmp_path, monkeypatch):
 
 def test_model_name_override_renames_the_shim(tmp_path):
     fmu = build_fmu(TOY_SCRIPT, tmp_path, packages=PROJECT, model_name="OtherToy", shim=True)
-    from fmpy import extract
     unzip = Path(extract(str(fmu)))
     try:
         assert {p.name for p in (unzip / "binaries" / "linux64").iterdir()} == {"OtherToy.so", "pythonfmu-export.so"}

@@ -1,20 +1,25 @@
 """In-process closed loop, hybrid feedforward at switching instants (Fig. 10), outputs, CLI."""
 
+import io
 import json
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from scipy import signal
 
 from gacpp.core.controller import ControllerConfig
 from gacpp.core.design import feedforward
 from gacpp.core.filters import SwitchedFilter
 from gacpp.core.models import phase_models
+from gacpp.cosim import results
 from gacpp.cosim.inprocess import make_setup, simulate_inprocess
+from gacpp.cosim.metrics import butter_highpass_sos, highpass_filtfilt
 from gacpp.cosim.results import write_results
+from gacpp.errors import GacppError
 from gacpp.plants import GaitPattern
-from gacpp.study.plotting import plot_run
+from gacpp.study.plotting import PlotProcess, plot_run
 
 TS = 1e-3
 
@@ -70,9 +75,6 @@ def test_inprocess_run_summary_and_files(tmp_path):
 
 def test_result_csv_has_the_bytes_of_numpy_savetxt_across_blocks(tmp_path):
     """write_results formats rows a block at a time; the file must not depend on that."""
-    import io
-
-    from gacpp.cosim import results
 
     rng = np.random.default_rng(3)
     n = 2 * results._CSV_BLOCK + 17  # two full blocks and a partial one
@@ -158,9 +160,6 @@ def test_cli_analyze_json():
 def test_the_chatter_filter_is_scipys_butterworth_filtfilt(fc, fs, n):
     """metrics' own high-pass (written to keep scipy.signal's 0.7-1 s import off the run's path)
     against scipy.signal.butter(..., output="sos") and sosfiltfilt."""
-    from scipy import signal
-
-    from gacpp.cosim.metrics import butter_highpass_sos, highpass_filtfilt
 
     ref_sos = signal.butter(4, fc, btype="highpass", fs=fs, output="sos")
     np.testing.assert_allclose(np.array(butter_highpass_sos(fc, fs)), ref_sos, rtol=0, atol=1e-14)
@@ -205,9 +204,6 @@ def test_the_paper_preset_is_one_flag_away_and_an_unstable_run_says_what_to_try(
 
 
 def test_the_plot_process_draws_reports_its_error_and_can_be_cancelled(tmp_path):
-    from gacpp.errors import GacppError
-    from gacpp.study.plotting import PlotProcess
-
     t = np.arange(0, 2.0, 1e-3)
     data = {"time": t, "theta_ref": np.sin(t), "theta": np.sin(t), "tau": np.cos(t), "d_hat": 0 * t,
             "stance": (t < 1).astype(float), "omega": t}

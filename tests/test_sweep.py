@@ -3,13 +3,22 @@ sweeps on a two-worker LocalCluster (same seed -> same table, failing runs becom
 interrupted sweep resumed gives the uninterrupted table), the report."""
 
 import csv
+import json
 import math
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
 
 from gacpp.cli import COMMANDS, build_parser
+from gacpp.cosim.master import CoSimulation
+from gacpp.cosim.metrics import summarize
 from gacpp.errors import GacppError
+from gacpp.fmu.builder import build_fmu
 from gacpp.study.sweep import (
     FAILURE_DEFAULTS,
     RESULTS,
@@ -23,6 +32,7 @@ from gacpp.study.sweep import (
     worker,
     write_report,
 )
+from gacpp.study.sweep.runner import _lock
 
 ROOT = Path(__file__).resolve().parents[1]
 CI_SPEC = ROOT / "examples" / "sweep_ci.toml"
@@ -217,9 +227,6 @@ def test_ci_sweep_on_two_workers(ci_sweep, client):
 @pytest.mark.integration
 def test_rows_equal_a_run_of_fresh_instances(ci_sweep):
     """A reset-and-reused worker instance gives what fresh instances give."""
-    from gacpp.cosim.master import CoSimulation
-    from gacpp.cosim.metrics import summarize
-
     spec, out, _ = ci_sweep
     rows = _table(out)
     for run in (spec.plan()[3], spec.plan()[6]):
@@ -395,8 +402,6 @@ runs = 2
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.integration
 def test_a_second_sweep_into_a_folder_in_use_is_refused(project_fmus, client, tmp_path):
-    from gacpp.study.sweep.runner import _lock
-
     out = tmp_path / "busy"
     spec = load_spec(CI_SPEC, fmus=_roles(project_fmus))
     with _lock(out):  # the lock another sweep holds (flock is per open file, so this process conflicts too)
@@ -434,8 +439,6 @@ def test_a_cell_may_hold_any_text(tmp_path):
 # ------------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def crash_plant(tmp_path_factory):
-    from gacpp.fmu.builder import build_fmu
-
     out = tmp_path_factory.mktemp("crash_plant")
     return build_fmu(Path(__file__).parent / "crash_plant" / "gacpp_crash_plant.py", out, include_base=False,
                      units={"tau": "N.m", "theta": "rad", "omega": "rad/s"})
@@ -478,12 +481,6 @@ method = "grid"
 def test_sweep_on_a_cluster_of_separate_processes(ci_sweep, project_fmus, tmp_path):
     """``dask scheduler`` and two ``dask worker`` processes on loopback, the sweep given by
     ``--scheduler``: the table equals the LocalCluster's."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
     _spec, out, _ = ci_sweep
     bindir = Path(sys.executable).parent
     sfile = tmp_path / "scheduler.json"
@@ -496,7 +493,6 @@ def test_sweep_on_a_cluster_of_separate_processes(ci_sweep, project_fmus, tmp_pa
         while not sfile.is_file() or not sfile.read_text().strip():
             assert time.monotonic() < deadline, "dask scheduler did not start"
             time.sleep(0.2)
-        import json
         address = json.loads(sfile.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
         for _ in range(2):

@@ -13,8 +13,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from gacpp.cosim import metrics
 from gacpp.cosim.master import CoSimulation
 from gacpp.study.sweep import FMU_SETS, RESULTS, load_spec, parse_spec, run_sweep, start_local_cluster
 from gacpp.study.sweep.bind import set_paths
@@ -56,9 +58,6 @@ def test_the_workers_high_pass_gives_the_metrics_own_numbers(project_fmus):
     """A sweep's workers import scipy.signal, and the metrics' high-pass then runs in scipy's
     sosfilt: every metric of walks (the chatter of the whole window and of each phase) and the
     high-pass of random signals equal those of the metrics' own loop, bit for bit."""
-    import numpy as np
-
-    from gacpp.cosim import metrics
 
     assert "scipy.signal" in sys.modules and metrics._scipy_sosfilt() is not None
     spec = load_spec(MC_SPEC, build_dir=project_fmus["dir"])

@@ -9,6 +9,7 @@ reference: every other style must give its loop.
 import json
 import subprocess
 import sys
+import zipfile
 
 import numpy as np
 import pytest
@@ -16,7 +17,9 @@ from third_party.build import build_all
 
 from gacpp.cosim.fmu_engine import run_cosimulation
 from gacpp.cosim.master import CoSimulation
+from gacpp.cosim.ssp import ecos_binary, run_ssp_ecos, run_ssp_libcosim
 from gacpp.errors import ContractError
+from gacpp.fmu.packaging import package_system
 
 pytestmark = pytest.mark.integration
 
@@ -146,9 +149,6 @@ def _rms_deg(data, theta="plant.theta", convert=1.0):
 
 @pytest.mark.parametrize("style", ["ContractKnee", "ComponentKnee", "DegKnee", "LenientKnee", "BothKnee"])
 def test_the_packaged_ssp_runs_in_libcosim_within_2x_of_simulate(project_fmus, plants, reference, style, tmp_path):
-    from gacpp.cosim.ssp import run_ssp_libcosim
-    from gacpp.fmu.packaging import package_system
-
     fmus = {"controller": project_fmus["GacppControllerC"], "pattern": project_fmus["GaitPatternC"],
             "plant": plants[style]}
     written = package_system(fmus, tmp_path, maps={"plant": MAPS.get(style, {})}, formats=("ssp",))
@@ -167,7 +167,6 @@ def test_the_package_command_writes_the_ssp_and_refuses_what_the_container_canno
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "deg" / "GacppWalkOn.ssp").is_file() and not (tmp_path / "deg" / "GacppWalkOn.fmu").exists()
     assert "container not written" in r.stderr and "need a unit conversion" in r.stderr
-    import zipfile
 
     ssd = zipfile.ZipFile(tmp_path / "deg" / "GacppWalkOn.ssp").read("SystemStructure.ssd").decode()
     assert ssd.count("LinearTransformation") == 2  # theta (deg -> rad) and tau (N.m -> kN.m)
@@ -178,9 +177,6 @@ def test_the_package_command_writes_the_ssp_and_refuses_what_the_container_canno
 
 
 def test_the_packaged_ssp_runs_in_ecos_with_no_options(project_fmus, plants, reference, tmp_path):
-    from gacpp.cosim.ssp import ecos_binary, run_ssp_ecos
-    from gacpp.fmu.packaging import package_system
-
     if ecos_binary() is None:
         pytest.skip("ecospy is not installed")
     fmus = {"controller": project_fmus["GacppControllerC"], "pattern": project_fmus["GaitPatternC"],
@@ -235,13 +231,10 @@ def test_a_model_exchange_plant_in_the_python_loop_equals_the_c_loop(project_fmu
 
 
 def test_a_model_exchange_plant_in_the_packaged_ssp_and_not_in_the_container(project_fmus, plants, tmp_path):
-    from gacpp.fmu.packaging import package_system
-
     fmus = {"controller": project_fmus["GacppControllerC"], "pattern": project_fmus["GaitPatternC"],
             "plant": plants["MeKnee"]}
     written = package_system(fmus, tmp_path)
     assert "Model Exchange only" in written["container"]
-    import zipfile
 
     ssd = zipfile.ZipFile(written["ssp"]).read("SystemStructure.ssd").decode()
     assert 'name="plant"' in ssd and 'implementation="ModelExchange"' in ssd

@@ -29,8 +29,11 @@ import tempfile
 import uuid
 import xml.etree.ElementTree as ET
 import zipfile
+from importlib import metadata
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Optional, Sequence, Union
+
+from fmpy.validation import validate_fmu
 
 from gacpp.errors import FmuBuildError, FmuValidationError, MissingFileError, PythonFmuNotFoundError
 from gacpp.files import replacing
@@ -217,8 +220,6 @@ def requirements_text(distributions: Sequence[str]) -> str:
 
     ``pythonfmu deploy -f FMU`` installs them into the Python that runs it (pip).
     """
-    from importlib import metadata
-
     lines = ["# Python packages the slave of this FMU imports, at the versions it was built with.",
              "# Install them into the Python the importer embeds: `pythonfmu deploy -f THIS.fmu`, or",
              "# `pip install -r requirements.txt`. The FMU's binary needs libpython "
@@ -439,9 +440,4 @@ def build_fmu(
 
 
 def _validate(path: Path) -> list[str]:
-    try:
-        from fmpy.validation import validate_fmu
-    except ImportError:
-        logger.warning("fmpy is not installed: %s was not validated", path.name)
-        return []
     return list(validate_fmu(str(path)))

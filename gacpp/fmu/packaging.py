@@ -51,6 +51,17 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from fmpy import read_model_description
+from fmpy.model_description import (
+    BaseUnit,
+    CoSimulation,
+    DefaultExperiment,
+    ModelDescription,
+    ModelVariable,
+    Unit,
+    Unknown,
+)
+
 from gacpp.cosim.binding import bind_role, links_of
 from gacpp.cosim.params import coerce_variable
 from gacpp.cosim.roles import DEFAULT_MODELS, ROLES, ContractError, variable_unit
@@ -122,8 +133,6 @@ def role_paths(fmus: dict) -> dict[str, Path]:
 
 
 def _read(paths: dict[str, Path]) -> dict:
-    from fmpy import read_model_description
-
     return {role: read_model_description(str(p), validate=False) for role, p in paths.items()}
 
 
@@ -245,16 +254,6 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
         from fmpy.container_fmu.config import Component, Configuration, Connection
     except ImportError as exc:  # fmpy < 0.3.28 has fmpy.fmucontainer, another API
         raise ImportError(f"build_container needs fmpy >= 0.3.28 (fmpy.container_fmu): {exc}") from None
-    from fmpy.model_description import (
-        BaseUnit,
-        CoSimulation,
-        DefaultExperiment,
-        ModelDescription,
-        ModelVariable,
-        Unit,
-        Unknown,
-    )
-
     system_name = name
     paths, mds, bindings, values, dest = _prepare(fmus, parameters, dest, maps, step_size, container=True)
     converted = [f"{r}.{p.name} ({p.conversion})" for r, b in bindings.items() for p in b.ports.values()

@@ -12,6 +12,9 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from matplotlib.colors import TwoSlopeNorm
+from matplotlib.patches import Rectangle
+from matplotlib.ticker import FixedFormatter, FixedLocator, NullLocator
 
 from gacpp.core.analysis import pole_zero_data
 from gacpp.core.controller import ControllerConfig
@@ -146,10 +149,6 @@ def fig_robustness(path: str | Path, result: dict) -> dict:
     boundary (|z| = 1), the B ratio from which each J ratio is unstable, and the box the adaptive
     guards let the nominal reach (for a wearer equal to the initial model)."""
     plt = _pyplot()
-    from matplotlib.colors import TwoSlopeNorm
-    from matplotlib.patches import Rectangle
-    from matplotlib.ticker import FixedFormatter, FixedLocator, NullLocator
-
     jr, br = np.asarray(result["j_ratios"]), np.asarray(result["b_ratios"])
     g = result["guards"]
     fig, axes = plt.subplots(1, 2, figsize=(11, 5.4), sharey=True)

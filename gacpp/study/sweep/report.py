@@ -11,7 +11,8 @@
 * ``sweep_rms.png``: distribution of the RMS error per group (histogram and box plot).
 * ``sweep_sensitivity.png``: RMS error against every numeric varied input, per group.
 
-matplotlib and scipy are imported when a report is written.
+matplotlib is imported when a report is written: the sweep's Dask workers import this package
+and never draw.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 from gacpp.files import atomic_write
 from gacpp.study.plotting import save_figure
@@ -80,8 +82,6 @@ def _stats(values) -> dict:
 def _spearman(good: list[dict], col: str) -> float:
     """Spearman's rho of the RMS error with ``col`` over the good runs (nan below 3 points or
     for a constant)."""
-    from scipy.stats import spearmanr
-
     x = np.array([_float(r[col]) for r in good])
     y = np.array([_float(r["rms_error_deg"]) for r in good])
     ok = np.isfinite(x) & np.isfinite(y)
