@@ -38,6 +38,10 @@ delay off), the container and libcosim give ``gacpp simulate``'s walkon trajecto
 1e-9 rad), fmpy.ssp differs by its zero start (0.013 rad at most, the transient it starts); on the
 ``ideal`` plant, which has no delay to take out, every Jacobi tool is one sample behind the
 Gauss-Seidel loop (0.006 rad). ``python benchmarks/packaged_systems.py`` prints these figures.
+
+Over 600 lines: both formats are written from the same bindings, parameter values and units (the
+shared helpers), and :func:`package_system` chooses between them; this docstring records how each
+tool runs what they hold.
 """
 
 from __future__ import annotations
