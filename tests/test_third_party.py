@@ -245,3 +245,37 @@ def test_a_model_exchange_plant_in_the_packaged_ssp_and_not_in_the_container(pro
 
     ssd = zipfile.ZipFile(written["ssp"]).read("SystemStructure.ssd").decode()
     assert 'name="plant"' in ssd and 'implementation="ModelExchange"' in ssd
+
+
+# ------------------------------------------------------------------------------------------------
+# a sweep over a third-party plant: the spec's [map.plant] table
+# ------------------------------------------------------------------------------------------------
+def _spec(tmp_path, plant, project_fmus, maps=None):
+    lines = ['name = "third-party"', "duration = 1.0", "[fmus]", f'plant = "{plant}"',
+             f'controller = "{project_fmus["GacppControllerC"]}"', f'pattern = "{project_fmus["GaitPatternC"]}"']
+    if maps:
+        lines += ["[map.plant]", *[f'{k} = "{v}"' for k, v in maps.items()]]
+    lines += ["[sampling]", 'method = "grid"', '[vary."controller.q_cutoff_hz"]', "values = [40.0, 45.0]"]
+    path = tmp_path / "spec.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("style", ["ComponentKnee", "DegKnee"])
+def test_a_sweep_runs_a_third_party_plant_through_the_specs_map(project_fmus, plants, style, tmp_path):
+    spec = _spec(tmp_path, plants[style], project_fmus, MAPS.get(style))
+    r = _cli("sweep", str(spec), "--workers", "1", "--out", str(tmp_path / "out"))
+    assert r.returncode == 0, r.stderr
+    import csv
+
+    rows = list(csv.DictReader(open(tmp_path / "out" / "results.csv")))
+    assert len(rows) == 2 and all(row["stable"] == "true" and not row["error"] for row in rows)
+    ref = _run(project_fmus, plants["ContractKnee"], "ContractKnee", duration=1.0, sets=["controller.q_cutoff_hz=45"])
+    assert abs(float(rows[1]["rms_error_deg"]) - ref.summary["rms_error_deg"]) < 1e-9
+
+
+def test_a_sweep_without_the_map_is_refused_before_any_run(project_fmus, plants, tmp_path):
+    spec = _spec(tmp_path, plants["ComponentKnee"], project_fmus)
+    r = _cli("sweep", str(spec), "--workers", "1", "--out", str(tmp_path / "out"))
+    assert r.returncode == 2 and "cannot fill the plant role" in r.stderr and "inertia.phi" in r.stderr
+    assert not (tmp_path / "out" / "results.csv").exists()

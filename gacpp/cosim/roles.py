@@ -17,14 +17,21 @@ from pathlib import Path
 
 from gacpp.errors import ContractError
 
-__all__ = ["ROLES", "DEFAULT_MODELS", "ROLE_CONTRACT", "OPTIONAL_CONTRACT", "CONNECTIONS", "ContractVariable", "Mismatch",
+__all__ = ["ROLES", "DEFAULT_MODELS", "NATIVE_MODELS", "FMU_SETS", "ROLE_CONTRACT", "OPTIONAL_CONTRACT", "CONNECTIONS", "ContractVariable", "Mismatch",
            "ContractError", "connections_of", "default_fmus", "variable_unit"]
 
 #: the roles, in the master order of the contract (pattern, controller, plant)
 ROLES = ("pattern", "controller", "plant")
 
-#: role -> model name of the project FMU that fills it by default (file ``<model>.fmu``)
+#: role -> model name of the project FMU that fills it by default (file ``<model>.fmu``): the
+#: pythonfmu FMUs, which run the code of record
 DEFAULT_MODELS = {"pattern": "GaitPattern", "controller": "GacppController", "plant": "ExoKneePlant"}
+
+#: role -> the project's C FMU of the same contract and numbers (no Python at run time)
+NATIVE_MODELS = {"pattern": "GaitPatternC", "controller": "GacppControllerC", "plant": "ExoKneePlantC"}
+
+#: the project's FMU sets by name (a sweep spec's ``fmus = "native"``; the all-native packaged system)
+FMU_SETS = {"python": DEFAULT_MODELS, "native": NATIVE_MODELS}
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@
   GaitPattern with no Python at run time), when a C compiler is found (each skipped with a
   logged reason otherwise): FMI 2.0 in ``build/``, FMI 3.0 under the same names in
   ``build/fmi3/`` (``built["fmi3/<model>"]``), each with a win64 binary when MinGW-w64 is found;
+* ``GacppWalkOnC.fmu`` and ``.ssp``: the same with the C FMUs (no Python inside);
 * ``GacppWalkOn.fmu`` (the three role FMUs in fmpy's container) and ``GacppWalkOn.ssp`` (SSP
   1.0), written by :func:`gacpp.fmu.packaging.package_system` as ``gacpp package`` writes them.
   Both couple the FMUs with a Jacobi scheme, so they are built with the plant's one-sample
@@ -31,7 +32,7 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
-from gacpp.cosim.roles import DEFAULT_MODELS, default_fmus
+from gacpp.cosim.roles import DEFAULT_MODELS, NATIVE_MODELS, default_fmus
 from gacpp.files import atomic_write
 from gacpp.fmu.builder import build_fmu
 from gacpp.fmu.catalog import PACKAGED_PARAMETERS, PYTHON_FMUS, STAMP, PythonFmu, is_current
@@ -41,12 +42,15 @@ from gacpp.fmu.packaging import package_system
 from gacpp.fmu.references import REF_DURATION, reference_signals, write_reference_files
 from gacpp.fmu.sources import fmu_src_file, sources_digest, sources_fingerprint
 
-__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "FMI3_DIR", "role_fmus", "build_all", "build_python_fmu",
+__all__ = ["PythonFmu", "PYTHON_FMUS", "PACKAGED_PARAMETERS", "STAMP", "FMI3_DIR", "NATIVE_SYSTEM", "NATIVE_MODELS", "role_fmus", "build_all", "build_python_fmu",
            "build_native_fmu", "is_current", "ensure_built"]
 
 logger = logging.getLogger(__name__)
 
 FMI3_DIR = "fmi3"
+
+#: the all-native packaged system: the C FMU of each role (the same loop as GacppWalkOn, in C)
+NATIVE_SYSTEM = "GacppWalkOnC"
 """The folder of ``build/`` that holds the FMI 3.0 builds of the C FMUs, under the same names."""
 
 
@@ -106,6 +110,10 @@ def build_all(out_dir: str | Path = "build", *, references: bool = True, package
         roles = {role: built[model] for role, model in DEFAULT_MODELS.items()}
         written = package_system(roles, out, parameters=PACKAGED_PARAMETERS)
         built["GacppWalkOn.fmu"], built["GacppWalkOn.ssp"] = written["container"], written["ssp"]
+        if all(model in built for model in NATIVE_MODELS.values()):  # the C FMUs only: no Python inside
+            native = {role: built[model] for role, model in NATIVE_MODELS.items()}
+            written = package_system(native, out, parameters=PACKAGED_PARAMETERS, name=NATIVE_SYSTEM)
+            built[f"{NATIVE_SYSTEM}.fmu"], built[f"{NATIVE_SYSTEM}.ssp"] = written["container"], written["ssp"]
     if references:
         refs = reference_signals()
         Ts = refs["_meta"]["Ts"]

@@ -12,10 +12,11 @@ import math
 from pathlib import Path
 
 from gacpp.core.paper import TAU_MAX
+from gacpp.cosim.binding import bind_role
 from gacpp.cosim.hosting import load_model_description
 from gacpp.cosim.params import choice_codes, coerce_variable
 from gacpp.cosim.roles import ROLES, default_fmus
-from gacpp.errors import FmuError
+from gacpp.errors import ContractError, FmuError
 from gacpp.study.sweep.spec import FMU_SETS, SweepSpec, Varied, parse_spec
 
 __all__ = ["load_spec", "bind", "set_paths"]
@@ -120,6 +121,10 @@ def bind(spec: SweepSpec, *, build_dir: str | Path = "build", fmus: dict | None 
     """Check the spec's parameters against the FMUs' model descriptions and type them."""
     paths = _fmu_paths(spec, build_dir, fmus)
     params = _Parameters(spec, paths)
+    for role in ROLES:  # the contract with the spec's maps, before any run (every run would fail alike)
+        problems = bind_role(params.mds[role], role, spec.maps.get(role)).problems
+        if problems:
+            raise ContractError(f"{spec.source}: the {role} FMU {paths[role].name}", problems)
     fixed_params: dict = {r: {} for r in ROLES}
     for key, value in spec.fixed.items():
         params.var(key, "fixed")

@@ -309,7 +309,7 @@ def _execute(spec: SweepSpec, todo: list[Run], result: SweepResult, *, columns: 
         loop = _Loop(client, spec, set_key, columns, result, on_row)
         bar = _ProgressBar(result.total, result.done, progress, goal=result.done + len(todo))
         try:
-            client.register_plugin(make_plugin(set_key, blobs, spec.master, spec.step_size))
+            client.register_plugin(make_plugin(set_key, blobs, spec.master, spec.step_size, spec.maps))
             result.workers = sum(client.nthreads().values())
             with Tables(result.out, columns) as tables:
                 loop.run(todo, tables, bar)

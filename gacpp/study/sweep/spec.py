@@ -17,16 +17,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gacpp.core.paper import TABLE2, TAU_MAX
-from gacpp.cosim.roles import ROLES
+from gacpp.cosim.binding import parse_map
+from gacpp.cosim.roles import FMU_SETS, ROLES
 
 __all__ = ["METHODS", "FMU_SETS", "METRICS", "DEFAULT_METRICS", "FAILURE_DEFAULTS", "Varied", "Run", "SweepSpec",
            "parse_spec"]
 
 METHODS = ("grid", "lhs", "montecarlo")
-#: the sets of the project's FMUs a spec may name (``fmus = "native"``): ``{set: {role: model}}``; the
-#: native set is the C FMUs with the contracts of the pythonfmu ones (gacpp.fmu.native.NATIVE_FMUS)
-FMU_SETS = {"python": {"controller": "GacppController", "plant": "ExoKneePlant", "pattern": "GaitPattern"},
-            "native": {"controller": "GacppControllerC", "plant": "ExoKneePlantC", "pattern": "GaitPatternC"}}
 _METHOD_ALIASES = {"grid": "grid", "lhs": "lhs", "latin-hypercube": "lhs", "latin_hypercube": "lhs",
                    "montecarlo": "montecarlo", "monte-carlo": "montecarlo", "monte_carlo": "montecarlo",
                    "mc": "montecarlo"}
@@ -36,7 +33,7 @@ METRICS = ("rms_error_deg", "max_abs_error_deg", "max_abs_tau_nm", "saturation_f
 DEFAULT_METRICS = METRICS
 FAILURE_DEFAULTS = {"max_error_deg": 20.0, "max_saturation_fraction": 0.05, "max_phase_chatter": 0.1}
 
-_TOP_KEYS = {"name", "description", "duration", "master", "step_size", "metrics", "fmus", "fixed", "vary",
+_TOP_KEYS = {"name", "description", "duration", "master", "step_size", "metrics", "fmus", "map", "fixed", "vary",
              "sampling", "failure", "report"}
 _VARY_KEYS = {"min", "max", "scale", "levels", "integer", "rel", "nominal", "table2", "values", "draw"}
 
@@ -123,6 +120,7 @@ class SweepSpec:
     metrics: tuple = DEFAULT_METRICS
     fmu_set: str = "python"                            # the project's FMUs of the roles not in fmu_paths
     fmu_paths: dict = field(default_factory=dict)      # role -> Path as given (resolved to the spec's folder)
+    maps: dict = field(default_factory=dict)           # {role: {contract name: FMU variable}} ([map.ROLE])
     fixed: dict = field(default_factory=dict)          # "role.name" -> value as written
     varied: list = field(default_factory=list)
     failure: dict = field(default_factory=lambda: dict(FAILURE_DEFAULTS))
@@ -138,6 +136,7 @@ class SweepSpec:
     def normalized(self) -> dict:
         """Everything that decides the runs and the table (not the name or the report)."""
         return {"duration": self.duration, "master": self.master, "step_size": self.step_size,
+                **({"map": {r: dict(m) for r, m in self.maps.items() if m}} if any(self.maps.values()) else {}),
                 "metrics": list(self.metrics), "failure": dict(sorted(self.failure.items())),
                 "fixed": dict(self.fixed),
                 "vary": [v.normalized() for v in self.varied],
@@ -491,6 +490,10 @@ def parse_spec(text: str, *, source: str = "<spec>", base_dir: str | Path = ".")
     samp, method = _parse_sampling(data, source)
     master, step, metrics = _parse_run_settings(data, source)
     fmu_set, fmu_paths = _parse_fmus(data, source, Path(base_dir))
+    try:  # [map.plant] theta = "inertia.phi": an FMU's own names for the contract's
+        maps = {r: m for r, m in parse_map(data.get("map", {})).items() if m}
+    except ValueError as exc:
+        raise ValueError(f"{source}: {exc}") from None
     fixed, varied = _parse_parameters(data, source)
     failure = _parse_failure(data, source)
     report = data.get("report", {})
@@ -499,7 +502,8 @@ def parse_spec(text: str, *, source: str = "<spec>", base_dir: str | Path = ".")
     spec = SweepSpec(duration=duration, runs=samp.get("runs"), method=method, seed=samp.get("seed", 0),
                      levels=samp.get("levels"), name=str(data.get("name", "sweep")),
                      description=str(data.get("description", "")), master=master, step_size=step,
-                     metrics=tuple(metrics), fmu_set=fmu_set, fmu_paths=fmu_paths, fixed=fixed, varied=varied,
+                     metrics=tuple(metrics), fmu_set=fmu_set, fmu_paths=fmu_paths, maps=maps, fixed=fixed,
+                     varied=varied,
                      failure=failure,
                      report=dict(report), source=source)
     if method != "grid" and spec.runs is None:

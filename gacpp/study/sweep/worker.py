@@ -48,10 +48,11 @@ class _WorkerSet:
     """One FMU set on one worker process: files in the worker's directory, one open
     CoSimulation per thread."""
 
-    def __init__(self, paths, master, step_size, workdir):
+    def __init__(self, paths, master, step_size, workdir, maps=None):
         self.paths = paths
         self.master = master
         self.step_size = step_size
+        self.maps = maps or {}
         self.workdir = workdir  # the extracted FMUs, inside the worker's local directory
         self.lock = threading.Lock()
         self.cache: dict[int, tuple] = {}
@@ -64,7 +65,7 @@ class _WorkerSet:
             entry = self.cache.get(tid)
         if entry is not None:
             return entry[0], entry[1], False
-        cosim = CoSimulation(self.paths, None, step_size=self.step_size, master=self.master,
+        cosim = CoSimulation(self.paths, None, maps=self.maps, step_size=self.step_size, master=self.master,
                              workdir=self.workdir).open()
         with self.lock:
             self.generation += 1
@@ -108,7 +109,7 @@ _PLUGIN_CLASS = None
 def pack_fmus(spec) -> tuple[str, dict, dict]:
     """``(key, blobs, digests)`` of a bound spec's FMU set: ``blobs`` ``{role: (file name,
     sha256, bytes)}`` for the plugin, ``digests`` ``{role: {"file", "sha256"}}`` for sweep.json,
-    ``key`` naming the set (the FMUs, the master and the step size)."""
+    ``key`` naming the set (the FMUs, the master, the step size and the maps)."""
     blobs, digests = {}, {}
     for role in ROLES:
         p = Path(spec.fmus[role])
@@ -116,12 +117,13 @@ def pack_fmus(spec) -> tuple[str, dict, dict]:
         d = hashlib.sha256(data).hexdigest()
         blobs[role] = (p.name, d, data)
         digests[role] = {"file": str(p), "sha256": d}
-    key_src = json.dumps({r: digests[r]["sha256"] for r in ROLES} | {"master": spec.master, "step": spec.step_size},
-                         sort_keys=True)
+    key_src = json.dumps({r: digests[r]["sha256"] for r in ROLES} | {"master": spec.master, "step": spec.step_size,
+                                                                     "maps": getattr(spec, "maps", {})}, sort_keys=True)
     return hashlib.sha256(key_src.encode()).hexdigest()[:16], blobs, digests
 
 
-def install_fmus(key: str, blobs: dict, master: str, step_size: float | None, directory: str) -> None:
+def install_fmus(key: str, blobs: dict, master: str, step_size: float | None, directory: str,
+                 maps: dict | None = None) -> None:
     """Write the FMU set ``key`` into ``directory`` (unless already there) and make it
     available to :func:`run_one` in this process."""
     folder = Path(directory) / "gacpp-sweep" / key
@@ -138,7 +140,7 @@ def install_fmus(key: str, blobs: dict, master: str, step_size: float | None, di
         # first install of this set in this process: an extraction already there is a dead
         # predecessor's (a restarted worker keeps its directory); no live process uses it
         shutil.rmtree(folder / "extracted", ignore_errors=True)
-        _SETS[key] = _WorkerSet(paths, master, step_size, folder / "extracted")
+        _SETS[key] = _WorkerSet(paths, master, step_size, folder / "extracted", maps)
 
 
 def _plugin_class():
@@ -152,15 +154,16 @@ def _plugin_class():
 
             idempotent = True
 
-            def __init__(self, key, blobs, master, step_size):
+            def __init__(self, key, blobs, master, step_size, maps=None):
                 self.key, self.blobs, self.master, self.step_size = key, blobs, master, step_size
+                self.maps = maps or {}
                 self.name = f"gacpp-sweep-{key}"
 
             def __reduce__(self):
-                return make_plugin, (self.key, self.blobs, self.master, self.step_size)
+                return make_plugin, (self.key, self.blobs, self.master, self.step_size, self.maps)
 
             def setup(self, worker):
-                install_fmus(self.key, self.blobs, self.master, self.step_size, worker.local_directory)
+                install_fmus(self.key, self.blobs, self.master, self.step_size, worker.local_directory, self.maps)
 
             def teardown(self, worker):
                 ws = _SETS.pop(self.key, None)
@@ -171,9 +174,9 @@ def _plugin_class():
     return _PLUGIN_CLASS
 
 
-def make_plugin(key, blobs, master, step_size):
+def make_plugin(key, blobs, master, step_size, maps=None):
     """The worker plugin that installs the FMU set ``key`` (see :func:`pack_fmus`)."""
-    return _plugin_class()(key, blobs, master, step_size)
+    return _plugin_class()(key, blobs, master, step_size, maps)
 
 
 # =================================================================================================
