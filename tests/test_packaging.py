@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import shutil
 import zipfile
+from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import numpy as np
@@ -30,8 +31,8 @@ from fmpy.validation import validate_fmu
 
 from gacpp.cosim import roles
 from gacpp.cosim import ssp as ssp_tools
-from gacpp.fmu import packaging
 from gacpp.cosim.fmu_engine import run_cosimulation
+from gacpp.fmu import packaging
 
 pytestmark = pytest.mark.integration
 
@@ -435,3 +436,32 @@ def test_ecos_runs_the_built_ssp_with_no_options_as_gacpp_simulate(project_fmus)
     # computed from the inputs at t_(k-1), the master's row k - 1
     np.testing.assert_allclose(data["plant.theta"][1:n], ref.data["theta"][1:n], rtol=0, atol=1e-6)
     np.testing.assert_allclose(data["controller.tau"][1:n], ref.data["tau"][:n - 1], rtol=0, atol=1e-5)
+
+
+def test_the_all_native_container_runs_under_fmpy_simulate_with_no_python_inside(project_fmus, tmp_path):
+    """build/GacppWalkOnC.fmu: the C FMUs of the three roles in one container; `fmpy simulate`
+    runs it and exits 0, no inner FMU carries Python, and its walkon loop is `gacpp simulate`'s
+    all-native loop (the packaged plant's delay effect off: the Jacobi exchange is that sample)."""
+    import subprocess
+    import sys
+
+    from gacpp.cosim.fmu_engine import run_cosimulation
+    from gacpp.fmu.registry import NATIVE_MODELS, NATIVE_SYSTEM
+
+    if f"{NATIVE_SYSTEM}.fmu" not in project_fmus:
+        pytest.skip("the C FMUs are not built here (no C compiler)")
+    container = project_fmus[f"{NATIVE_SYSTEM}.fmu"]
+    with zipfile.ZipFile(container) as z:
+        names = z.namelist()
+    assert {n.split("/")[1] for n in names if n.count("/") >= 2 and n.startswith("resources/")} == set(NATIVE_MODELS.values())
+    assert not any(n.endswith(".py") or "pythonfmu" in n or "libpython" in n for n in names)
+    out = tmp_path / "walk.csv"
+    fmpy_cli = Path(sys.executable).with_name("fmpy")
+    r = subprocess.run([str(fmpy_cli), "simulate", str(container), "--output-interval", "0.001", "--output-file",
+                        str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    data = np.genfromtxt(out, delimiter=",", names=True)
+    stop = packaging.STOP_TIME
+    n = int(round(stop / H))
+    ref = run_cosimulation(duration=stop + H, fmus={r_: project_fmus[m] for r_, m in NATIVE_MODELS.items()})
+    np.testing.assert_allclose(data["theta"][1:n], ref.data["theta"][1:n], rtol=0, atol=1e-12)
