@@ -453,7 +453,8 @@ def test_the_all_native_container_runs_under_fmpy_simulate_with_no_python_inside
     container = project_fmus[f"{NATIVE_SYSTEM}.fmu"]
     with zipfile.ZipFile(container) as z:
         names = z.namelist()
-    assert {n.split("/")[1] for n in names if n.count("/") >= 2 and n.startswith("resources/")} == set(NATIVE_MODELS.values())
+    inner = {n.split("/")[1] for n in names if n.count("/") >= 2 and n.startswith("resources/")}
+    assert inner == set(NATIVE_MODELS.values())
     assert not any(n.endswith(".py") or "pythonfmu" in n or "libpython" in n for n in names)
     out = tmp_path / "walk.csv"
     fmpy_cli = Path(sys.executable).with_name("fmpy")
