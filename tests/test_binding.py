@@ -98,7 +98,8 @@ def test_a_unit_of_another_base_unit_is_refused_naming_both():
 
 def test_an_undefined_unit_is_refused_and_a_missing_unit_is_a_note():
     b = bind_role(_plant(var_units=("N.m", None, "deg", "rad/s")), "plant", step_size=1e-3)
-    assert [p.variable for p in b.problems] == ["theta"] and "no entry in the FMU's UnitDefinitions" in b.problems[0].found
+    assert [p.variable for p in b.problems] == ["theta"]
+    assert "no entry in the FMU's UnitDefinitions" in b.problems[0].found
     b = bind_role(_plant(var_units=("N.m", None, None, "rad/s")), "plant", step_size=1e-3)
     assert b.ok and any("theta: declares no unit: taken to be in rad" in n for n in b.notes)
 
@@ -117,7 +118,8 @@ def test_the_plant_stance_is_optional():
     pattern = bind_role(_md([_var("theta_ref", "output", unit="rad"), _var("stance", "output", "Boolean", vr=1)]),
                         "pattern")
     links = links_of({"pattern": pattern, "plant": b, "controller": bind_role(_controller(), "controller")})
-    assert ("pattern", "stance", "plant", "stance") not in links and ("pattern", "stance", "controller", "stance") in links
+    assert ("pattern", "stance", "plant", "stance") not in links
+    assert ("pattern", "stance", "controller", "stance") in links
 
 
 def _controller():

@@ -12,11 +12,11 @@ import sys
 
 import numpy as np
 import pytest
+from third_party.build import build_all
 
 from gacpp.cosim.fmu_engine import run_cosimulation
 from gacpp.cosim.master import CoSimulation
 from gacpp.errors import ContractError
-from third_party.build import build_all
 
 pytestmark = pytest.mark.integration
 

@@ -28,7 +28,15 @@ import math
 from dataclasses import dataclass, field
 from typing import Mapping
 
-from gacpp.cosim.roles import CONNECTIONS, OPTIONAL_CONTRACT, ROLE_CONTRACT, ROLES, ContractVariable, Mismatch, variable_unit
+from gacpp.cosim.roles import (
+    CONNECTIONS,
+    OPTIONAL_CONTRACT,
+    ROLE_CONTRACT,
+    ROLES,
+    ContractVariable,
+    Mismatch,
+    variable_unit,
+)
 
 __all__ = ["Conversion", "Port", "Binding", "bind_role", "check_role", "links_of", "kind_of", "candidates",
            "conversion_between", "HOST_OPTIONS", "MAX_SUBSTEPS", "parse_map", "SI_UNITS"]

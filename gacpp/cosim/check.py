@@ -49,8 +49,15 @@ from fmpy.fmi1 import FMICallException
 
 from gacpp.core.controller import ControllerConfig
 from gacpp.cosim.binding import bind_role
-from gacpp.cosim.hosting import HostedFmu, HostedFmu3, binary_path, extract_fmu, fmi_major, load_model_description, \
-    status_name
+from gacpp.cosim.hosting import (
+    HostedFmu,
+    HostedFmu3,
+    binary_path,
+    extract_fmu,
+    fmi_major,
+    load_model_description,
+    status_name,
+)
 from gacpp.cosim.model_exchange import ModelExchangeFmu
 from gacpp.errors import FmuError
 
@@ -103,8 +110,10 @@ def _model_description(path: Path, strict: bool) -> tuple[Check, object]:
                      warning=ok), md
     kinds = [k for k, i in (("co-simulation", md.coSimulation), ("Model Exchange", md.modelExchange)) if i is not None]
     if not kinds:
-        return Check(str(path), "model-description", False, "neither a co-simulation nor a Model Exchange interface"), md
-    return Check(str(path), "model-description", True, f"FMI {md.fmiVersion} {' and '.join(kinds)}, no problems found"), md
+        return Check(str(path), "model-description", False,
+                     "neither a co-simulation nor a Model Exchange interface"), md
+    return Check(str(path), "model-description", True,
+                 f"FMI {md.fmiVersion} {' and '.join(kinds)}, no problems found"), md
 
 
 def _role(path: Path, binding) -> list[Check]:
@@ -297,8 +306,8 @@ class _RuntimeChecks:
                 f.freeInstance()
             a.freeInstance()
         except FMICallException as exc:
-            _report("sequence", False, f"{exc.function} returned fmi{self.fmi}{status_name(exc.status)} in the normal calling "
-                    f"sequence{self.last_error()}")
+            _report("sequence", False, f"{exc.function} returned fmi{self.fmi}{status_name(exc.status)} in the "
+                    f"normal calling sequence{self.last_error()}")
             return False
         if first != second:
             _report("sequence", False, "reset did not repeat the first run")

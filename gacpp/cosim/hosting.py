@@ -110,7 +110,8 @@ def _unsafe_entry(info: zipfile.ZipInfo) -> Optional[str]:
     return None
 
 
-def extract_fmu(path: str | os.PathLike, dest: Optional[str | os.PathLike] = None, *, prefix: str = "gacpp-fmu-") -> Path:
+def extract_fmu(path: str | os.PathLike, dest: Optional[str | os.PathLike] = None, *,
+                prefix: str = "gacpp-fmu-") -> Path:
     """Extract the FMU into ``dest`` (default: a new temporary folder); UnsafeFmuError naming the
     first entry that would not land inside it."""
     path = Path(path)
@@ -188,8 +189,12 @@ def fmi2_callbacks(log: Callable[[int, str, str], None]):
     proxy) and calls ``log(status, category, text)``; calloc/free for memory. Keep ``callbacks``
     alive as long as the instance, and give ``key`` to :func:`release_callbacks` after freeing it."""
     from fmpy import calloc, free
-    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
-                           fmi2CallbackLoggerTYPE)
+    from fmpy.fmi2 import (
+        fmi2CallbackAllocateMemoryTYPE,
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+    )
 
     global _DISPATCHER
     with _LOG_LOCK:

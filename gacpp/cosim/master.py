@@ -105,7 +105,8 @@ class CoSimulation:
             else:
                 de = self.mds["controller"].defaultExperiment
                 if de is None or de.stepSize is None:
-                    raise FmuError("the controller FMU has no DefaultExperiment stepSize; give the step size explicitly")
+                    raise FmuError("the controller FMU has no DefaultExperiment stepSize; give the step size "
+                                   "explicitly")
                 step_size = float(de.stepSize)
         if not (math.isfinite(step_size) and step_size > 0):
             raise ValueError(f"step_size must be a finite number > 0, got {step_size!r}")

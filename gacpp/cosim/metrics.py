@@ -220,7 +220,8 @@ def summarize(
         phase_chatter = max(chatter, default=0.0)
         bang = _reaches_both_limits(segments, tau_max)
         why = _why_unstable(data, t, window, segments, chatter, tau_max, max_err)
-    stable = bool(finite and max_err < STABLE_MAX_ERROR_DEG and not bang and phase_chatter < STABLE_MAX_CHATTER * tau_max)
+    stable = bool(finite and max_err < STABLE_MAX_ERROR_DEG and not bang
+                  and phase_chatter < STABLE_MAX_CHATTER * tau_max)
     out = {
         "rms_error_deg": rms,
         "max_abs_error_deg": max_err,

@@ -35,9 +35,9 @@ def steps_of(duration: float, step: float, columns: int) -> int:
     steps = duration / step  # a float: 1e308 / 1e-3 is infinite, and round() of it would raise
     longest = MAX_RECORD_BYTES // (max(columns, 1) * 8) * step
     if not steps * max(columns, 1) * 8 <= MAX_RECORD_BYTES:
-        raise ValueError(f"duration {duration!r} s is {steps:.4g} steps of {step:g} s, whose record of {columns} columns "
-                         f"would need {steps * max(columns, 1) * 8 / 2**30:.3g} GiB; the longest run recorded in "
-                         f"memory is {longest:.6g} s")
+        raise ValueError(f"duration {duration!r} s is {steps:.4g} steps of {step:g} s, whose record of {columns} "
+                         f"columns would need {steps * max(columns, 1) * 8 / 2**30:.3g} GiB; the longest run "
+                         f"recorded in memory is {longest:.6g} s")
     n = round(steps)
     if n < 1:
         raise ValueError(f"duration {duration!r} s is shorter than one step of {step:g} s")

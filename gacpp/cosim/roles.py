@@ -17,7 +17,8 @@ from pathlib import Path
 
 from gacpp.errors import ContractError
 
-__all__ = ["ROLES", "DEFAULT_MODELS", "NATIVE_MODELS", "FMU_SETS", "ROLE_CONTRACT", "OPTIONAL_CONTRACT", "CONNECTIONS", "ContractVariable", "Mismatch",
+__all__ = ["ROLES", "DEFAULT_MODELS", "NATIVE_MODELS", "FMU_SETS", "ROLE_CONTRACT", "OPTIONAL_CONTRACT", "CONNECTIONS",
+           "ContractVariable", "Mismatch",
            "ContractError", "connections_of", "default_fmus", "variable_unit"]
 
 #: the roles, in the master order of the contract (pattern, controller, plant)
@@ -66,7 +67,8 @@ ROLE_CONTRACT: dict[str, tuple[ContractVariable, ...]] = {
 #: Variables a role may have (docs/interface.md, "Optional variables"): connected and checked when
 #: present. A plant without ``stance`` decides its phase itself.
 OPTIONAL_CONTRACT: dict[str, tuple[ContractVariable, ...]] = {
-    "pattern": (ContractVariable("theta_ref_preview", "output", "Real", "rad", "planned knee angle two samples ahead"),),
+    "pattern": (ContractVariable("theta_ref_preview", "output", "Real", "rad",
+                                 "planned knee angle two samples ahead"),),
     "controller": (ContractVariable("theta_ref_preview", "input", "Real", "rad",
                                     "reference preview of the feedforward (extrapolated when not connected)"),),
     "plant": (ContractVariable("stance", "input", "Boolean", None, "load side: body (stance) or free shank (swing)"),),

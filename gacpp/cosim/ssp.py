@@ -97,9 +97,9 @@ def run_ssp_libcosim(ssp: str | Path, *, stop_time: float | None = None, step_si
     Without ``step_size`` libcosim uses the SSD's OSP FixedStepAlgorithm.
     """
     try:
+        from libcosimpy._internal import get_last_error_message
         from libcosimpy.CosimExecution import CosimExecution
         from libcosimpy.CosimObserver import CosimObserver
-        from libcosimpy._internal import get_last_error_message
     except ImportError as exc:
         raise ImportError(f"run_ssp_libcosim needs {LIBCOSIMPY_REQUIREMENT!r}: {exc}") from None
     from libcosimpy.CosimEnums import CosimVariableCausality, CosimVariableType
@@ -126,7 +126,8 @@ def run_ssp_libcosim(ssp: str | Path, *, stop_time: float | None = None, step_si
                 table[name] = (index, v.reference, CosimVariableType(v.type))
     if variables is not None and set(variables) - set(table):
         raise ValueError(f"no such variable(s) in the SSP: {sorted(set(variables) - set(table))}")
-    getters = {CosimVariableType.REAL: observer.last_real_values, CosimVariableType.INTEGER: observer.last_integer_values,
+    getters = {CosimVariableType.REAL: observer.last_real_values,
+               CosimVariableType.INTEGER: observer.last_integer_values,
                CosimVariableType.BOOLEAN: observer.last_boolean_values}
     groups: dict = {}  # one observer call per slave and type
     for name, (index, ref, kind) in table.items():
