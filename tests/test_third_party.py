@@ -144,7 +144,8 @@ def _rms_deg(data, theta="plant.theta", convert=1.0):
     return float(np.degrees(np.sqrt(np.mean(e ** 2))))
 
 
-@pytest.mark.parametrize("style", ["ContractKnee", "ComponentKnee", "DegKnee", "LenientKnee", "BothKnee"])
+@pytest.mark.parametrize("style", ["ContractKnee", "ComponentKnee", "NoStanceKnee", "DegKnee", "LenientKnee",
+                                   "BothKnee"])
 def test_the_packaged_ssp_runs_in_libcosim_within_2x_of_simulate(project_fmus, plants, reference, style, tmp_path):
     from gacpp.cosim.ssp import run_ssp_libcosim
     from gacpp.fmu.packaging import package_system
