@@ -220,6 +220,25 @@ DESCRIPTIONS: dict[str, dict[str, tuple[str, str]]] = {
         "realtime_factor_ratio_c_master_over_python_master": ("ratio", "the pythonfmu loop's real-time factor under "
                                                                    "the master's C loop over that under its Python "
                                                                    "loop"),
+        **{f"ExoKneePlantC_{sc}_doStep_from_C_us": ("us", f"one doStep of ExoKneePlantC in the `{sc}` scenario, "
+                                                          "driven from C (median of the blocks)")
+           for sc in ("ideal", "walkon", "backlash")},
+        **{f"ExoKneePlantC_{sc}_doStep_from_C_first_block_us": ("us", "the same, the first block (a fresh "
+                                                                      "instance)")
+           for sc in ("ideal", "walkon", "backlash")},
+        "walkon_native_loop_realtime_factor": ("s/s", "the all-native loop on the hardware-like plant "
+                                                    "(GacppControllerC, ExoKneePlantC walkon, GaitPatternC): "
+                                                    "simulated over loop wall time (median)"),
+        "walkon_native_loop_realtime_factor_max": ("s/s", "the same, the fastest run"),
+        "walkon_native_loop_us_per_step": ("us", "wall time per communication step of that loop"),
+        "walkon_native_master_loop": ("text", "which stepping loop the master ran for it"),
+        "walkon_pythonfmu_loop_realtime_factor": ("s/s", "the pythonfmu loop on the walkon plant (GacppController, "
+                                                       "ExoKneePlant, GaitPattern)"),
+        "walkon_pythonfmu_loop_realtime_factor_max": ("s/s", "the same, the fastest run"),
+        "walkon_pythonfmu_loop_us_per_step": ("us", "wall time per communication step of that loop"),
+        "walkon_pythonfmu_master_loop": ("text", "which stepping loop the master ran for it"),
+        "walkon_realtime_factor_ratio_native_over_pythonfmu": ("ratio", "the two walkon loops' real-time factors, "
+                                                                    "native over pythonfmu"),
     },
     "controller_step": {
         "empty_python_call_us": ("us", "a call of an empty Python function, for scale"),
@@ -228,6 +247,15 @@ DESCRIPTIONS: dict[str, dict[str, tuple[str, str]]] = {
         "plant_step_us": ("us", "one 1-ms step of the library's knee plant, scenario `{label}`"),
     },
     "sweep": {
+        "sets": ("text", "what the FMU-set sweeps ran: runs per sweep, simulated seconds per run, rounds"),
+        **{f"{fmu_set}_{name}": (unit, f"{text}, {what}") for fmu_set, what in (
+            ("native", "the C FMUs (`fmus = \"native\"`)"), ("pythonfmu", "the pythonfmu FMUs"))
+           for name, unit, text in (("runs_per_s", "runs/s", "the sweep on 2 workers (median of the rounds)"),
+                                    ("sim_ms_per_run", "ms", "the master loop of one run"),
+                                    ("run_ms_per_run", "ms", "one run on the worker, all included"),
+                                    ("failed_runs", "count", "runs that ended with an error"))},
+        "runs_per_s_ratio_native_to_pythonfmu": ("ratio", "the native set's runs per second over the pythonfmu "
+                                                        "set's, measured in the same rounds"),
         "runs": ("text", "what every sweep ran: runs per sweep, simulated seconds per run, rounds"),
         "workers_1_runs_per_s": ("runs/s", "the sweep on a LocalCluster of 1 worker (median of the rounds)"),
         "workers_2_runs_per_s": ("runs/s", "the sweep on a LocalCluster of 2 workers"),
