@@ -29,7 +29,7 @@ def nonnegative(value: float) -> Optional[str]:
 
 #: The validators a model description names (``<Annotations><Tool name="gacpp"><Refuse
 #: check="positive"/>``), by the name of their counterpart in the C framework's ``cs_positive``,
-#: ``cs_nonnegative`` (fmu_src/native/fmi2_cs.h): the C build of a mirrored FMU reads them there.
+#: ``cs_nonnegative`` (fmu_src/native/cs_core.h): the C build of a mirrored FMU reads them there.
 XML_CHECKS = {positive: "positive", nonnegative: "nonnegative"}
 XML_TOOL = "gacpp"
 
