@@ -29,10 +29,17 @@ from gacpp.core.analysis import (
     two_inertia_plant,
     zd_over_g,
 )
-from gacpp.core.controller import ControllerConfig
+from gacpp.core.controller import ControllerConfig, feedback_filters
 from gacpp.core.design import dob_filters, pd_filter, q_filter
 from gacpp.core.models import phase_models
-from gacpp.core.robustness import analyze_report, format_robustness, robustness_map
+from gacpp.core.parameters import BY_NAME
+from gacpp.core.robustness import (
+    ADAPTIVE_GUARDS,
+    GUARD_PARAMETERS,
+    analyze_report,
+    format_robustness,
+    robustness_map,
+)
 
 TS = 1e-3
 MODELS = phase_models(TS)
@@ -325,24 +332,82 @@ def test_the_map_reproduces_the_study(rmap):
         assert np.ptp(m[one, :]) > 3 * np.ptp(m[:, rmap["b_ratios"].index(1.0)])
 
 
-def test_the_guards_of_the_prototype_reach_unstable_nominals(rmap):
-    """Bounds of 0.2-5 x the initial model let the nominal B reach the unstable region: from B x1.42
-    in swing (at the lowest J factor), two updates at x1.25 (0.4 s at 200 rows per update); bounds
+def test_the_guards_are_the_controllers_adapt_parameters(rmap):
+    """The map's guards are the parameter table's adapt_* rows (the defaults: bounds 0.2-5 x the
+    initial model, x1.25 up and /2.5 down per update of 200 rows, nominal B = 0.9 x the estimate),
+    or a configuration's own. They let the nominal B reach the unstable region: from B x1.42 in
+    swing (at the lowest J factor), two updates at x1.25 (0.4 s), which takes a B estimate 1.58 x
+    the true one; a right estimate (B x0.9) is stable for every reachable J in both phases. Bounds
     of 0.5-1.3 keep every reachable nominal stable."""
+    assert dict(ADAPTIVE_GUARDS) == {key: BY_NAME[name].default for key, name in GUARD_PARAMETERS.items()}
+    assert rmap["guards"] == {"factor_min": 0.2, "factor_max": 5.0, "rate_up": 1.25, "rate_down": 2.5,
+                              "update_rows": 200, "b_margin": 0.9}
     for ph in ("stance", "swing"):
         g = rmap["phases"][ph]["guards"]
         assert not g["all_stable"] and g["worst"]["b_ratio"] == pytest.approx(5.0)
-        assert g["ratios"][0] == pytest.approx(0.2) and g["ratios"][-1] == pytest.approx(5.0) and 1.0 in g["ratios"]
+        assert g["ratios"][0] == pytest.approx(0.2) and g["ratios"][-1] == pytest.approx(5.0)
+        assert 1.0 in g["ratios"] and 0.9 in g["ratios"]
+        assert g["margin_stable"] and g["margin_max_modulus"] < 1.0
+        assert g["estimate_over_true_to_unstable_up"] == pytest.approx(g["unstable_from_b_ratio"] / 0.9)
     sw = rmap["phases"]["swing"]["guards"]
     assert sw["unstable_from_b_ratio"] == pytest.approx(1.42, abs=0.01) and sw["stable_b_range"][1] == sw[
         "unstable_from_b_ratio"]
     assert sw["updates_to_unstable_up"] == 2 and sw["time_to_unstable_up_s"] == pytest.approx(0.4)
-    narrow = robustness_map(guards={"factor_min": 0.5, "factor_max": 1.3}, j_ratios=(0.5, 1, 2), b_ratios=(0.5, 1, 2))
+    assert rmap["phases"]["stance"]["guards"]["unstable_from_b_ratio"] == pytest.approx(2.0, abs=0.02)
+    small = dict(j_ratios=(0.5, 1, 2), b_ratios=(0.5, 1, 2))
+    narrow = robustness_map(guards={"factor_min": 0.5, "factor_max": 1.3}, **small)
     assert all(narrow["phases"][ph]["guards"]["all_stable"] for ph in ("stance", "swing"))
-    with pytest.raises(ValueError, match="guards factor_min, factor_max must satisfy 0 < factor_min <= 1"):
+    own = robustness_map(ControllerConfig(adapt_max_factor=1.3, adapt_min_factor=0.5, adapt_interval=100,
+                                          adapt_b_margin=0.8), **small)
+    assert own["guards"] == {**narrow["guards"], "update_rows": 100, "b_margin": 0.8}
+    assert own["phases"]["swing"]["guards"]["all_stable"] and 0.8 in own["phases"]["swing"]["guards"]["ratios"]
+    frozen = robustness_map(guards={"rate_up": 1.0}, **small)["phases"]["swing"]["guards"]
+    assert frozen["unstable_from_b_ratio"] is not None and frozen["updates_to_unstable_up"] is None
+    assert "reached from x1 never (no rate)" in format_robustness(robustness_map(guards={"rate_up": 1.0}, **small))
+    with pytest.raises(ValueError, match="guards factor_min: parameter 'adapt_min_factor' = 2.0 refused: above "
+                                         "the maximum 1.0"):
         robustness_map(guards={"factor_min": 2.0})
+    with pytest.raises(ValueError, match="guards update_rows: parameter 'adapt_interval' = 0 refused"):
+        robustness_map(guards={"update_rows": 0})
     with pytest.raises(ValueError, match=r"guards has no entry \['factor'\]"):
         robustness_map(guards={"factor": 2.0})
+
+
+def test_the_loops_are_the_controllers_own_with_its_loop_delay():
+    """loop_analysis, closed_loop_poles and the robustness map close the loop the controller runs:
+    with loop_delay = 1 the DOB's torque path is delayed (feedback_filters), and the loops differ
+    from those of loop_delay = 0 (on the walkon plant, whose linear part has one sample of delay,
+    the swing loop's largest pole is 0.875 against 0.8934 and its vector margin 0.47 against
+    0.32); around the plant with the Jacobi master's extra sample, the design for it has the swing
+    vector margin of tests/test_loop_delay.py's own loop, 0.24. `gacpp analyze --set
+    controller.loop_delay=1` prints that design's loops and map."""
+    plain, delayed = ControllerConfig(), ControllerConfig(loop_delay=1)
+    a, b = loop_analysis(plain), loop_analysis(delayed)
+    assert b["loop_delay"] == 1 and "designed for 1 sample(s) of loop delay" in format_loop_analysis(b)
+    for phase in ("stance", "swing"):
+        assert a["variants"]["gacpp-dc"][phase]["max_modulus"] != pytest.approx(
+            b["variants"]["gacpp-dc"][phase]["max_modulus"], rel=1e-6)
+        G = two_inertia_plant(WALKON, phase, TS)
+        f_theta, f_u = feedback_filters(delayed, phase)
+        K = (_ctf((pd_filter(delayed.Kp, delayed.Kd, TS), (1.0,)), TS) + _ctf(f_theta, TS)) / (1 - _ctf(f_u, TS))
+        ref = float(np.max(np.abs(control.feedback(_ctf(G, TS), K).poles())))
+        assert b["variants"]["gacpp-dc"][phase]["max_modulus"] == pytest.approx(ref, rel=1e-9)
+        assert np.max(np.abs(closed_loop_poles(delayed, phase, G))) == pytest.approx(ref, rel=1e-9)
+    jacobi = loop_analysis(delayed, plant_model("walkon", delay_samples=2))["variants"]["gacpp-dc"]["swing"]
+    assert 0.2 < jacobi["vector_margin"] < 0.3 and jacobi["max_modulus"] < 0.95
+    rob = robustness_map(delayed, j_ratios=(0.5, 1.0, 2.0), b_ratios=(0.5, 1.0, 2.0), guard_points=3)
+    for phase in ("stance", "swing"):
+        assert _at(rob, phase, 1.0, 1.0) == pytest.approx(b["variants"]["gacpp-dc"][phase]["max_modulus"], rel=1e-9)
+    r = subprocess.run([sys.executable, "-m", "gacpp.cli", "analyze", "--json", "--set", "controller.loop_delay=1"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["loop"]["loop_delay"] == 1 and out["loop_delay"] == 1
+    for phase in ("stance", "swing"):
+        assert out["loop"]["variants"]["gacpp-dc"][phase]["max_modulus"] == pytest.approx(
+            b["variants"]["gacpp-dc"][phase]["max_modulus"], rel=1e-12)
+        assert out["robustness"]["phases"][phase]["max_modulus"][8][8] == pytest.approx(
+            b["variants"]["gacpp-dc"][phase]["max_modulus"], rel=1e-9)
 
 
 def test_scaling_the_plant_instead_is_not_the_same_loop():

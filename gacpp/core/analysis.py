@@ -13,9 +13,10 @@ side ``J_m``, spring ``k``, damper ``c``, load side ``J - J_m`` with ``B`` and t
 gravity), the first-order torque lag and an input delay of whole samples, ZOH-discretised; by
 default the ``walkon`` plant's values (backlash, friction and quantisation are not linear: the
 encoder's quantum enters as the noise of :func:`loop_analysis`'s H2 gain). Every variant's loop,
-frozen in a phase, is closed with python-control (``control.feedback``); per variant and phase
-it reports the closed-loop pole of largest modulus near the Nyquist frequency (at least
-``near_nyquist`` of it) and its frequency and damping, the largest pole below 100 Hz, the H2 gain
+frozen in a phase, is closed with python-control (``control.feedback``) with the filters the
+controller runs (:func:`gacpp.core.controller.feedback_filters`, ``loop_delay`` included); per
+variant and phase it reports the closed-loop pole of largest modulus near the Nyquist frequency
+(at least ``near_nyquist`` of it) and its frequency and damping, the largest pole below 100 Hz, the H2 gain
 from encoder noise to torque (``control.norm``: the torque RMS per rad RMS of white noise on the
 measured angle; times ``q / sqrt(12)`` the torque RMS a quantum ``q`` causes), the largest gain
 of that transfer near Nyquist and where it is, and the loop's phase margin and vector margin
@@ -39,8 +40,8 @@ import numpy as np
 from scipy import linalg, signal
 
 from gacpp.core import paper
-from gacpp.core.controller import ControllerConfig
-from gacpp.core.design import allowance_filter, allowance_numerator, dob_filters, pd_filter, polymul, q_filter
+from gacpp.core.controller import ControllerConfig, feedback_filters
+from gacpp.core.design import allowance_filter, allowance_numerator, pd_filter, polymul, q_filter
 from gacpp.core.models import TABLE2, DiscreteModel, PhaseModel, check_sampling_period, discretize, phase_models
 
 __all__ = [
@@ -125,11 +126,6 @@ def pole_zero_data(Ts: float = 1e-3, alpha0: float = -1.0) -> dict:
     return out
 
 
-def _dob(nominal: DiscreteModel, cfg: ControllerConfig, form):
-    q = q_filter(cfg.q_cutoff_hz, nominal.Ts, cfg.q_order, cfg.q_rel_degree, cfg.q_discretization)
-    return q, dob_filters(nominal, q, form, cfg.alpha0)
-
-
 def zu_zd(nominal: DiscreteModel, actual: TF, f_hz, cfg: ControllerConfig | None = None, form=None):
     """``Zu`` and ``Zd`` of eqs. (7)-(8) (frozen phase): ``theta = Zu u_c + Zd d``.
 
@@ -138,7 +134,7 @@ def zu_zd(nominal: DiscreteModel, actual: TF, f_hz, cfg: ControllerConfig | None
     """
     cfg = cfg or ControllerConfig()
     Ts = nominal.Ts
-    q, _ = _dob(nominal, cfg, form)
+    q = q_filter(cfg.q_cutoff_hz, Ts, cfg.q_order, cfg.q_rel_degree, cfg.q_discretization)
     G = freqresp(actual, f_hz, Ts)
     Gn = freqresp((nominal.num, nominal.den), f_hz, Ts)
     Psi = freqresp(allowance_filter(nominal, form, cfg.alpha0), f_hz, Ts)
@@ -159,17 +155,14 @@ def closed_loop_poles(cfg: ControllerConfig, phase: str, actual: TF) -> np.ndarr
 
     The characteristic polynomial is ``Ap Dth (Du - Nu) + Bp (Cfb Dth + Nth) Du`` with
     ``F_theta = Nth / Dth``, ``F_u = Nu / Du`` (every filter state is a real state of the runtime,
-    so no factor is cancelled).  The feedforward is outside the loop and stable by design.
+    so no factor is cancelled), the controller's own (``feedback_filters``, with ``loop_delay``).
+    The feedforward is outside the loop and stable by design.
     """
     Bp, Ap = actual
     cfb = pd_filter(cfg.Kp, cfg.Kd, cfg.Ts)
     if cfg.mode == "pd":
         return _roots(_add(Ap, polymul(Bp, cfb)))
-    models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing,
-                          B_swing=cfg.B_swing)
-    nominal = models[cfg.nominal if cfg.mode == "dob" else phase]
-    form = cfg.allowance if cfg.mode == "gacpp" else None
-    _, ((nth, dth), (nu, du)) = _dob(nominal, cfg, form)
+    (nth, dth), (nu, du) = feedback_filters(cfg, phase)
     char = _add(polymul(Ap, dth, _sub(du, nu)), polymul(Bp, _add(polymul(cfb, dth), nth), du))
     return _roots(char)
 
@@ -221,13 +214,14 @@ def stability_table(
 def analyze(cfg: ControllerConfig | None = None) -> dict:
     """Summary for ``gacpp analyze``: per phase the sampling zero, the zero of ``Ga`` for each
     allowance form and ``|Zd/G|`` at 0.1 Hz and 10 Hz for each DOB variant (actual = nominal of the
-    phase; the conventional DOB on the mean model sees the phase's plant as a mismatch)."""
+    phase; the conventional DOB on the mean model sees the phase's plant as a mismatch): eqs. (7)-(8),
+    the design without delay whatever ``loop_delay`` (:func:`loop_analysis` has the delay)."""
     cfg = cfg or ControllerConfig()
     models = phase_models(cfg.Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing,
                           B_swing=cfg.B_swing)
     freqs = (0.1, 10.0)
     out = {"Ts": cfg.Ts, "q_cutoff_hz": cfg.q_cutoff_hz, "q_order": cfg.q_order, "q_rel_degree": cfg.q_rel_degree,
-           "alpha0": cfg.alpha0, "phases": {}}
+           "alpha0": cfg.alpha0, "loop_delay": cfg.loop_delay, "phases": {}}
     for phase in ("stance", "swing"):
         m = models[phase]
         actual = (m.num, m.den)
@@ -413,15 +407,13 @@ def _ctf(tf: TF, Ts: float) -> "control.TransferFunction":
 
 def _controller_tf(cfg: ControllerConfig, phase: str) -> "control.TransferFunction":
     """The feedback part ``K`` of the controller frozen in ``phase``: ``u = -K theta`` (reference and
-    dither zero), ``K = (Cfb + F_theta) / (1 - F_u)`` for the DOB modes, ``Cfb`` for PD."""
+    dither zero), ``K = (Cfb + F_theta) / (1 - F_u)`` for the DOB modes (the controller's own
+    filters, :func:`gacpp.core.controller.feedback_filters`), ``Cfb`` for PD."""
     Ts = cfg.Ts
     cfb = _ctf((pd_filter(cfg.Kp, cfg.Kd, Ts), (1.0,)), Ts)
     if cfg.mode == "pd":
         return cfb
-    models = phase_models(Ts, J_stance=cfg.J_stance, B_stance=cfg.B_stance, J_swing=cfg.J_swing, B_swing=cfg.B_swing)
-    nominal = models[cfg.nominal if cfg.mode == "dob" else phase]
-    form = cfg.allowance if cfg.mode == "gacpp" else None
-    _, (f_theta, f_u) = _dob(nominal, cfg, form)
+    f_theta, f_u = feedback_filters(cfg, phase)
     return (cfb + _ctf(f_theta, Ts)) / (1 - _ctf(f_u, Ts))
 
 
@@ -477,7 +469,8 @@ def loop_analysis(cfg: ControllerConfig | None = None, plant: PlantModel | None 
     ----------
     cfg : ControllerConfig, optional
         Controller parameters shared by the variants (Ts, gains, Q order and relative degree,
-        cut-off, alpha0, nominal models); each variant sets its mode and allowance form.
+        cut-off, alpha0, nominal models, ``loop_delay``); each variant sets its mode and allowance
+        form, and its loop has the filters that controller runs.
     plant : PlantModel, optional
         The linear knee (default: the walkon plant's linear part, :func:`plant_model`).
     near_nyquist : float
@@ -487,7 +480,7 @@ def loop_analysis(cfg: ControllerConfig | None = None, plant: PlantModel | None 
     Returns
     -------
     dict
-        ``{"Ts", "q_order", "q_rel_degree", "q_cutoff_hz", "alpha0", "plant": {...},
+        ``{"Ts", "q_order", "q_rel_degree", "q_cutoff_hz", "alpha0", "loop_delay", "plant": {...},
         "variants": {name: {phase: {"max_modulus", "stable", "near_nyquist": {"modulus",
         "frequency_hz", "damping", ...} | None, "slow": {...}, "h2_noise_to_tau",
         "tau_rms_quantization", "hf_noise_gain", "hf_noise_gain_hz", "phase_margin_deg",
@@ -500,7 +493,8 @@ def loop_analysis(cfg: ControllerConfig | None = None, plant: PlantModel | None 
     Ts = cfg.Ts
     quantum = 2.0 * math.pi / plant.encoder_counts
     out = {"Ts": Ts, "q_order": cfg.q_order, "q_rel_degree": cfg.q_rel_degree, "q_cutoff_hz": cfg.q_cutoff_hz,
-           "alpha0": cfg.alpha0, "near_nyquist_from_hz": near_nyquist * 0.5 / Ts, "slow_below_hz": SLOW_HZ,
+           "alpha0": cfg.alpha0, "loop_delay": cfg.loop_delay, "slow_below_hz": SLOW_HZ,
+           "near_nyquist_from_hz": near_nyquist * 0.5 / Ts,
            "plant": {**dataclasses.asdict(plant), "stiffness": plant.stiffness,
                      "resonance_hz": {ph: plant.resonance(ph) for ph in ("stance", "swing")},
                      "quantum_rad": quantum},
@@ -553,7 +547,9 @@ def format_loop_analysis(result: dict) -> str:
     lines = [f"Closed loops around the linear knee: {trans}, {lag}, {pl['delay_samples']} sample(s) of delay, {grav}",
              f"Q order {result['q_order']}, relative degree {result['q_rel_degree']}, "
              f"cut-off {result['q_cutoff_hz']:g} Hz, "
-             f"alpha0 {result['alpha0']:g}; near Nyquist: from {result['near_nyquist_from_hz']:g} Hz; "
+             f"alpha0 {result['alpha0']:g}"
+             + (f", designed for {result['loop_delay']} sample(s) of loop delay" if result.get("loop_delay") else "")
+             + f"; near Nyquist: from {result['near_nyquist_from_hz']:g} Hz; "
              f"noise: encoder quantum {pl['quantum_rad']:.3g} rad",
              "",
              f"{'variant':<12} {'phase':<7} {'max |z|':>8}  {'near-Nyquist pole':<24} {'largest pole < 100 Hz':<24} "
@@ -577,6 +573,9 @@ def format_loop_analysis(result: dict) -> str:
 def format_analysis(result: dict) -> str:
     """Text form of :func:`analyze` (the sampling zeros, zeros of Ga and |Zd/G| per phase)."""
     lines = [f"Ts = {result['Ts']:g} s, Q cut-off {result['q_cutoff_hz']:g} Hz, alpha0 = {result['alpha0']:g}"]
+    if result.get("loop_delay"):
+        lines[0] += (f" (the zeros and |Zd/G| below are of the design without delay, eqs. 7-8; the loops "
+                     f"further down are designed for loop_delay = {result['loop_delay']})")
     for phase, d in result["phases"].items():
         lines += ["", f"{phase}: J = {d['J']:g} kg m^2, B = {d['B']:g} N m s/rad, p = {d['p']:.6f}",
                   f"  sampling zero of G       {d['sampling_zero']:+.4f}"]

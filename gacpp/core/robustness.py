@@ -4,10 +4,12 @@
 around the linear knee of :mod:`gacpp.core.analysis` (default: the walkon plant's linear part)
 for a grid of ratios ``nominal / true`` of J and B (default 1/4 .. 4, every quarter octave) and
 reports the largest closed-loop pole modulus, the stable region (modulus < 1) and, per J ratio,
-the B ratio from which the loop is unstable (bisected between the grid points). It also takes the
-bounds an adaptive nominal model is held to (:data:`ADAPTIVE_GUARDS`: factors of the initial
-value, rate limits per update) and says which ratios they let the nominal reach and whether all
-of those are stable.
+the B ratio from which the loop is unstable (bisected between the grid points). The loops are
+those of the controller's own design (its allowance form and ``loop_delay``). It also takes the
+bounds the controller's adaptation holds its nominal models to (the ``adapt_*`` parameters of
+the configuration, :data:`GUARD_PARAMETERS`: factors of the initial value, rate limits per
+update, the margin on B) and says which ratios they let the nominal reach, whether all of those
+are stable, and how far the B estimate must be off for the nominal to reach an unstable one.
 
 What varies
 -----------
@@ -30,6 +32,7 @@ import dataclasses
 import json
 import math
 import time
+from types import MappingProxyType
 
 import numpy as np
 
@@ -49,19 +52,31 @@ from gacpp.core.analysis import (
 from gacpp.core.controller import ControllerConfig
 from gacpp.core.design import dob_filters, pd_filter, polymul, q_filter
 from gacpp.core.models import DiscreteModel, PhaseModel, discretize, phase_models
+from gacpp.core.parameters import BY_NAME, check_value
 
-__all__ = ["ROBUSTNESS_RATIOS", "ROBUSTNESS_VARY", "ADAPTIVE_GUARDS", "robustness_map", "format_robustness",
-           "analyze_report"]
+__all__ = ["ROBUSTNESS_RATIOS", "ROBUSTNESS_VARY", "GUARD_PARAMETERS", "ADAPTIVE_GUARDS", "guards_of",
+           "robustness_map", "format_robustness", "analyze_report"]
 
 TF = tuple[tuple[float, ...], tuple[float, ...]]
 
 #: The ratios of the map: 2^(k/4), every quarter octave from 1/4 to 4 (0.25, 0.5, 1, 2 and 4 exact).
 ROBUSTNESS_RATIOS = tuple(2.0 ** (k / 4) for k in range(-8, 9))
 
-#: Guards of an adaptive nominal model (the prototype's values): the nominal J and B stay within
-#: ``factor_min .. factor_max`` of their initial values and change per update by at most
-#: ``rate_up`` up and ``1 / rate_down`` down, one update every ``update_rows`` samples.
-ADAPTIVE_GUARDS = {"factor_min": 0.2, "factor_max": 5.0, "rate_up": 1.25, "rate_down": 2.5, "update_rows": 200}
+#: The guards of the adaptive nominal models (:mod:`gacpp.core.adapt`), each a controller parameter:
+#: the nominal J and B stay within ``factor_min .. factor_max`` of their initial values and change
+#: per update by at most ``x rate_up`` and ``/ rate_down``, at most one update every
+#: ``update_rows`` samples of a phase; the nominal B is ``b_margin`` times the estimate.
+GUARD_PARAMETERS = MappingProxyType({"factor_min": "adapt_min_factor", "factor_max": "adapt_max_factor",
+                                     "rate_up": "adapt_rate_up", "rate_down": "adapt_rate_down",
+                                     "update_rows": "adapt_interval", "b_margin": "adapt_b_margin"})
+
+#: The guards' defaults: those of the parameter table (:data:`gacpp.core.parameters.BY_NAME`).
+ADAPTIVE_GUARDS = MappingProxyType({key: BY_NAME[name].default for key, name in GUARD_PARAMETERS.items()})
+
+
+def guards_of(cfg: ControllerConfig) -> dict:
+    """The guards of ``cfg``'s adaptation, ``{key of GUARD_PARAMETERS: value}``."""
+    return {key: getattr(cfg, name) for key, name in GUARD_PARAMETERS.items()}
 
 #: What the map varies: ``nominal`` scales the controller's nominal J and B and keeps the plant;
 #: ``plant`` scales the plant's J and B by the inverse ratio and keeps the nominal at its value.
@@ -96,12 +111,14 @@ def _batch_max_modulus(chars: list) -> np.ndarray:
 
 
 def _loop_char(cfg: ControllerConfig, nominal: DiscreteModel | None, actual: TF, q, cfb) -> tuple:
-    """Characteristic polynomial of :func:`closed_loop_poles` with a given nominal model and Q."""
+    """Characteristic polynomial of :func:`closed_loop_poles` with a given nominal model and Q (the
+    filters of the controller's design for that model: :func:`gacpp.core.design.dob_filters` with
+    the configuration's allowance form and ``loop_delay``)."""
     Bp, Ap = actual
     if nominal is None:   # PD: no nominal model
         return _add(Ap, polymul(Bp, cfb))
     form = cfg.allowance if cfg.mode == "gacpp" else None
-    (nth, dth), (nu, du) = dob_filters(nominal, q, form, cfg.alpha0)
+    (nth, dth), (nu, du) = dob_filters(nominal, q, form, cfg.alpha0, cfg.loop_delay)
     return _add(polymul(Ap, dth, _sub(du, nu)), polymul(Bp, _add(polymul(cfb, dth), nth), du))
 
 
@@ -201,13 +218,24 @@ def _phase_map(loops: _PhaseLoops, j_ratios, b_ratios) -> dict:
     }
 
 
+def _updates(edge: float | None, rate: float) -> int | None:
+    """Updates of at most ``x rate`` (or ``/ rate``) from the ratio 1 to ``edge`` (None: never)."""
+    if edge is None or rate <= 1.0:
+        return None
+    return max(1, math.ceil(abs(math.log(edge)) / math.log(rate) - 1e-12))
+
+
 def _guard_reach(loops: _PhaseLoops, guards: dict, n: int) -> dict:
     """What the guards let an adaptive nominal reach, for a wearer equal to the initial model:
     nominal / true ratios ``factor_min .. factor_max`` in J and B (``n`` log-spaced values each,
-    1 included), their stability, the range of B factors stable for every reachable J factor, and
-    how many updates the rate limits need to leave it from the initial value."""
-    lo, hi = guards["factor_min"], guards["factor_max"]
-    ratios = np.unique(np.concatenate([np.exp(np.linspace(math.log(lo), math.log(hi), n)), [1.0]])).tolist()
+    1 and ``b_margin`` included), their stability, the range of B factors stable for every
+    reachable J factor, how many updates the rate limits need to leave it from the initial value,
+    whether the nominal B a right estimate gives (``b_margin`` x the true B) is stable for every
+    reachable J, and by what factor the B estimate must exceed (fall below) the true B for the
+    nominal to reach an unstable ratio."""
+    lo, hi, margin = guards["factor_min"], guards["factor_max"], guards["b_margin"]
+    marks = [1.0] + ([margin] if lo <= margin <= hi else [])
+    ratios = np.unique(np.concatenate([np.exp(np.linspace(math.log(lo), math.log(hi), n)), marks])).tolist()
     m = loops.grid(ratios, ratios)
     i, j = np.unravel_index(int(np.nanargmax(m)), m.shape)
     up = [c for c in loops.crossings(ratios, ratios, m, True) if c is not None]
@@ -215,11 +243,8 @@ def _guard_reach(loops: _PhaseLoops, guards: dict, n: int) -> dict:
     b_hi = min(up) if up else None      # the first B factor above 1 unstable for some reachable J
     b_lo = max(down) if down else None
     stable_at_one = bool(np.all(m[:, ratios.index(1.0)] < 1.0))
-
-    def updates(edge, rate):
-        return None if edge is None else max(1, math.ceil(abs(math.log(edge)) / math.log(rate) - 1e-12))
-
-    n_up, n_down = updates(b_hi, guards["rate_up"]), updates(b_lo, guards["rate_down"])
+    at_margin = loops.moduli((rj, margin) for rj in ratios)
+    n_up, n_down = _updates(b_hi, guards["rate_up"]), _updates(b_lo, guards["rate_down"])
     rows = guards["update_rows"] * loops.cfg.Ts
     return {
         "ratios": ratios,
@@ -233,24 +258,26 @@ def _guard_reach(loops: _PhaseLoops, guards: dict, n: int) -> dict:
         "updates_to_unstable_down": n_down,
         "time_to_unstable_up_s": None if n_up is None else n_up * rows,
         "time_to_unstable_down_s": None if n_down is None else n_down * rows,
+        "margin_max_modulus": float(np.max(at_margin)),
+        "margin_stable": bool(np.all(at_margin < 1.0)),
+        "estimate_over_true_to_unstable_up": None if b_hi is None else b_hi / margin,
+        "estimate_over_true_to_unstable_down": None if b_lo is None else b_lo / margin,
     }
 
 
-def _check_guards(guards: dict | None) -> dict:
-    g = {**ADAPTIVE_GUARDS, **(guards or {})}
-    unknown = sorted(set(g) - set(ADAPTIVE_GUARDS))
+def _check_guards(cfg: ControllerConfig, guards: dict | None) -> dict:
+    """The guards of ``cfg`` (:func:`guards_of`) with ``guards`` over them, each checked against
+    its parameter's row (ValueError naming the guard, its parameter, the value and the bound)."""
+    g = {**guards_of(cfg), **(guards or {})}
+    unknown = sorted(set(g) - set(GUARD_PARAMETERS))
     if unknown:
-        raise ValueError(f"guards has no entry {unknown}; known: {sorted(ADAPTIVE_GUARDS)}")
-    lo, hi = g["factor_min"], g["factor_max"]
-    if not (isinstance(lo, (int, float)) and isinstance(hi, (int, float)) and 0 < lo <= 1.0 <= hi < 1e6):
-        raise ValueError(f"guards factor_min, factor_max must satisfy 0 < factor_min <= 1 <= factor_max < 1e6, "
-                         f"got {lo!r}, {hi!r}")
-    for name in ("rate_up", "rate_down"):
-        if not (isinstance(g[name], (int, float)) and 1.0 < g[name] < 1e6):
-            raise ValueError(f"guards {name} must be a factor in (1, 1e6), got {g[name]!r}")
-    if isinstance(g["update_rows"], bool) or not (isinstance(g["update_rows"], int) and g["update_rows"] >= 1):
-        raise ValueError(f"guards update_rows must be an integer >= 1, got {g['update_rows']!r}")
-    return {k: (float(v) if k != "update_rows" else v) for k, v in g.items()}
+        raise ValueError(f"guards has no entry {unknown}; known: {sorted(GUARD_PARAMETERS)}")
+    for key, name in GUARD_PARAMETERS.items():
+        try:
+            check_value(name, g[key])
+        except ValueError as exc:
+            raise ValueError(f"guards {key}: {exc}") from None
+    return {k: (int(v) if k == "update_rows" else float(v)) for k, v in g.items()}
 
 
 def _check_ratios(name: str, ratios) -> tuple:
@@ -278,7 +305,8 @@ def robustness_map(cfg: ControllerConfig | None = None, plant: PlantModel | None
         Which side the ratio scales (:data:`ROBUSTNESS_VARY`): the controller's nominal (default),
         or the plant by the inverse ratio.
     guards : dict, optional
-        Bounds of an adaptive nominal (:data:`ADAPTIVE_GUARDS` and its keys; default the prototype's).
+        Guards of the adaptive nominal over ``cfg``'s own (:func:`guards_of`: its ``adapt_*``
+        parameters; the keys of :data:`GUARD_PARAMETERS`), e.g. ``{"factor_max": 2.0}``.
     guard_points : int
         Values per axis of the guards' reachable box (default 9, and 1).
 
@@ -300,7 +328,7 @@ def robustness_map(cfg: ControllerConfig | None = None, plant: PlantModel | None
     if vary not in ROBUSTNESS_VARY:
         raise ValueError(f"vary must be one of {ROBUSTNESS_VARY}, got {vary!r}")
     j_ratios, b_ratios = _check_ratios("j_ratios", j_ratios), _check_ratios("b_ratios", b_ratios)
-    g = _check_guards(guards)
+    g = _check_guards(cfg, guards)
     if isinstance(guard_points, bool) or not (isinstance(guard_points, int) and 2 <= guard_points <= 101):
         raise ValueError(f"guard_points must be an integer from 2 to 101, got {guard_points!r}")
     t0 = time.perf_counter()
@@ -348,8 +376,14 @@ def _format_guards(phase: str, g: dict, guards: dict) -> str:
         if edge is not None:
             n, t = g[f"updates_to_unstable_{side}"], g[f"time_to_unstable_{side}_s"]
             step = f"x{rate:g}" if side == "up" else f"/{rate:g}"
-            parts.append(f"unstable {word} B x{edge:.3g} (the worst J), reached from x1 in {n} update(s) "
-                         f"({t:.3g} s) at {step} per update")
+            when = "never (no rate)" if n is None else f"in {n} update(s) ({t:.3g} s) at {step} per update"
+            est = g[f"estimate_over_true_to_unstable_{side}"]
+            parts.append(f"unstable {word} B x{edge:.3g} (the worst J), reached from x1 {when}, by a B estimate "
+                         f"{est:.3g} x the true B")
+    margin = guards["b_margin"]
+    verdict = "stable" if g["margin_stable"] else "NOT stable"
+    parts.append(f"a right B estimate gives B x{margin:g}: {verdict} for every reachable J "
+                 f"(largest |z| {g['margin_max_modulus']:.4f})")
     return "; ".join(parts)
 
 
@@ -384,8 +418,9 @@ def format_robustness(result: dict) -> str:
         lines.append(f"  unstable from B ratio ('-': stable up to {br[-1]:.3g}): {ups}; {below}; "
                      f"stable: {'-' if frac is None else f'{100 * frac:.0f}'} % of the grid")
     lines += ["", f"Adaptive guards (nominal J, B within x{g['factor_min']:g} .. x{g['factor_max']:g} of the initial "
-              f"model, at most x{g['rate_up']:g} up and /{g['rate_down']:g} down per update of {g['update_rows']} "
-              "samples; a wearer equal to the initial model, so the ratios reached are the factors):"]
+              f"model, at most x{g['rate_up']:g} up and /{g['rate_down']:g} down per update, one update per "
+              f"{g['update_rows']} samples of a phase, nominal B = {g['b_margin']:g} x the estimate: the controller's "
+              "adapt_* parameters; a wearer equal to the initial model, so the ratios reached are the factors):"]
     lines += [_format_guards(phase, p["guards"], g) for phase, p in result["phases"].items()]
     return "\n".join(lines)
 
