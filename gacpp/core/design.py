@@ -489,7 +489,9 @@ def _feedforward_core(model: DiscreteModel, Kp: float, Kd: float, delay: int) ->
     loop = polymul((0.0,) * (1 + delay) + (b1, b0), (k0, k1))  # z^-delay Bo Cfb (in z^-1)
     closed = [a + c for a, c in zip(model.Ao + (0.0,) * (len(loop) - 3), loop)]  # Ao + z^-delay Bo Cfb
     num = polymul((b0, b1), closed)
-    den = tuple((b1 + b0) ** 2 * c for c in (k0, k1))
+    # the square as a product, the correctly rounded one (pow(x, 2) is not always; a C compiler
+    # turns it into this product, so the C controller's design is the same to the last bit)
+    den = tuple((b1 + b0) * (b1 + b0) * c for c in (k0, k1))
     return num, den
 
 

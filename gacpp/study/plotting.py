@@ -1,4 +1,5 @@
-"""Figures of a walking run (reference and angle; torque and estimated disturbance)."""
+"""Figures of a walking run (reference and angle, tracking error, torque, estimated disturbance,
+and with the adaptation on the nominal models in use against the plant's true J and B)."""
 
 from __future__ import annotations
 
@@ -16,10 +17,14 @@ from gacpp.core.paper import TAU_MAX
 from gacpp.errors import GacppError
 from gacpp.files import replacing
 
-__all__ = ["plot_run", "save_figure", "PlotProcess", "PLOT_COLUMNS"]
+__all__ = ["plot_run", "save_figure", "PlotProcess", "PLOT_COLUMNS", "NOMINAL_COLUMNS", "adapting", "plot_columns"]
 
 #: the columns plot_run draws
-PLOT_COLUMNS = ("time", "theta_ref", "theta", "tau", "d_hat", "stance")
+PLOT_COLUMNS = ("time", "theta_ref", "theta", "tau", "d_hat", "stance", "J", "B", "J_stance_hat", "B_stance_hat",
+                "J_swing_hat", "B_swing_hat")
+
+#: the nominal models in use (a controller's outputs, the in-process engine's columns)
+NOMINAL_COLUMNS = ("J_stance_hat", "B_stance_hat", "J_swing_hat", "B_swing_hat")
 
 
 def _pyplot():
@@ -73,51 +78,117 @@ def _phase_spans(t: np.ndarray, stance: np.ndarray) -> list[tuple[float, float]]
     return [(float(t[a]), float(t[min(b, len(t) - 1)])) for a, b in zip(bounds[:-1], bounds[1:]) if stance[a]]
 
 
+def adapting(data: Mapping[str, np.ndarray]) -> bool:
+    """The run has the nominal models in use (``J_stance_hat`` ...) and they changed during it."""
+    cols = [np.asarray(data[k], dtype=float) for k in NOMINAL_COLUMNS if k in data]
+    return len(cols) == len(NOMINAL_COLUMNS) and any(len(c) and np.any(c != c[0]) for c in cols)
+
+
+def plot_columns(data: Mapping[str, np.ndarray]) -> list[str]:
+    """The columns of ``data`` that :func:`plot_run` draws: those of :data:`PLOT_COLUMNS` it has,
+    the models in use and the plant's J and B only when the models changed."""
+    keep = set(PLOT_COLUMNS) if adapting(data) else set(PLOT_COLUMNS) - {"J", "B", *NOMINAL_COLUMNS}
+    return [k for k in PLOT_COLUMNS if k in data and k in keep]
+
+
+def _segments(t: np.ndarray, stance: np.ndarray, phase_is_stance: bool) -> list[tuple[int, int]]:
+    """``(first row, last row)`` of each segment of one phase."""
+    mask = stance if phase_is_stance else ~stance
+    edges = np.flatnonzero(np.diff(mask.astype(np.int8))) + 1
+    bounds = np.concatenate([[0], edges, [len(t)]])
+    return [(int(a), int(b) - 1) for a, b in zip(bounds[:-1], bounds[1:]) if b > a and mask[a]]
+
+
+def _staircase(ax, t: np.ndarray, y: np.ndarray, **kw) -> None:
+    """A piecewise-constant column drawn from its change points only (a step line)."""
+    idx = np.concatenate([[0], np.flatnonzero(np.diff(y)) + 1, [len(y) - 1]])
+    ax.step(t[idx], y[idx], where="post", **kw)
+
+
+def _model_panels(axes, t: np.ndarray, data: Mapping[str, np.ndarray], stance: np.ndarray) -> None:
+    """J and B: the nominal model of each phase in use (lines) and, when the plant outputs them,
+    its true values over each segment of the phase (dotted; the value of the segment's last row,
+    since a plant reports a new segment's draw from its second row)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
+
+    for ax, q, unit in zip(axes, ("J", "B"), ("kg m^2", "N m s/rad")):
+        for ph, color in (("stance", "C0"), ("swing", "C1")):
+            _staircase(ax, t, np.asarray(data[f"{q}_{ph}_hat"], dtype=float), color=color, lw=1.0,
+                       label=f"{ph}, in use")
+            if q in data and len(t):
+                true = np.asarray(data[q], dtype=float)
+                segs = _segments(t, stance, ph == "stance")
+                ax.hlines([true[b] for _, b in segs], [t[a] for a, _ in segs], [t[b] for _, b in segs],
+                          colors=color, lw=1.6, linestyles=":", label=f"{ph}, plant")
+        ax.set_yscale("log")
+        ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_locator(NullLocator())  # a log axis's minor ticks cost a third of the drawing
+        ax.set_ylabel(f"{q} [{unit}]")
+    axes[0].legend(loc="center right", fontsize=7, ncol=2)  # the B panel's lines are the same
+
+
 def plot_run(data: Mapping[str, np.ndarray], summary: Mapping, path: str | os.PathLike,
              tau_max: float | None = None) -> Path:
-    """Three panels like the paper's Figs. 9, 11 and 12: (a) reference and joint angle [deg],
-    (b) joint torque [N m] with the torque limits drawn, (c) the estimated disturbance [N m] on an
-    axis of its own (a spike of it no longer squashes the torque); stance phases shaded.
-    ``tau_max``: the limit lines (default: the summary's ``tau_max``, else the paper's 115 N m).
+    """Panels like the paper's Figs. 9, 11 and 12: (a) reference and joint angle [deg], (b) the
+    tracking error ``theta_ref - theta`` [deg] on an axis of its own (on the angle's axis the two
+    lines overlap), (c) joint torque [N m] with the torque limits drawn, (d) the estimated
+    disturbance [N m] on an axis of its own (a spike of it no longer squashes the torque); with
+    the adaptation on (the models in use, ``J_stance_hat`` ..., change during the run) (e) J and
+    (f) B of each phase in use against the plant's true values when it outputs them (``J``,
+    ``B``); stance phases shaded. ``tau_max``: the limit lines (default: the summary's
+    ``tau_max``, else the paper's 115 N m).
 
     Lean, since it is part of every ``gacpp simulate``: a plain matplotlib Figure (no pyplot),
-    each line thinned to its envelope at the figure's width, the stance phases as a few spans,
-    a fixed layout."""
+    each line thinned to its envelope at the figure's width (the models, piecewise constant, to
+    their change points), the stance phases as a few spans, a fixed layout."""
     from matplotlib.figure import Figure
 
     t = np.asarray(data["time"], dtype=float)
     has_dhat = "d_hat" in data
-    rows = 3 if has_dhat else 2
-    fig = Figure(figsize=(9, 2.3 + 2.2 * rows))
-    axes = fig.subplots(rows, 1, sharex=True, gridspec_kw={"height_ratios": [1.2, 1, 0.8][:rows]})
-    fig.subplots_adjust(left=0.09, right=0.98, top=0.95, bottom=0.08 if rows == 3 else 0.11, hspace=0.12)
-    ax1, ax2 = axes[0], axes[1]
+    models = adapting(data)
+    kinds = ["angle", "error", "torque"] + (["dhat"] if has_dhat else []) + (["J", "B"] if models else [])
+    heights = {"angle": 1.2, "error": 0.8, "torque": 1.0, "dhat": 0.8, "J": 0.8, "B": 0.8}
+    rows = len(kinds)
+    fig = Figure(figsize=(9, 1.3 + 1.9 * rows))
+    axes = fig.subplots(rows, 1, sharex=True, gridspec_kw={"height_ratios": [heights[k] for k in kinds]})
+    fig.subplots_adjust(left=0.1, right=0.98, top=1 - 0.35 / (1.3 + 1.9 * rows), bottom=0.5 / (1.3 + 1.9 * rows),
+                        hspace=0.12)
+    ax = dict(zip(kinds, axes))
     stance = np.asarray(data.get("stance", np.zeros_like(t))) > 0.5
     spans = _phase_spans(t, stance) if len(t) else []
-    for ax in axes:  # one collection per axis
-        ax.broken_barh([(a, b - a) for a, b in spans], (0, 1), transform=ax.get_xaxis_transform(),
-                       color="0.92", lw=0)
+    for a in axes:  # one collection per axis
+        a.broken_barh([(lo, hi - lo) for lo, hi in spans], (0, 1), transform=a.get_xaxis_transform(),
+                      color="0.92", lw=0)
 
-    def line(ax, y, *fmt, **kw):
-        ax.plot(*_envelope(t, np.asarray(y, dtype=float)), *fmt, **kw)
+    def line(a, y, *fmt, **kw):
+        a.plot(*_envelope(t, np.asarray(y, dtype=float)), *fmt, **kw)
 
-    line(ax1, np.degrees(data["theta_ref"]), "k--", lw=1.2, label="reference")
-    line(ax1, np.degrees(data["theta"]), "C0", lw=1.0, label="joint angle")
-    ax1.set_ylabel("knee angle [deg]")
-    ax1.legend(loc="upper right")
-    title = f"{summary.get('mode', '')} / {summary.get('scenario', '')}: RMS error {summary.get('rms_error_deg', float('nan')):.4f} deg"
-    ax1.set_title(title + ("" if summary.get("stable", True) else "  (unstable)"))
+    line(ax["angle"], np.degrees(data["theta_ref"]), "k--", lw=1.2, label="reference")
+    line(ax["angle"], np.degrees(data["theta"]), "C0", lw=1.0, label="joint angle")
+    ax["angle"].set_ylabel("knee angle [deg]")
+    ax["angle"].legend(loc="upper right")
+    title = (f"{summary.get('mode', '')} / {summary.get('scenario', '')}: RMS error "
+             f"{summary.get('rms_error_deg', float('nan')):.4f} deg")
+    ax["angle"].set_title(title + ("" if summary.get("stable", True) else "  (unstable)"))
+    error = np.degrees(np.asarray(data["theta_ref"], dtype=float) - np.asarray(data["theta"], dtype=float))
+    line(ax["error"], error, "C4", lw=0.8, label="reference - angle")
+    ax["error"].axhline(0.0, color="0.4", lw=0.6)
+    ax["error"].set_ylabel("tracking error [deg]")
+    ax["error"].legend(loc="upper right")
     limit = float(tau_max if tau_max is not None else summary.get("tau_max", TAU_MAX))
-    line(ax2, data["tau"], "C3", lw=0.8, label="joint torque")
+    line(ax["torque"], data["tau"], "C3", lw=0.8, label="joint torque")
     for sign in (1, -1):
-        ax2.axhline(sign * limit, color="0.4", lw=0.8, ls=":", label="torque limit" if sign > 0 else None)
-    ax2.set_ylim(-1.15 * limit, 1.15 * limit)
-    ax2.set_ylabel("torque [N m]")
-    ax2.legend(loc="upper right")
+        ax["torque"].axhline(sign * limit, color="0.4", lw=0.8, ls=":", label="torque limit" if sign > 0 else None)
+    ax["torque"].set_ylim(-1.15 * limit, 1.15 * limit)
+    ax["torque"].set_ylabel("torque [N m]")
+    ax["torque"].legend(loc="upper right")
     if has_dhat:
-        line(axes[2], data["d_hat"], "C2", lw=0.8, label="estimated disturbance")
-        axes[2].set_ylabel("d_hat [N m]")
-        axes[2].legend(loc="upper right")
+        line(ax["dhat"], data["d_hat"], "C2", lw=0.8, label="estimated disturbance")
+        ax["dhat"].set_ylabel("d_hat [N m]")
+        ax["dhat"].legend(loc="upper right")
+    if models:
+        _model_panels((ax["J"], ax["B"]), t, data, stance)
     axes[-1].set_xlabel("time [s] (stance shaded)")
     if len(t):
         axes[-1].set_xlim(t[0], t[-1])
@@ -149,7 +220,7 @@ class PlotProcess:
     def submit(self, data: Mapping[str, np.ndarray], summary: Mapping, path: str | os.PathLike,
                tau_max: float | None = None) -> None:
         """Hand the run's columns to the child (it draws while the caller goes on)."""
-        columns = {k: np.ascontiguousarray(data[k], dtype=float) for k in PLOT_COLUMNS if k in data}
+        columns = {k: np.ascontiguousarray(data[k], dtype=float) for k in plot_columns(data)}
         self._args = (columns, summary, path, tau_max)
         if self._proc is None:
             return
