@@ -334,9 +334,13 @@ def _intro(R: Rows, data: dict) -> list[str]:
     return [
         "# The adaptive controller on wearers unlike Table 2 (beyond the paper)", "",
         "**This study goes beyond the paper.** The paper identifies the knee's J and B offline, from one "
-        "walk of one wearer (its Fig. 8 and Table 2; `docs/reproduction.md`, \"Identification\", repeats "
-        "that with the project's estimator, `gacpp identify`), and runs GACPP on the fixed means of Table 2. "
-        "It does not say what happens on another wearer, or on the same wearer when the knee changes. "
+        "walk of one wearer (its Fig. 8 and Table 2), and runs GACPP on the fixed means of Table 2. "
+        "`docs/reproduction.md` (claim 6, \"Fig. 8 / Table 2\") repeats that identification offline with the "
+        "project's estimator (`gacpp identify`): the swing B comes out within 1 %, the stance J only with an "
+        "encoder finer than the walkon plant's 14 bits, and a torque delay ignored makes the fit wrong by a "
+        "factor of two to three; the same estimator online meets the same limits (below, \"What the "
+        "adaptation converges to\"). "
+        "The paper does not say what happens on another wearer, or on the same wearer when the knee changes. "
         "`controller.adapt = true` (`gacpp/core/adapt.py`, `docs/controller.md`) runs the same "
         "estimator online, one per phase, and moves the phase's nominal model towards its estimate with "
         "guards. This document measures what that buys and what it costs, against three other nominal "
@@ -570,10 +574,11 @@ def _ablations(R: Rows) -> list[str]:
         f"against {mean('', '0.5x'):.4f}), and Table 2's wearer ({mean('adapt_J=false', '1x'):.4f}) and a "
         f"falling swing B ({mean('adapt_J=false', 'swing-B-down'):.4f} against {mean('', 'swing-B-down'):.4f}) "
         "worse.",
-        f"* `adapt_delay` (1): 0 misaligns the walkon plant's torque by one sample: the swing J comes out "
+        f"* `adapt_delay` (1): 0 misaligns the walkon plant's torque by one sample: the swing J ends at "
         f"{ratio('adapt_delay=0', 'swing', 'j'):.2f} x the true one instead of {ratio('', 'swing', 'j'):.2f} "
-        f"(B {ratio('adapt_delay=0', 'swing'):.2f} against {ratio('', 'swing'):.2f}), and Table 2's wearer "
-        f"tracks at {mean('adapt_delay=0', '1x'):.4f}.",
+        f"(B {ratio('adapt_delay=0', 'swing'):.2f} against {ratio('', 'swing'):.2f}; offline the misaligned fit "
+        "is off by a factor of two to three, `docs/reproduction.md`, claim 6: online the rate limits and the "
+        f"standard-error test hold it), and Table 2's wearer tracks at {mean('adapt_delay=0', '1x'):.4f}.",
         f"* `adapt_max_factor` (5): 1.4 keeps the swing nominal below the bound where the map finds it unstable "
         f"for a wearer equal to the initial model (below); it costs the heavy wearers: 2x "
         f"{mean('adapt_max_factor=1.4', '2x'):.4f} against {mean('', '2x'):.4f}, swing B to 2x "
