@@ -17,6 +17,9 @@ data (numbers to 1e-9 relative; timings left out) and the document rendered from
 committed ones, printing the differences (exit 1 when there are any). ``--check --no-run`` only
 renders the committed data and compares the document with it. ``tests/test_docs.py`` does that
 and reruns a few of the runs.
+
+Over 600 lines: one document's runs, text and check, read top to bottom (the runs themselves are
+benchmarks/adaptation.py's).
 """
 
 from __future__ import annotations
