@@ -17,14 +17,22 @@ from pathlib import Path
 
 from gacpp.errors import ContractError
 
-__all__ = ["ROLES", "DEFAULT_MODELS", "ROLE_CONTRACT", "OPTIONAL_CONTRACT", "CONNECTIONS", "ContractVariable", "Mismatch",
+__all__ = ["ROLES", "DEFAULT_MODELS", "NATIVE_MODELS", "FMU_SETS", "ROLE_CONTRACT", "OPTIONAL_CONTRACT", "CONNECTIONS",
+           "ContractVariable", "Mismatch",
            "ContractError", "connections_of", "default_fmus", "variable_unit"]
 
 #: the roles, in the master order of the contract (pattern, controller, plant)
 ROLES = ("pattern", "controller", "plant")
 
-#: role -> model name of the project FMU that fills it by default (file ``<model>.fmu``)
+#: role -> model name of the project FMU that fills it by default (file ``<model>.fmu``): the
+#: pythonfmu FMUs, which run the code of record
 DEFAULT_MODELS = {"pattern": "GaitPattern", "controller": "GacppController", "plant": "ExoKneePlant"}
+
+#: role -> the project's C FMU of the same contract and numbers (no Python at run time)
+NATIVE_MODELS = {"pattern": "GaitPatternC", "controller": "GacppControllerC", "plant": "ExoKneePlantC"}
+
+#: the project's FMU sets by name (a sweep spec's ``fmus = "native"``; the all-native packaged system)
+FMU_SETS = {"python": DEFAULT_MODELS, "native": NATIVE_MODELS}
 
 
 @dataclass(frozen=True)
@@ -59,7 +67,8 @@ ROLE_CONTRACT: dict[str, tuple[ContractVariable, ...]] = {
 #: Variables a role may have (docs/interface.md, "Optional variables"): connected and checked when
 #: present. A plant without ``stance`` decides its phase itself.
 OPTIONAL_CONTRACT: dict[str, tuple[ContractVariable, ...]] = {
-    "pattern": (ContractVariable("theta_ref_preview", "output", "Real", "rad", "planned knee angle two samples ahead"),),
+    "pattern": (ContractVariable("theta_ref_preview", "output", "Real", "rad",
+                                 "planned knee angle two samples ahead"),),
     "controller": (ContractVariable("theta_ref_preview", "input", "Real", "rad",
                                     "reference preview of the feedforward (extrapolated when not connected)"),),
     "plant": (ContractVariable("stance", "input", "Boolean", None, "load side: body (stance) or free shank (swing)"),),
