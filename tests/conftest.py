@@ -3,6 +3,7 @@
 import sys
 
 import pytest
+from c_controller_support import checked_fmus, slave_factory, unzip_fmus
 
 from gacpp.cosim.hosting import install_logger_proxy
 from gacpp.fmu.registry import build_all
@@ -32,3 +33,21 @@ def _restore_fmpy_logger_proxy():
     (gacpp.cosim.hosting.fmi2_callbacks), which lives as long as the process, after each test."""
     yield
     install_logger_proxy()
+
+
+@pytest.fixture(scope="session")
+def session_fmus(project_fmus):
+    """The session's FMUs, checked to hold the three C FMUs."""
+    return checked_fmus(project_fmus)
+
+
+@pytest.fixture(scope="session")
+def unzipped_fmus(session_fmus, tmp_path_factory):
+    """The C and Python controller FMUs, the C pattern and the C ideal plant, each unzipped once."""
+    return unzip_fmus(session_fmus, tmp_path_factory)
+
+
+@pytest.fixture
+def make_slave(unzipped_fmus):
+    """``make_slave(model="GacppControllerC", name="s", **kw)``: a fmpy-hosted instance, freed after the test."""
+    yield from slave_factory(unzipped_fmus)

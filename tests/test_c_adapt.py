@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from c_controller_support import HATS, OUTPUTS, H, checked_fmus, lockstep, slave_factory, unzip_fmus
+from c_controller_support import HATS, OUTPUTS, H, lockstep
 from test_c_controller_fmi import _deserialize, _resealed
 
 from gacpp.fmu import native
@@ -15,21 +15,6 @@ from gacpp.plants import TABLE2, GaitPattern, KneePlant, scenario
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(native.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
-
-
-@pytest.fixture(scope="module")
-def fmus(project_fmus):
-    return checked_fmus(project_fmus)
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmus, tmp_path_factory):
-    return unzip_fmus(fmus, tmp_path_factory)
-
-
-@pytest.fixture
-def make(unzipped):
-    yield from slave_factory(unzipped)
 
 
 def wearer(factor: float = 0.5, **overrides):
@@ -55,11 +40,11 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_adaptive_loop_equals_the_python_controller(make, case):
+def test_adaptive_loop_equals_the_python_controller(make_slave, case):
     """10 s of walking with the adaptation on: every output of the C controller, the nominal
     models in use included, equals the Python controller's, bit for bit; the models moved."""
     params, plant = CASES[case]
-    c, p, ctl = lockstep(make(), params, 10_000, plant)
+    c, p, ctl = lockstep(make_slave(), params, 10_000, plant)
     diff = np.abs(c - p).max(axis=0)
     assert np.array_equal(c, p), dict(zip(("theta",) + OUTPUTS + HATS, diff))
     hats = c[:, -4:]
@@ -68,24 +53,24 @@ def test_adaptive_loop_equals_the_python_controller(make, case):
     assert a.updates["swing"] > 5 and a.updates["stance"] > 0 and sum(a.refused.values()) == 0
 
 
-def test_nominal_models_set_between_steps(make):
+def test_nominal_models_set_between_steps(make_slave):
     """J and B are tunable: set between steps, they are used from the next step on, in the C FMU,
     the Python FMU and GacppController.set_nominal alike (with the adaptation on)."""
     sets = {3000: {"B_swing": 2.5}, 3500: {"J_swing": 0.004, "B_stance": 60.0}, 7200: {"J_stance": 0.03}}
     plant = scenario("walkon", seed=1)
-    c, p, ctl = lockstep(make("GacppControllerC", "c"), dict(adapt=True), 8000, plant, sets=sets)
-    py, _, _ = lockstep(make("GacppController", "p"), dict(adapt=True), 8000, plant, sets=sets)
+    c, p, ctl = lockstep(make_slave("GacppControllerC", "c"), dict(adapt=True), 8000, plant, sets=sets)
+    py, _, _ = lockstep(make_slave("GacppController", "p"), dict(adapt=True), 8000, plant, sets=sets)
     assert np.array_equal(c, p) and np.array_equal(c, py)
     assert c[3000, -1] == 2.5 and c[2999, -1] != 2.5 and c[3500, -2] == 0.004 and c[3500, -3] == 60.0
     assert ctl.adaptation.anchor["swing"] == (0.004, 2.5)
 
 
-def test_a_set_model_the_design_refuses_fails_the_step_in_both(make):
+def test_a_set_model_the_design_refuses_fails_the_step_in_both(make_slave):
     """B = 5e-324 is within the bound (0, 1e5] but leaves no ZOH model: the next step fails
     (fmi2Discard) in both FMUs with the same text, tau 0."""
     texts = []
     for model in ("GacppControllerC", "GacppController"):
-        s = make(model, model)
+        s = make_slave(model, model)
         assert s.init() == [0, 0, 0] and s.do_step(0.0) == 0
         assert s.set("B_swing", 5e-324) == 0
         assert s.do_step(H) == 2 and s.get("tau") == (0, [0.0])
@@ -120,11 +105,11 @@ def _walk(s, plant, pattern, k0, n):
     return rows
 
 
-def test_state_with_the_adaptation_round_trips(make):
+def test_state_with_the_adaptation_round_trips(make_slave):
     """A serialized state taken mid-run (estimators, anchors, torque history, models in use)
     restores bit for bit into another instance, also after a host set the models."""
     plant, pattern = KneePlant(wearer(seed=1)), GaitPattern()
-    a = make(name="a")
+    a = make_slave(name="a")
     a.init(adapt=True)
     _walk(a, plant, pattern, 0, 2500)
     assert a.set("J_stance", 0.03) == 0
@@ -132,7 +117,7 @@ def test_state_with_the_adaptation_round_trips(make):
     blob = a.fmu.serializeFMUstate(a.fmu.getFMUstate())
     saved = plant.get_state()
     first = _walk(a, plant, pattern, 2600, 2500)
-    b = make(name="b")
+    b = make_slave(name="b")
     state = b.fmu.deSerializeFMUstate(blob)
     b.fmu.setFMUstate(state)
     b.fmu.freeFMUstate(state)
@@ -141,11 +126,11 @@ def test_state_with_the_adaptation_round_trips(make):
     assert len({row[-1] for row in first}) > 1 and first[0][-4] == 0.03  # the swing model kept moving
 
 
-def test_absurd_angles_restart_the_estimator_and_keep_the_state_finite(make):
+def test_absurd_angles_restart_the_estimator_and_keep_the_state_finite(make_slave):
     """An angle of 1e150 rad overflows the estimator's sums: it starts again from the model in
     use; every output stays finite and the state serializes (both FMUs)."""
     for model in ("GacppControllerC", "GacppController"):
-        s = make(model, model)
+        s = make_slave(model, model)
         assert s.init(adapt=True) == [0, 0, 0, 0]
         rows = _drive(s, 0, 1000, theta=lambda k: 1e150 if 400 <= k < 405 else 0.1)
         assert np.all(np.isfinite(rows))
@@ -153,9 +138,9 @@ def test_absurd_angles_restart_the_estimator_and_keep_the_state_finite(make):
         assert len(blob) > 0 and s.errors() == []
 
 
-def test_the_c_memory_check_refuses_a_negative_model(make):
+def test_the_c_memory_check_refuses_a_negative_model(make_slave):
     """A serialized state whose nominal model is negative (behind a valid checksum) is refused."""
-    a = make(name="a")
+    a = make_slave(name="a")
     a.init(adapt=True)
     _drive(a, 0, 10)
     blob = bytes(a.fmu.serializeFMUstate(a.fmu.getFMUstate()))
@@ -166,6 +151,6 @@ def test_the_c_memory_check_refuses_a_negative_model(make):
     # the parameters, the outputs, then the memory's models in use, the values seen, the anchors
     assert len(found) == 5
     payload[found[2]:found[2] + 8] = np.float64(-J_swing).tobytes()
-    c = make(name="c")
+    c = make_slave(name="c")
     st, out = _deserialize(c, _resealed(blob, bytes(payload)))
     assert st == 3 and out.value is None and "not positive" in c.errors()[-1], c.errors()

@@ -20,7 +20,7 @@ import zipfile
 
 import numpy as np
 import pytest
-from c_controller_support import FILTERS, OUTPUTS, D, H, checked_fmus, slave_factory, unzip_fmus, walking_loops
+from c_controller_support import FILTERS, OUTPUTS, D, H, walking_loops
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
@@ -36,30 +36,15 @@ pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(native.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
 
 
-@pytest.fixture(scope="module")
-def fmus(project_fmus):
-    return checked_fmus(project_fmus)
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmus, tmp_path_factory):
-    return unzip_fmus(fmus, tmp_path_factory)
-
-
-@pytest.fixture
-def make(unzipped):
-    yield from slave_factory(unzipped)
-
-
 
 # --------------------------------------------------------------------------------------------
 # the contract
 # --------------------------------------------------------------------------------------------
 
-def test_same_contract_as_the_python_controller_fmu(fmus):
-    assert validate_fmu(str(fmus["GacppControllerC"])) == []
-    c = read_model_description(str(fmus["GacppControllerC"]))
-    p = read_model_description(str(fmus["GacppController"]))
+def test_same_contract_as_the_python_controller_fmu(session_fmus):
+    assert validate_fmu(str(session_fmus["GacppControllerC"])) == []
+    c = read_model_description(str(session_fmus["GacppControllerC"]))
+    p = read_model_description(str(session_fmus["GacppController"]))
     keys = ("name", "valueReference", "causality", "variability", "initial", "type", "unit", "start", "min", "max",
             "description")
     assert [[getattr(v, k) for k in keys] for v in c.modelVariables] == \
@@ -77,16 +62,16 @@ def test_same_contract_as_the_python_controller_fmu(fmus):
     for name, value in D.to_dict().items():
         want = CHOICES[name].index(value) if name in CHOICES else value
         assert type(want)(starts[name] if not isinstance(want, bool) else starts[name] == "true") == want, name
-    names = set(zipfile.ZipFile(fmus["GacppControllerC"]).namelist())
+    names = set(zipfile.ZipFile(session_fmus["GacppControllerC"]).namelist())
     assert not any(n.startswith("resources/") for n in names) and "sources/gacpp_controller.c" in names
-    binary = zipfile.ZipFile(fmus["GacppControllerC"]).read("binaries/linux64/GacppControllerC.so")
+    binary = zipfile.ZipFile(session_fmus["GacppControllerC"]).read("binaries/linux64/GacppControllerC.so")
     assert b"Py_" not in binary and c.guid.encode() in binary
 
 
-def test_pattern_contract_is_the_python_patterns_less_csv_path(fmus):
-    assert validate_fmu(str(fmus["GaitPatternC"])) == []
-    c = read_model_description(str(fmus["GaitPatternC"]))
-    p = read_model_description(str(fmus["GaitPattern"]))
+def test_pattern_contract_is_the_python_patterns_less_csv_path(session_fmus):
+    assert validate_fmu(str(session_fmus["GaitPatternC"])) == []
+    c = read_model_description(str(session_fmus["GaitPatternC"]))
+    p = read_model_description(str(session_fmus["GaitPattern"]))
     keys = ("name", "causality", "variability", "initial", "type", "unit", "start", "description")
     assert [[getattr(v, k) for k in keys] for v in c.modelVariables] == \
            [[getattr(v, k) for k in keys] for v in p.modelVariables if v.name != "csv_path"]
@@ -94,20 +79,21 @@ def test_pattern_contract_is_the_python_patterns_less_csv_path(fmus):
            [(u.variable.name, sorted(d.name for d in u.dependencies)) for u in p.initialUnknowns]
 
 
-def test_a_model_file_that_does_not_implement_the_table_is_refused(fmus, tmp_path):
+def test_a_model_file_that_does_not_implement_the_table_is_refused(session_fmus, tmp_path):
     spec = native.native_spec("GacppControllerC")
     src = tmp_path / "src"
     shutil.copytree(native.model_dir(spec), src)
     text = (src / spec.source).read_text().replace(" B_swing_hat */", " */")
     (src / spec.source).write_text(text)
     with pytest.raises(FmuBuildError, match="implements the variables"):
-        native.build_native(spec, tmp_path / "out", mirrored=fmus["GacppController"], source_dir=src)
+        native.build_native(spec, tmp_path / "out", mirrored=session_fmus["GacppController"], source_dir=src)
     assert not (tmp_path / "out").exists()
 
 
-def test_build_is_reproducible(fmus, tmp_path):
-    again = native.build_native(native.native_spec("GacppControllerC"), tmp_path, mirrored=fmus["GacppController"])
-    assert again.read_bytes() == fmus["GacppControllerC"].read_bytes()
+def test_build_is_reproducible(session_fmus, tmp_path):
+    again = native.build_native(native.native_spec("GacppControllerC"), tmp_path,
+                                mirrored=session_fmus["GacppController"])
+    assert again.read_bytes() == session_fmus["GacppControllerC"].read_bytes()
 
 
 # --------------------------------------------------------------------------------------------
@@ -148,11 +134,11 @@ def _rel(c, p):
     return max([0.0] + [abs(a - b) / abs(b) if b != 0.0 else (0.0 if a == 0.0 else math.inf) for a, b in zip(c, p)])
 
 
-def test_every_design_coefficient_equals_the_python_design(make):
+def test_every_design_coefficient_equals_the_python_design(make_slave):
     """Measured: the largest relative difference over the grid is printed; the Q filter and the
     models are the same operations in both (gacpp/core/design.py's q_filter was written for it)."""
     worst, compared, refused = 0.0, 0, 0
-    s = make()
+    s = make_slave()
     for params in _grid():
         cfg = ControllerConfig(**{**D.to_dict(), **params})
         assert s.dll.fmi2Reset(s.c) == 0
@@ -215,10 +201,10 @@ CASES = {
 }
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_closed_loop_equals_the_python_controller(make, case):
+def test_closed_loop_equals_the_python_controller(make_slave, case):
     """10 s of walking on the ideal plant: every output of the C controller equals the Python
     controller's and the knee angles agree to 1e-9 rad (measured: 0, bit for bit)."""
-    c, p = walking_loops(make(), CASES[case], 10_000, preview=case != "preview not connected")
+    c, p = walking_loops(make_slave(), CASES[case], 10_000, preview=case != "preview not connected")
     diff = np.abs(c - p).max(axis=0)
     assert diff[0] <= 1e-9, f"theta differs by {diff[0]:.3g} rad"
     assert np.all(diff <= 1e-9 * np.maximum(1.0, np.abs(p).max(axis=0))), dict(zip(("theta",) + OUTPUTS, diff))
@@ -226,33 +212,35 @@ def test_closed_loop_equals_the_python_controller(make, case):
     assert np.all(np.isfinite(c)) and np.ptp(c[:, 0]) > 0.5  # it walked
 
 
-def test_all_native_loop_equals_the_python_fmus_loop(fmus):
+def test_all_native_loop_equals_the_python_fmus_loop(session_fmus):
     """`gacpp simulate --controller-fmu GacppControllerC.fmu --plant ExoKneeIdealC.fmu --pattern
     GaitPatternC.fmu --scenario ideal` gives the loop of the Python controller and pattern FMUs
     on the same C plant, bit for bit."""
+    f = session_fmus
     c = run_cosimulation(mode="gacpp", scenario="ideal", duration=3.0, fmus={
-        "controller": fmus["GacppControllerC"], "plant": fmus["ExoKneeIdealC"], "pattern": fmus["GaitPatternC"]})
+        "controller": f["GacppControllerC"], "plant": f["ExoKneeIdealC"], "pattern": f["GaitPatternC"]})
     p = run_cosimulation(mode="gacpp", scenario="ideal", duration=3.0, fmus={
-        "controller": fmus["GacppController"], "plant": fmus["ExoKneeIdealC"], "pattern": fmus["GaitPattern"]})
+        "controller": f["GacppController"], "plant": f["ExoKneeIdealC"], "pattern": f["GaitPattern"]})
     assert c.summary["stable"] and not c.summary.get("error")
     for name in ("theta", "tau", "d_hat", "r", "theta_ref", "theta_ref_preview", "stance"):
         assert np.array_equal(c.data[name], p.data[name]), name
 
 
-def test_gacpp_simulate_all_native(fmus, tmp_path):
+def test_gacpp_simulate_all_native(session_fmus, tmp_path):
+    f = session_fmus
     proc = subprocess.run([sys.executable, "-m", "gacpp.cli", "simulate", "--controller-fmu",
-                           str(fmus["GacppControllerC"]), "--plant", str(fmus["ExoKneeIdealC"]), "--pattern",
-                           str(fmus["GaitPatternC"]), "--scenario", "ideal", "--duration", "2", "--no-plot",
+                           str(f["GacppControllerC"]), "--plant", str(f["ExoKneeIdealC"]), "--pattern",
+                           str(f["GaitPatternC"]), "--scenario", "ideal", "--duration", "2", "--no-plot",
                            "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["stable"] and summary["master_loop"] == "c"
 
 
-def test_gait_pattern_equals_plants_gait_pattern(make):
+def test_gait_pattern_equals_plants_gait_pattern(make_slave):
     for params in ({}, dict(start_in_stance=False, stance_duration=0.7, swing_duration=1.3, base_angle=0.1,
                             stance_bump=0.2, swing_bump=0.9, preview_s=3e-3)):
-        s = make("GaitPatternC")
+        s = make_slave("GaitPatternC")
         assert s.setup() == 0
         for k, v in params.items():
             assert s.set(k, v) == 0

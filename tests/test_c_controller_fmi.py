@@ -21,7 +21,7 @@ from pathlib import Path
 import fmpy
 import numpy as np
 import pytest
-from c_controller_support import OUTPUTS, H, Slave, checked_fmus, run_inputs, slave_factory, unzip_fmus
+from c_controller_support import OUTPUTS, H, Slave, run_inputs
 from fmpy.fmi2 import fmi2FMUstate, fmi2Terminated
 
 from gacpp.cosim import ssp as ssp_tools
@@ -31,21 +31,6 @@ from gacpp.fmu.packaging import build_ssp
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(native.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
-
-
-@pytest.fixture(scope="module")
-def fmus(project_fmus):
-    return checked_fmus(project_fmus)
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmus, tmp_path_factory):
-    return unzip_fmus(fmus, tmp_path_factory)
-
-
-@pytest.fixture
-def make(unzipped):
-    yield from slave_factory(unzipped)
 
 
 
@@ -76,9 +61,9 @@ REFUSED = {
 
 
 @pytest.mark.parametrize("case", list(REFUSED))
-def test_bad_parameters_are_refused_like_the_python_fmu(make, case):
+def test_bad_parameters_are_refused_like_the_python_fmu(make_slave, case):
     params, where = REFUSED[case]
-    c, p = make("GacppControllerC", "c"), make("GacppController", "p")
+    c, p = make_slave("GacppControllerC", "c"), make_slave("GacppController", "p")
     for s in (c, p):
         statuses = s.init(**params)
         assert statuses[-1 if where == "init" else -3] == 3, (case, s.md.modelName, s.logs)
@@ -117,9 +102,9 @@ ILLEGAL = {
 
 
 @pytest.mark.parametrize("case", list(ILLEGAL))
-def test_illegal_calls_are_refused_like_the_python_fmu(make, case):
+def test_illegal_calls_are_refused_like_the_python_fmu(make_slave, case):
     prepare, call, same_text = ILLEGAL[case]
-    c, p = make("GacppControllerC", "c"), make("GacppController", "p")
+    c, p = make_slave("GacppControllerC", "c"), make_slave("GacppController", "p")
     for s in (c, p):
         prepare(s)
         assert s.errors() == []
@@ -133,8 +118,8 @@ def test_illegal_calls_are_refused_like_the_python_fmu(make, case):
     assert c.dll.fmi2Reset(c.c) == 0 and c.init() == [0, 0, 0] and c.do_step(0.0) == 0
 
 
-def test_no_finite_torque_is_a_failed_step_with_tau_zero(make):
-    c, p = make("GacppControllerC", "c"), make("GacppController", "p")
+def test_no_finite_torque_is_a_failed_step_with_tau_zero(make_slave):
+    c, p = make_slave("GacppControllerC", "c"), make_slave("GacppController", "p")
 
     for s in (c, p):
         s.init()
@@ -154,9 +139,9 @@ def test_no_finite_torque_is_a_failed_step_with_tau_zero(make):
 # FMU state
 # --------------------------------------------------------------------------------------------
 
-def test_fmu_state_round_trips_bit_for_bit(make):
+def test_fmu_state_round_trips_bit_for_bit(make_slave):
     params = dict(dither_amplitude=3.0, dither_hold=3, switching="parallel")
-    a = make(name="a")
+    a = make_slave(name="a")
     a.init(**params)
     run_inputs(a, 0, 300)
     state = a.fmu.getFMUstate()
@@ -166,12 +151,12 @@ def test_fmu_state_round_trips_bit_for_bit(make):
     assert run_inputs(a, 300, 400) == first
     blob = a.fmu.serializeFMUstate(state)
     a.fmu.freeFMUstate(state)
-    b = make(name="b")  # only instantiated
+    b = make_slave(name="b")  # only instantiated
     restored = b.fmu.deSerializeFMUstate(blob)
     b.fmu.setFMUstate(restored)
     b.fmu.freeFMUstate(restored)
     assert run_inputs(b, 300, 400) == first
-    fresh, again = make(name="fresh"), make(name="again")  # reset = fresh; two instances share nothing
+    fresh, again = make_slave(name="fresh"), make_slave(name="again")  # reset = fresh; two instances share nothing
     fresh.init(**params)
     again.init(**params)
     assert a.dll.fmi2Reset(a.c) == 0 and a.init(**params) == [0] * 6
@@ -196,12 +181,12 @@ def _fnv(data: bytes) -> int:
     return h
 
 
-def test_garbage_and_bit_flips_of_a_serialized_state_are_refused(make, unzipped):
-    a = make(name="a")
+def test_garbage_and_bit_flips_of_a_serialized_state_are_refused(make_slave, unzipped_fmus):
+    a = make_slave(name="a")
     a.init()
     run_inputs(a, 0, 50)
     blob = bytes(a.fmu.serializeFMUstate(a.fmu.getFMUstate()))
-    c = make(name="c")
+    c = make_slave(name="c")
     assert _deserialize(c, blob)[0] == 0
     refused = 0
     for i in range(len(blob)):  # every byte, one bit each
@@ -219,7 +204,7 @@ def test_garbage_and_bit_flips_of_a_serialized_state_are_refused(make, unzipped)
     payload = bytearray(blob[64:])
     payload[8 * 3: 8 * 4] = np.float64(np.nan).tobytes()  # t_next: a NaN behind a valid checksum
     nan_blob = header[:16] + _fnv(bytes(payload)).to_bytes(4, sys.byteorder) + header[20:] + bytes(payload)
-    plant = make("ExoKneeIdealC", "plant")
+    plant = make_slave("ExoKneeIdealC", "plant")
     plant.dll.fmi2SetupExperiment(plant.c, 0, ctypes.c_double(0), ctypes.c_double(0), 0, ctypes.c_double(0))
     plant_blob = bytes(plant.fmu.serializeFMUstate(plant.fmu.getFMUstate()))
     for data in (rng.bytes(len(blob)), blob[:-8], blob + b"\0" * 8, b"", b"\0" * 8, nan_blob, plant_blob,
@@ -240,12 +225,12 @@ def _resealed(blob: bytes, payload: bytes) -> bytes:
     return header[:16] + _fnv(payload).to_bytes(4, sys.byteorder) + header[20:] + payload
 
 
-def test_a_crafted_state_that_could_not_be_restored_is_refused_at_deserialisation(make):
+def test_a_crafted_state_that_could_not_be_restored_is_refused_at_deserialisation(make_slave):
     """A state past initialisation whose design was never set up, or whose parameters the design
     refuses (in their declared range, but the Q cut-off above Nyquist), behind a valid checksum:
     refused by fmi2DeSerializeFMUstate with the reason, not accepted and then run with an empty
     or foreign design (or wiping the instance at fmi2SetFMUstate)."""
-    a, b = make(name="a"), make(name="b")
+    a, b = make_slave(name="a"), make_slave(name="b")
     a.init(q_cutoff_hz=60.0)
     b.init(q_cutoff_hz=61.0)
     blob_a = bytes(a.fmu.serializeFMUstate(a.fmu.getFMUstate()))
@@ -259,7 +244,7 @@ def test_a_crafted_state_that_could_not_be_restored_is_refused_at_deserialisatio
     struct.pack_into("i", never_set_up, 48 + 5 * 4, 0)
     above_nyquist = bytearray(blob_a[64:])
     struct.pack_into("d", above_nyquist, start - 64, 600.0)
-    c = make(name="c")
+    c = make_slave(name="c")
     c.init()
     run_inputs(c, 0, 5)
     before = run_inputs(c, 5, 1)
@@ -279,9 +264,10 @@ def test_a_crafted_state_that_could_not_be_restored_is_refused_at_deserialisatio
 # --------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("model", ["GacppControllerC", "GaitPatternC"])
-def test_gacpp_check_role_passes(fmus, model):
+def test_gacpp_check_role_passes(session_fmus, model):
     role = "controller" if model == "GacppControllerC" else "pattern"
-    proc = subprocess.run([sys.executable, "-m", "gacpp.cli", "check", "--role", role, "--json", str(fmus[model])],
+    proc = subprocess.run([sys.executable, "-m", "gacpp.cli", "check", "--role", role, "--json",
+                           str(session_fmus[model])],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     checks = json.loads(proc.stdout)
@@ -289,9 +275,9 @@ def test_gacpp_check_role_passes(fmus, model):
 
 
 @pytest.mark.parametrize("model", ["GacppControllerC", "GaitPatternC"])
-def test_fmpy_simulate_with_no_options(fmus, model, tmp_path):
+def test_fmpy_simulate_with_no_options(session_fmus, model, tmp_path):
     fmpy_cli = Path(sys.executable).with_name("fmpy")
-    proc = subprocess.run([str(fmpy_cli), "simulate", str(fmus[model])], capture_output=True, text=True,
+    proc = subprocess.run([str(fmpy_cli), "simulate", str(session_fmus[model])], capture_output=True, text=True,
                           timeout=300, cwd=tmp_path)
     assert proc.returncode == 0 and proc.stderr == "", proc.stdout[-2000:] + proc.stderr[-2000:]
 
@@ -307,10 +293,10 @@ def host(tmp_path_factory) -> Path:
     return d / "host"
 
 
-def test_c_host_runs_it_bit_for_bit_and_exits_0(host, unzipped, make, tmp_path):
+def test_c_host_runs_it_bit_for_bit_and_exits_0(host, unzipped_fmus, make_slave, tmp_path):
     """tests/fmi2_host.c over the C controller: the same numbers as fmpy in this process, and the
     host, returning from main, exits with status 0 (five runs)."""
-    s = make()
+    s = make_slave()
     names_in = ["theta_ref", "theta_ref_preview", "theta", "stance"]
     rows = [(0.1 + 0.05 * math.sin(0.01 * k), 0.1 + 0.05 * math.sin(0.01 * (k + 2)),
              0.1 + 0.049 * math.sin(0.01 * k - 0.02), int((k // 400) % 2 == 0)) for k in range(1200)]
@@ -318,8 +304,8 @@ def test_c_host_runs_it_bit_for_bit_and_exits_0(host, unzipped, make, tmp_path):
     spec_in = ",".join(f"{s.var[n].type[0]}{s.var[n].valueReference}" for n in names_in)
     csv.write_text(spec_in + "\n" + "".join(",".join(repr(v) for v in r) + "\n" for r in rows))
     spec_out = ",".join(f"R{s.var[n].valueReference}" for n in OUTPUTS)
-    binary = unzipped["GacppControllerC"] / "binaries" / "linux64" / "GacppControllerC.so"
-    args = [str(host), str(binary), (unzipped["GacppControllerC"] / "resources").as_uri(), s.md.guid, repr(H),
+    binary = unzipped_fmus["GacppControllerC"] / "binaries" / "linux64" / "GacppControllerC.so"
+    args = [str(host), str(binary), (unzipped_fmus["GacppControllerC"] / "resources").as_uri(), s.md.guid, repr(H),
             str(len(rows)), str(csv), spec_out, f"I{s.var['mode'].valueReference}=2"]
     for _ in range(5):
         proc = subprocess.run(args, capture_output=True, text=True, timeout=60, cwd=tmp_path)
@@ -337,11 +323,12 @@ def test_c_host_runs_it_bit_for_bit_and_exits_0(host, unzipped, make, tmp_path):
     assert host_rows == ref
 
 
-def test_runs_in_libcosim(fmus, tmp_path):
+def test_runs_in_libcosim(session_fmus, tmp_path):
     """An SSP of the three C FMUs under OSP libcosim: the same loop as the project's Jacobi master
     on libcosim's nanosecond clock."""
     pytest.importorskip("libcosimpy")
-    roles = {"controller": fmus["GacppControllerC"], "plant": fmus["ExoKneeIdealC"], "pattern": fmus["GaitPatternC"]}
+    roles = {role: session_fmus[name] for role, name in
+             (("controller", "GacppControllerC"), ("plant", "ExoKneeIdealC"), ("pattern", "GaitPatternC"))}
     path = build_ssp(roles, tmp_path)
     n = 1500
     res = ssp_tools.run_ssp_libcosim(path, stop_time=n * H)
@@ -398,10 +385,10 @@ def _unzip(path) -> str:
     return d
 
 
-def test_no_python_inside(fmus):
+def test_no_python_inside(session_fmus):
     for model in ("GacppControllerC", "GaitPatternC"):
-        names = zipfile.ZipFile(fmus[model]).namelist()
+        names = zipfile.ZipFile(session_fmus[model]).namelist()
         assert not any(n.startswith("resources/") or n.endswith(".py") for n in names), names
         assert not any(n.endswith(".h") for n in names)  # one self-contained translation unit
-    assert os.path.getsize(fmus["GacppControllerC"]) < 200_000
+    assert os.path.getsize(session_fmus["GacppControllerC"]) < 200_000
 

@@ -11,7 +11,6 @@ import re
 from pathlib import Path
 
 import pytest
-from c_controller_support import checked_fmus, slave_factory, unzip_fmus
 from fmpy import read_model_description
 
 from gacpp.core import design, parameters
@@ -100,21 +99,6 @@ def test_every_bound_is_refused_by_the_library_with_the_fmus_text():
     assert refused > 40
 
 
-@pytest.fixture(scope="module")
-def fmus(project_fmus):
-    return checked_fmus(project_fmus)
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmus, tmp_path_factory):
-    return unzip_fmus(fmus, tmp_path_factory)
-
-
-@pytest.fixture
-def make(unzipped):
-    yield from slave_factory(unzipped)
-
-
 def _set(s, name, value):
     """Set ``name`` after fmi2Reset and fmi2SetupExperiment; ``(status, first error or None)``."""
     assert s.dll.fmi2Reset(s.c) == 0
@@ -138,12 +122,12 @@ def _init(s):
 
 @pytest.mark.integration
 @pytest.mark.skipif(native.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")
-def test_every_bound_is_the_same_in_the_library_and_both_fmus(make):
+def test_every_bound_is_the_same_in_the_library_and_both_fmus(make_slave):
     """Just outside a bound: ControllerConfig and both controller FMUs refuse, with the same text
     (``parameter 'Kp' = 1000000.0000000001 refused: above the maximum 1000000.0``; the FMUs prefix
     the call). Just inside: all three accept the value, and at initialisation both FMUs accept or
     refuse the configuration as ControllerConfig.validate does, with its text."""
-    c, py = make("GacppControllerC", "c"), make("GacppController", "p")
+    c, py = make_slave("GacppControllerC", "c"), make_slave("GacppController", "p")
     compared = 0
     for name, value, inside in CASES:
         if BY_NAME[name].kind != "Real" and not INT32[0] <= value <= INT32[1]:
@@ -195,9 +179,9 @@ def test_docs_table_is_the_table():
 
 
 @pytest.mark.integration
-def test_the_fmus_variables_are_the_rows(fmus):
+def test_the_fmus_variables_are_the_rows(session_fmus):
     for model in ("GacppController", "GacppControllerC"):
-        md = read_model_description(str(fmus[model]))
+        md = read_model_description(str(session_fmus[model]))
         var = {v.name: v for v in md.modelVariables}
         for vr, p in enumerate(PARAMETERS):
             v = var[p.name]
