@@ -11,14 +11,7 @@ from ctypes import byref
 from pathlib import Path
 
 import numpy as np
-from fmpy import calloc, free, read_model_description
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
+from support import FmuHost
 
 from gacpp.core.controller import CHOICES, ControllerConfig, GacppController
 from gacpp.plants import GaitPattern, KneePlant, scenario
@@ -49,29 +42,21 @@ def unzip_fmus(fmus, tmp_path_factory) -> dict:
     return out
 
 
-class Slave:
-    """One instance through fmpy's FMU2Slave: raw calls return their status, log messages are
-    captured by a plain ctypes callback."""
+class Slave(FmuHost):
+    """One instance through fmpy's FMU2Slave (:class:`support.FmuHost`, its plain logger): raw
+    calls return their status."""
 
     def __init__(self, unzip: Path, name: str = "s", instantiate: bool = True):
-        self.md = read_model_description(str(unzip))
-        self.var = {v.name: v for v in self.md.modelVariables}
-        self.logs: list[tuple[int, str]] = []
+        super().__init__(unzip, name, unzip, instantiate=instantiate, formatted=False)
+        self.var = self.vars
 
-        def log(env, instance, status, category, message):
-            self.logs.append((status, message.decode(errors="replace").replace("%%", "%")))
+    @property
+    def dll(self):
+        return self.fmu.dll
 
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(log)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self._keep = (cb, log)
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(unzip),
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
-        self.c = None
-        if instantiate:
-            self.fmu.instantiate(callbacks=cb, loggingOn=True)
-            self.dll, self.c = self.fmu.dll, self.fmu.component
+    @property
+    def c(self):
+        return self.fmu.component
 
     def _vr(self, names):
         return (ctypes.c_uint * len(names))(*[self.var[n].valueReference for n in names])
@@ -104,9 +89,6 @@ class Slave:
         out.append(self.dll.fmi2ExitInitializationMode(self.c))
         return out
 
-    def errors(self):
-        return [m for s, m in self.logs if s >= 2]
-
     def design(self, which: int, phase: int):
         fn = self.dll.gacpp_controller_design
         fn.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.POINTER(ctypes.c_double),
@@ -117,10 +99,6 @@ class Slave:
         n = fn(self.c, which, phase, num, byref(nn), den, byref(nd))
         return n, tuple(num[:nn.value]), tuple(den[:nd.value])
 
-    def close(self):
-        if self.c is not None:
-            self.fmu.freeInstance()
-            self.c = None
 
 
 def slave_factory(unzipped):

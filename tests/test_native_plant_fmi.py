@@ -25,16 +25,10 @@ from pathlib import Path
 
 import fmpy
 import pytest
-from fmpy import calloc, free, read_model_description
 from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
     fmi2FMUstate,
 )
-from support import within
+from support import FmuHost, within
 
 from gacpp.fmu import native
 
@@ -45,26 +39,13 @@ H = 1e-3
 OUTPUTS = ("theta", "omega", "theta_true", "tau_applied", "d_human", "J", "B")
 
 
-class Slave:
-    """One instance through fmpy's FMU2Slave; raw calls return their status, log messages are
-    captured by a ctypes callback."""
+class Slave(FmuHost):
+    """One instance through fmpy's FMU2Slave (:class:`support.FmuHost`, its plain logger): raw
+    calls return their status."""
 
     def __init__(self, unzip: Path, name: str = "s"):
-        self.md = read_model_description(str(unzip))
-        self.var = {v.name: v for v in self.md.modelVariables}
-        self.logs: list[tuple[int, str]] = []
-
-        def log(env, instance, status, category, message):
-            self.logs.append((status, message.decode(errors="replace").replace("%%", "%")))
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(log)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self._keep = (cb, log)
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(unzip),
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate(callbacks=cb, loggingOn=True)
+        super().__init__(unzip, name, unzip, formatted=False)
+        self.var = self.vars
         self.dll, self.c = self.fmu.dll, self.fmu.component
         self.t = 0.0
 
@@ -111,11 +92,6 @@ class Slave:
             rows.append(tuple(self.get(*OUTPUTS)))
         return rows
 
-    def errors(self):
-        return [m for s, m in self.logs if s >= 2]
-
-    def close(self):
-        self.fmu.freeInstance()
 
 
 @pytest.fixture(scope="module")
