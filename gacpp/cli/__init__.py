@@ -256,7 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what the robustness map scales: the controller's nominal J, B (default) or the plant's")
     a.add_argument("--guard", dest="guards", action="append", default=[], metavar="NAME=VALUE",
                    help="a bound of the adaptive nominal for the robustness map: factor_min, factor_max (of the "
-                        "initial value; default 0.2, 5), rate_up, rate_down (per update; 1.25, 2.5), update_rows (200)")
+                        "initial value; default 0.2, 5), rate_up, rate_down (per update; 1.25, 2.5), update_rows (200),"
+                        " b_margin (the nominal B over the estimate; 0.9)")
 
     i = _command(sub, "identify", "per-phase RLS identification of J and B from a log", common)
     i.add_argument("log", help="CSV with columns time, theta, tau (or tau_applied), stance (s, rad, N m, 1/0)")

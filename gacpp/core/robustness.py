@@ -23,7 +23,7 @@ with the nominal scaled, 1.044 with the plant scaled).
 
 Speed: the characteristic polynomials (those of :func:`gacpp.core.analysis.closed_loop_poles`)
 of all cells are rooted as one stack of companion matrices; the default map and the guards' box
-(1174 loops) take under a second.
+take under a second (the result's ``loops`` and ``time_s`` say how many loops and how long).
 """
 
 from __future__ import annotations
