@@ -146,22 +146,26 @@ class CoSimulation:
             out[name] = coerce_variable(names[name], value, f"{role}.{name}")
         return out
 
-    def _recorded(self, role: str) -> list[tuple[object, str]]:
-        """``(variable, column name)`` of every recorded value of a role: its outputs (and the
-        local variables bound to output ports), a port under its contract name."""
-        binding = self.bindings[role]
-        port_of = {p.variable.name: p.name for p in binding.ports.values() if p.contract.causality == "output"}
+    def _recorded(self, role: str) -> list[tuple[object, str, str]]:
+        """``(variable, column name, unit)`` of every recorded value of a role: its outputs (and the
+        local variables bound to output ports). A port is recorded under its contract name, in the
+        contract's unit; any other variable whose name is the contract name of a bound output port
+        (of any role) as ``role.name``, in its own unit, so that the contract's column is always the
+        port's."""
+        claimed = {p.name for b in self.bindings.values() for p in b.ports.values() if p.contract.causality == "output"}
+        port_of = {p.variable.name: p for p in self.bindings[role].ports.values() if p.contract.causality == "output"}
         out = []
         for v in self.mds[role].modelVariables:
-            if v.causality == "output" or v.name in port_of:
-                out.append((v, port_of.get(v.name, v.name)))
+            port = port_of.get(v.name)
+            if port is not None:
+                out.append((v, port.name, port.contract.unit or "1"))
+            elif v.causality == "output":
+                out.append((v, f"{role}.{v.name}" if v.name in claimed else v.name, variable_unit(v) or "1"))
         return out
 
     def _units_of(self, role: str) -> dict[str, str]:
         """``{column name: unit}`` of a role's recorded values (a port in the contract's unit)."""
-        ports = self.bindings[role].ports
-        return {name: (ports[name].contract.unit if name in ports else variable_unit(v)) or "1"
-                for v, name in self._recorded(role)}
+        return {name: unit for _, name, unit in self._recorded(role)}
 
     def units(self) -> dict[str, str]:
         out = {"time": "s"}
@@ -261,7 +265,7 @@ class CoSimulation:
             outs[role] = []
             for kind, types2, types3 in EXCHANGED:
                 types = types3 if rf.fmi == 3 else types2
-                vs = [(v, name) for v, name in recorded if v.type in types]
+                vs = [(v, name) for v, name, _ in recorded if v.type in types]
                 if vs:
                     conv = {i: ports[name].conversion for i, (_, name) in enumerate(vs)
                             if name in ports and ports[name].conversion is not None}
