@@ -12,7 +12,7 @@ from pathlib import Path
 from gacpp.cli.common import CliError, _ensure_fmus, _maps, _output_folder, _Progress, _sets
 from gacpp.cosim.roles import ROLES
 
-__all__ = ["_cmd_simulate", "_cmd_compare"]
+__all__ = ["_cmd_simulate", "_cmd_compare", "OUTPUTS"]
 
 
 def _what_to_try(args) -> str:
@@ -32,12 +32,26 @@ def _cmd_simulate(args) -> int:
     from gacpp.study.plotting import PlotProcess
 
     out = _output_folder(args.out)
+    _remove_outputs(out)
     plot = None if args.no_plot else PlotProcess()  # matplotlib loads in it while the loop runs
     try:
         return _simulate(args, out, plot, write_results)
     finally:
         if plot is not None:
             plot.cancel()
+
+
+#: the files ``gacpp simulate`` writes into ``--out``
+OUTPUTS = ("result.csv", "summary.json", "plot.png")
+
+
+def _remove_outputs(out: Path) -> None:
+    """Remove the files of an earlier run from ``out`` (:data:`OUTPUTS` only), before this run
+    starts: a run that fails writes none, and one left from before would pass for its result."""
+    for name in OUTPUTS:
+        path = out / name
+        if path.is_file() or path.is_symlink():
+            path.unlink()
 
 
 def _simulate(args, out: Path, plot, write_results) -> int:
