@@ -169,6 +169,7 @@ def test_the_package_command_writes_the_ssp_and_refuses_what_the_container_canno
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "deg" / "GacppWalkOn.ssp").is_file() and not (tmp_path / "deg" / "GacppWalkOn.fmu").exists()
     assert "container not written" in r.stderr and "need a unit conversion" in r.stderr
+    assert "fmpy.ssp does not" in r.stderr  # it reads the LinearTransformation and never applies it
 
     ssd = zipfile.ZipFile(tmp_path / "deg" / "GacppWalkOn.ssp").read("SystemStructure.ssd").decode()
     assert ssd.count("LinearTransformation") == 2  # theta (deg -> rad) and tau (N.m -> kN.m)

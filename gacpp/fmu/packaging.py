@@ -3,7 +3,7 @@
 :func:`build_container` writes ``GacppWalkOn.fmu``, the three role FMUs combined by fmpy's
 container support (``fmpy.container_fmu``, fmpy >= 0.3.28); :func:`build_ssp` writes
 ``GacppWalkOn.ssp``, an SSP 1.0 archive (``SystemStructure.ssd`` and the three FMUs under
-``resources/``) that ``fmpy.ssp`` and OSP libcosim (``libcosimpy``) run;
+``resources/``) that ``fmpy.ssp``, OSP libcosim (``libcosimpy``) and Ecos run;
 :mod:`gacpp.cosim.ssp` runs it in those tools with the step size and stop time of its
 DefaultExperiment.
 
@@ -23,6 +23,11 @@ with the delay on, bit for bit; pass ``parameters={"plant": {"delay": 0}}`` to g
 
 Measured differences between the tools (``tests/test_packaging.py`` reproduces each bit for bit):
 
+* a unit conversion (a mapped port in deg or kN.m) is an ``ssc:LinearTransformation`` on the
+  SSP's connection: libcosim and Ecos apply it (``tests/test_third_party.py`` runs the deg plant
+  in both); fmpy.ssp (0.3.32) does not (its reader looks for the element in the ``ssd`` namespace,
+  and its loop copies values unconverted), so it runs such a system with the values unconverted,
+  and :func:`build_ssp` warns when it writes one.
 * fmpy's container: identical to ``gacpp.cosim.master`` with ``master="jacobi"`` (every column).
 * ``fmpy.ssp.simulate_ssp``: Jacobi, but every connector starts at 0 (``False``), not at the
   outputs after initialisation, so the first step sees ``theta_ref = theta = 0`` and swing;
@@ -55,6 +60,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from fmpy import platform as fmpy_platform
 from fmpy import read_model_description
 from fmpy.model_description import (
     BaseUnit,
@@ -159,12 +165,32 @@ def _bindings(mds: dict, maps: dict | None, step_size: float, *, container: bool
                             f"({b.notes[-1] if b.notes else ''}); the packaged systems step every component once per "
                             "communication step: run it with gacpp simulate")
         bindings[role] = b
+    if not container and not problems:
+        refusals += _local_connectors(bindings)
     if problems:
         raise ContractError(f"{mds[problems[0].role].modelName}.fmu", problems)
     if refusals:
         raise PackagingError(f"{'the container' if container else 'the SSP'} cannot hold this system: "
                              + "; ".join(refusals))
     return bindings
+
+
+def _local_connectors(bindings: dict) -> list[str]:
+    """Why the SSP cannot connect a port bound to a variable that is neither an input nor an output
+    (a connection names a component's connector, and SSP 1.0 declares an FMU's inputs and outputs
+    as connectors, not its local variables): one reason per such port of the connections."""
+    ports = {(role, p.variable.name): p for role, b in bindings.items() for p in b.ports.values()}
+    out = []
+    for src, svar, dst, dvar in links_of(bindings):
+        for role, var in ((src, svar), (dst, dvar)):
+            p = ports.get((role, var))
+            if p is not None and p.variable.causality not in ("input", "output"):
+                why = (f"{role}.{p.name} is bound to {var}, a variable of causality {p.variable.causality}: an SSP "
+                       "connection joins connectors, which are an FMU's inputs and outputs; bind the port to an "
+                       "output, or run it with gacpp simulate")
+                if why not in out:
+                    out.append(why)
+    return out
 
 
 def _contract_columns(bindings: dict) -> dict[tuple[str, str], str]:
@@ -191,15 +217,20 @@ def _unit_definition(md, name: str):
 
 
 def _outputs(mds: dict, bindings: dict | None = None) -> list[tuple[str, object, str]]:
-    """``(role, variable, exposed name)`` for every output of every component, a port under its
-    contract name; a name that two components output is exposed as ``role.name``."""
+    """``(role, variable, exposed name)`` for every output of every component: a port under its
+    contract name; any other output as ``role.name`` when its name is a port's contract name or is
+    output by two components, else under its own name."""
     label = _contract_columns(bindings or {})
-    names = [(role, v, label.get((role, v.name), v.name)) for role in ROLES for v in mds[role].modelVariables
+    claimed = set(label.values())
+    names = [(role, v, label.get((role, v.name))) for role in ROLES for v in mds[role].modelVariables
              if v.causality == "output"]
     count: dict[str, int] = {}
-    for _, _, name in names:
-        count[name] = count.get(name, 0) + 1
-    return [(role, v, name if count[name] == 1 else f"{role}.{name}") for role, v, name in names]
+    for _, v, port in names:
+        if port is None:
+            count[v.name] = count.get(v.name, 0) + 1
+    return [(role, v, port if port is not None else
+             (v.name if count[v.name] == 1 and v.name not in claimed else f"{role}.{v.name}"))
+            for role, v, port in names]
 
 
 def _parameter_values(parameters, mds: dict) -> dict[tuple[str, str], object]:
@@ -266,6 +297,7 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
         raise PackagingError(f"the container cannot hold this system: fmpy's container copies values between "
                              f"components unconverted, and {', '.join(converted)} need a unit conversion; package it "
                              "as SSP, which converts on its connections, or run it with gacpp simulate")
+    platforms = _container_platforms(paths)
     components = {r: Component(name=r, filename=paths[r], modelDescription=mds[r]) for r in ROLES}
 
     # fmpy 0.3.32 bug: create_container_fmu numbers the container's variables by their index in
@@ -293,7 +325,7 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
         cv = _variables(mds[role]).get(name)
         if cv is None or cv.causality != "parameter":
             continue
-        var = ModelVariable(name=f"{role}.{name}", type=cv.type, causality="parameter",
+        var = ModelVariable(name=f"{role}.{name}", type=_FMI2_TYPES.get(cv.type, cv.type), causality="parameter",
                             variability=cv.variability, initial="exact",
                             description=f"{role}: {cv.description or name}")
         var.start = _literal(values[(role, name)]) if (role, name) in values else cv.start
@@ -301,7 +333,7 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
         expose(var, role, cv)
     outputs = []
     for role, cv, name in _outputs(mds, bindings):
-        var = ModelVariable(name=name, type=cv.type, causality="output",
+        var = ModelVariable(name=name, type=_FMI2_TYPES.get(cv.type, cv.type), causality="output",
                             variability="continuous" if cv.type == "Real" else "discrete",
                             initial="calculated", description=f"{role}: {cv.description or cv.name}")
         expose(var, role, cv)
@@ -352,9 +384,8 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
         unzipdir.mkdir()
         raw = Path(tmp) / "raw.fmu"
         create_container_fmu(config, unzipdir, raw)
-        # the container binary comes for darwin64, linux64 and win64; keep the platforms for
+        # the container binary comes for darwin64, linux64 and win64: keep the platforms for
         # which every component has a binary too
-        platforms = set.intersection(*(_platforms(paths[r]) for r in ROLES))
         with zipfile.ZipFile(raw) as z:
             drop = {n for n in z.namelist()
                     if n == "Container.zip" or (n.startswith("binaries/") and n.split("/")[1] not in platforms)}
@@ -363,9 +394,31 @@ def build_container(fmus: dict, dest: str | Path, *, parameters: dict | None = N
     return target
 
 
+#: FMI 3.0 types -> the FMI 2.0 types of the container's variables
+_FMI2_TYPES = {"Float64": "Real", "Int32": "Integer"}
+
+#: FMI 3.0 platform tuples -> the FMI 2.0 platform names of fmpy's container binary
+_FMI2_PLATFORMS = {"x86_64-linux": "linux64", "x86_64-windows": "win64", "x86_64-darwin": "darwin64",
+                   "aarch64-darwin": "darwin64"}
+
+
+def _container_platforms(paths: dict[str, Path]) -> set[str]:
+    """The platforms (FMI 2.0 names) for which every component has a binary, or PackagingError
+    naming each component without one for this platform (the container would hold no binary
+    that runs here)."""
+    have = {role: _platforms(paths[role]) for role in ROLES}
+    lacking = [f"the {role} FMU {paths[role].name} has binaries for {sorted(have[role]) or 'no platform'}"
+               for role in ROLES if fmpy_platform not in have[role]]
+    if lacking:
+        raise PackagingError(f"the container cannot hold this system: it runs on {fmpy_platform} only when every "
+                             f"component has a binary for it, and {'; '.join(lacking)}")
+    return set.intersection(*have.values())
+
+
 def _platforms(fmu: Path) -> set[str]:
+    """The platforms ``fmu`` has a binary for, by their FMI 2.0 names (an FMI 3.0 tuple mapped)."""
     with zipfile.ZipFile(fmu) as z:
-        return {n.split("/")[1] for n in z.namelist()
+        return {_FMI2_PLATFORMS.get(n.split("/")[1], n.split("/")[1]) for n in z.namelist()
                 if n.startswith("binaries/") and n.count("/") >= 2 and n.split("/")[1]}
 
 
@@ -395,10 +448,19 @@ def _q(prefix: str, tag: str) -> str:
     return f"{{{_NS[prefix]}}}{tag}"
 
 
-def _typed(parent, v, prefix: str = "ssc", value=None):
-    tag = v.type if v.type in ("Real", "Integer", "Boolean", "String") else None
+#: FMI variable types -> the SSP 1.0 connector and parameter types that hold them (FMI 3.0's
+#: Float64 and Int32 are FMI 2.0's Real and Integer); SSP 1.0 declares an Enumeration connector by
+#: the name of an enumeration of the SSD, which this writer does not write
+_SSP_TYPES = {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": "Integer", "Boolean": "Boolean",
+              "String": "String"}
+
+
+def _typed(parent, v, prefix: str = "ssc", value=None, role: str = ""):
+    tag = _SSP_TYPES.get(v.type)
     if tag is None:
-        raise ValueError(f"variable {v.name!r} of type {v.type} is not supported in the SSP")
+        raise PackagingError(f"the SSP cannot hold this system: {role + '.' if role else ''}{v.name} is of type "
+                             f"{v.type}, and an SSP 1.0 connector or parameter here is one of "
+                             f"{sorted(set(_SSP_TYPES.values()))} (from the FMI types {sorted(_SSP_TYPES)})")
     el = ET.SubElement(parent, _q(prefix, tag))
     if value is not None:
         el.set("value", _literal(value))
@@ -445,12 +507,15 @@ def build_ssp(fmus: dict, dest: str | Path, *, parameters: dict | None = None, m
         for role, v, name in exposed:
             c = ET.SubElement(sc, _q("ssd", "Connector"), {"name": name, "kind": "output",
                                                            "description": f"{role}.{v.name}"})
-            _typed(c, v)
+            _typed(c, v, role=role)
     elements = ET.SubElement(system, _q("ssd", "Elements"))
     for role in ROLES:
         _ssd_component(elements, role, mds[role], paths[role], bindings[role],
                        {name: value for (r, name), value in values.items() if r == role}, units)
-    _ssd_connections(system, bindings, exposed)
+    converted = _ssd_connections(system, bindings, exposed)
+    if converted:
+        logger.warning("the SSP converts units on the connections %s (ssc:LinearTransformation): libcosim and Ecos "
+                       "apply it, fmpy.ssp does not and runs them unconverted", ", ".join(converted))
     if units:
         _ssd_units(root, units)
     de = ET.SubElement(root, _q("ssd", "DefaultExperiment"), {"startTime": "0.0", "stopTime": repr(float(stop_time))})
@@ -486,7 +551,7 @@ def _ssd_component(elements, role: str, md, path: Path, binding, mine: dict, uni
         c = ET.SubElement(conns, _q("ssd", "Connector"), {"name": v.name, "kind": v.causality})
         if v.description:
             c.set("description", v.description)
-        _typed(c, v)
+        _typed(c, v, role=role)
         u = variable_unit(v)
         if u is not None and u not in units:
             units[u] = _unit_definition(md, u)
@@ -497,12 +562,14 @@ def _ssd_component(elements, role: str, md, path: Path, binding, mine: dict, uni
         plist = ET.SubElement(pset, _q("ssv", "Parameters"))
         for name, value in mine.items():
             v = _variables(md)[name]
-            _typed(ET.SubElement(plist, _q("ssv", "Parameter"), {"name": name}), v, "ssv", value)
+            _typed(ET.SubElement(plist, _q("ssv", "Parameter"), {"name": name}), v, "ssv", value, role)
 
 
-def _ssd_connections(system, bindings: dict, exposed: list) -> None:
+def _ssd_connections(system, bindings: dict, exposed: list) -> list[str]:
     """The SSD's connections: those of the contract (with the unit conversion of a mapped port as
-    a LinearTransformation), then one per system output of ``exposed``."""
+    a LinearTransformation), then one per system output of ``exposed``; the converting ones as
+    ``src.out -> dst.in``."""
+    converted = []
     connections = ET.SubElement(system, _q("ssd", "Connections"))
     ports = {(role, p.variable.name): p for role, b in bindings.items() for p in b.ports.values()}
     for src, out, dst, inp in links_of(bindings):
@@ -511,9 +578,11 @@ def _ssd_connections(system, bindings: dict, exposed: list) -> None:
         factor, offset = _link_transformation(ports.get((src, out)), ports.get((dst, inp)))
         if (factor, offset) != (1.0, 0.0):
             ET.SubElement(link, _q("ssc", "LinearTransformation"), {"factor": repr(factor), "offset": repr(offset)})
+            converted.append(f"{src}.{out} -> {dst}.{inp}")
     for role, v, name in exposed:
         ET.SubElement(connections, _q("ssd", "Connection"), {
             "startElement": role, "startConnector": v.name, "endConnector": name})
+    return converted
 
 
 def _ssd_units(root, units: dict) -> None:
@@ -561,16 +630,25 @@ def package_system(fmus: dict, dest: str | Path, *, maps: dict | None = None, pa
     values = _parameter_values(parameters, mds)  # refuses a name that is not a parameter, before anything is written
     out: dict[str, Path | str] = {}
     builders = {"container": build_container, "ssp": build_ssp}
-    with tempfile.TemporaryDirectory(prefix="gacpp-package-") as tmp:
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    # every format is written into a staging folder inside dest and moved into place only when
+    # none failed, so that an error leaves no package of this call behind
+    with tempfile.TemporaryDirectory(prefix="gacpp-package-") as tmp, \
+            tempfile.TemporaryDirectory(prefix=".gacpp-package-", dir=dest) as stage:
         baked, rest = _bake(paths, values, Path(tmp))
         for fmt in formats:
             try:
-                out[fmt] = builders[fmt](baked, dest, parameters=rest, maps=maps, stop_time=stop_time,
+                out[fmt] = builders[fmt](baked, stage, parameters=rest, maps=maps, stop_time=stop_time,
                                          step_size=step_size, name=name)
             except PackagingError as exc:
                 if len(formats) == 1:
                     raise
                 out[fmt] = str(exc)
+        for fmt, staged in out.items():
+            if isinstance(staged, Path):
+                out[fmt] = dest / staged.name
+                staged.replace(out[fmt])
     return out
 
 
