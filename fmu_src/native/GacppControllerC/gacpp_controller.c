@@ -897,7 +897,7 @@ static int adapt_step(const Vars *v, Adapt *a, double theta, int stance, double 
         a->taus[n - 1] = tau;
     }
     if (ph != a->phase) {
-        if (a->open) { /* closes the segment's last interval */
+        if (a->open && a->phase >= 0) { /* closes the segment's last interval */
             Rls *last = &a->rls[a->phase];
             rls_update(last, theta, 0, 0.0, gravity_gain(v, a->phase), v->Ts, v->adapt_forgetting);
             if (!rls_finite(last)) {
@@ -1119,8 +1119,9 @@ static const char *memory_problem(const cs_instance *inst)
             !is_count(a->restarts[ph], 1e18) || !is_count(a->rows[ph], 1e9))
             return "an adaptation count is not a count";
     }
+    /* phase -1 (no segment fed yet) has no segment open: an open one would index the estimators at -1 */
     if (!is_count(a->ntaus, (double)v->adapt_delay + 1.0) || !is_count(a->skip, GUARD) || a->phase < -1 ||
-        a->phase > 1)
+        a->phase > 1 || (a->phase == -1 && a->open))
         return "the adaptation's segment is out of range";
     return NULL;
 }

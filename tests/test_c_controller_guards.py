@@ -1,0 +1,48 @@
+"""GacppControllerC's guards against states and parameters the design cannot run: each refused
+as the Python controller refuses it, with the same reason."""
+
+from __future__ import annotations
+
+import struct
+
+import pytest
+from c_controller_support import H
+from test_c_controller_fmi import _deserialize, _resealed
+
+from gacpp.fmu import native
+
+pytestmark = [pytest.mark.integration,
+              pytest.mark.skipif(native.find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")]
+
+
+def _tail(payload: bytes) -> tuple[int, int, int, int]:
+    """The memory's last four ints: the adaptation's phase and open flag, the dither's register,
+    uses_preview (the memory ends the payload; its last 16 bytes are these)."""
+    return struct.unpack_from("iiIi", payload, len(payload) - 16)
+
+
+def _step(s, k, stance=True):
+    for name, value in (("theta_ref", 0.1), ("theta", 0.1)):
+        assert s.set(name, value) == 0
+    assert s.set("stance", stance) == 0
+    return s.do_step(k * H)
+
+
+@pytest.mark.parametrize("walked", [False, True])
+def test_an_open_segment_at_phase_minus_one_is_refused_at_deserialisation(make_slave, walked):
+    """A crafted state (checksum recomputed) with the adaptation's phase -1 (no segment fed) and
+    its open flag set would index the estimators at -1 at the next step: refused with the reason."""
+    a = make_slave(name="a")
+    assert a.init(adapt=True) == [0] * 4
+    for k in range(20 if walked else 0):
+        assert _step(a, k) == 0
+    blob = bytes(a.fmu.serializeFMUstate(a.fmu.getFMUstate()))
+    payload = bytearray(blob[64:])
+    assert _tail(payload) == ((0, 1, 1, 0) if walked else (-1, 0, 1, 0))
+    struct.pack_into("ii", payload, len(payload) - 16, -1, 1)
+    c = make_slave(name="c")
+    assert c.init(adapt=True) == [0] * 4
+    assert _deserialize(c, _resealed(blob, bytes(payload)))[0] == 3
+    assert "the adaptation's segment is out of range" in c.errors()[-1], c.errors()
+    assert c.dll.fmi2Reset(c.c) == 0
+    assert _deserialize(c, _resealed(blob, blob[64:]))[0] == 0  # the state itself is restorable
