@@ -284,6 +284,12 @@ class Adaptation:
                 "phase": self._phase, "skip": self._skip, "open": self._open, "rows": list(self._rows)}
 
     def set_state(self, state: dict[str, Any]) -> None:
+        phase, skip, opened = int(state["phase"]), int(state["skip"]), bool(state["open"])
+        # phase -1 (no segment fed yet) has no segment open (the C port checks the same)
+        if phase not in (-1, 0, 1) or not 0 <= skip <= GUARD or (phase == -1 and opened):
+            raise ValueError(f"the adaptation's segment is out of range (phase={phase}, skip={skip}, "
+                             f"open={opened}; expected phase -1, 0 or 1, skip 0 to {GUARD}, no open segment "
+                             "at phase -1)")
         for ph in PHASE_INDEX:
             self.rls[ph].set_state(state["rls"][ph])
         self.anchor = {ph: (float(state["anchor"][ph][0]), float(state["anchor"][ph][1])) for ph in PHASE_INDEX}
@@ -294,12 +300,6 @@ class Adaptation:
         taus = [float(v) for v in state["taus"]]
         if len(taus) > self.cfg.adapt_delay + 1:
             raise ValueError("the adaptation's torque history is longer than adapt_delay + 1")
-        phase, skip, opened = int(state["phase"]), int(state["skip"]), bool(state["open"])
-        # phase -1 (no segment fed yet) has no segment open (the C port checks the same)
-        if phase not in (-1, 0, 1) or not 0 <= skip <= GUARD or (phase == -1 and opened):
-            raise ValueError(f"the adaptation's segment is out of range (phase={phase}, skip={skip}, "
-                             f"open={opened}; expected phase -1, 0 or 1, skip 0 to {GUARD}, no open segment "
-                             "at phase -1)")
         self._taus = taus
         self._phase, self._skip, self._open = phase, skip, opened
         self._rows = [int(v) for v in state["rows"]]
