@@ -6,7 +6,7 @@ from __future__ import annotations
 import struct
 
 import pytest
-from c_controller_support import H
+from c_controller_support import HATS, OUTPUTS, H
 from test_c_controller_fmi import _deserialize, _resealed
 
 from gacpp.fmu import native
@@ -46,3 +46,26 @@ def test_an_open_segment_at_phase_minus_one_is_refused_at_deserialisation(make_s
     assert "the adaptation's segment is out of range" in c.errors()[-1], c.errors()
     assert c.dll.fmi2Reset(c.c) == 0
     assert _deserialize(c, _resealed(blob, blob[64:]))[0] == 0  # the state itself is restorable
+
+
+def _drive(s, n, theta, stance=lambda k: True):
+    """n steps with theta_ref = theta = theta(k); the outputs and nominal models of each."""
+    rows = []
+    for k in range(n):
+        for name, value in (("theta_ref", theta(k)), ("theta", theta(k))):
+            assert s.set(name, value) == 0
+        assert s.set("stance", stance(k)) == 0
+        assert s.do_step(k * H) == 0, s.errors()
+        rows.append(tuple(s.get(*OUTPUTS, *HATS)[1]))
+    return rows
+
+
+def test_tiny_regressors_give_no_excitation_in_both_engines(make_slave):
+    """Angles of 1e-160 rad: a product of two positive sums of squares underflows; both FMUs run
+    on (no update: no excitation) with equal outputs."""
+    rows = []
+    for model in ("GacppControllerC", "GacppController"):
+        s = make_slave(model, model)
+        assert s.init(adapt=True) == [0] * 4
+        rows.append(_drive(s, 1000, lambda k: 1e-160 * (1 + k)))
+    assert rows[0] == rows[1]

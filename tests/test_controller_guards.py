@@ -3,9 +3,13 @@ instead of failing later, and the estimator's corner cases that must not raise."
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
+from gacpp.core.adapt import quality
 from gacpp.core.controller import GacppController
+from gacpp.core.identify.arx import PhaseRLS
 
 
 def test_a_state_with_an_open_segment_at_phase_minus_one_is_refused():
@@ -21,3 +25,39 @@ def test_a_state_with_an_open_segment_at_phase_minus_one_is_refused():
         with pytest.raises(ValueError, match="out of range"):
             GacppController(adapt=True).set_state(bad)
     GacppController(adapt=True).set_state(ctl.get_state())
+
+
+def test_regressors_whose_products_underflow_give_no_excitation_not_a_division_by_zero():
+    """Angles of 1e-160 rad: each sum of squares of the regressors is positive but a product of
+    two underflows to 0; the estimate has no excitation (no update), the step does not raise."""
+    ctl = GacppController(adapt=True)
+    for k in range(2000):
+        ctl.step(1e-160 * (1 + k), 1e-160 * (1 + k), True)
+    a = ctl.adaptation
+    assert a.checks["stance"] > 5 and a.updates["stance"] == 0
+    assert quality(a.rls["stance"])[0] == 0.0
+
+
+def _estimator():
+    """A stance estimator after 300 rows, its estimate put back to its physical initial guess."""
+    r = PhaseRLS(1e-3, lam=0.9995, initial=(0.03, 1.5))
+    guess = list(r._th_iv)
+    r.start_segment()
+    for k in range(300):
+        r.update(0.1 * math.sin(0.01 * k) + 0.001 * math.sin(0.37 * k), 0.5 * math.sin(0.05 * k))
+    r._th_iv = guess
+    return r
+
+
+def test_an_overflowed_residual_or_covariance_gives_infinite_standard_errors():
+    """A residual sum that overflows (NaN or -inf) or a covariance that does is no bound on the
+    spread: the standard errors are infinite, so the guard refuses the update (not 0, which
+    would read as no uncertainty)."""
+    r = _estimator()
+    exc, J, B, se_J, se_B = quality(r)
+    assert math.isfinite(J) and 0.0 < se_J < math.inf and 0.0 < se_B < math.inf
+    r._Syy, r._Sxy = 1.5e308, [1e308, 1e308, 1e308]  # rss = Syy - 2 th Sxy overflows
+    assert quality(r)[3:] == (math.inf, math.inf)
+    r = _estimator()
+    r._P_iv = [1e300] * 9  # the covariance Q Szz Q^T overflows
+    assert quality(r)[3:] == (math.inf, math.inf)

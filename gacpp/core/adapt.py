@@ -62,17 +62,22 @@ def quality(rls: PhaseRLS) -> tuple[float, float, float, float, float]:
     """``(excitation, J, B, se_J, se_B)`` of an estimator, in plain floats (the C port's order).
 
     ``excitation`` is the determinant of the correlation matrix of the regressors (velocity and
-    the two torques): 1 for uncorrelated regressors, 0 for collinear ones (a constant torque).
+    the two torques): 1 for uncorrelated regressors, 0 for collinear ones (a constant torque),
+    and 0 when a product of two of their sums of squares is not positive (it underflows for
+    regressors of about 1e-160).
     ``J``, ``B`` [kg m^2, N m s/rad] are NaN and the standard errors [same units] NaN while the
     estimate is not physical or has fewer than 4 rows (the delta method on the covariance of
-    :meth:`PhaseRLS.covariance`, written out).
+    :meth:`PhaseRLS.covariance`, written out); the standard errors are infinite when the residual
+    or the variance overflows (no NaN or overflow reads as "no uncertainty").
     """
     S = rls._Sxx
     d0, d1, d2 = S[0], S[3], S[5]
-    if d0 > 0.0 and d1 > 0.0 and d2 > 0.0:
-        c01 = S[1] / math.sqrt(d0 * d1)
-        c02 = S[2] / math.sqrt(d0 * d2)
-        c12 = S[4] / math.sqrt(d1 * d2)
+    p01, p02, p12 = d0 * d1, d0 * d2, d1 * d2
+    # a product of two positive sums can underflow to 0 (regressors of 1e-160): no excitation
+    if d0 > 0.0 and d1 > 0.0 and d2 > 0.0 and p01 > 0.0 and p02 > 0.0 and p12 > 0.0:
+        c01 = S[1] / math.sqrt(p01)
+        c02 = S[2] / math.sqrt(p02)
+        c12 = S[4] / math.sqrt(p12)
         exc = 1.0 + 2.0 * c01 * c02 * c12 - c01 * c01 - c02 * c02 - c12 * c12
         exc = exc if exc > 0.0 else 0.0
     else:
@@ -98,6 +103,8 @@ def quality(rls: PhaseRLS) -> tuple[float, float, float, float, float]:
         for j in range(3):
             acc += sym[i][j] * th[j]
         rss += th[i] * acc
+    if not math.isfinite(rss):  # the residual's sum overflowed: nothing bounds the estimate's spread
+        return exc, J, B, math.inf, math.inf
     var = (rss if rss > 0.0 else 0.0) / dof
     cov = _covariance(rls, var)
     dB = (-1.0 / s, -B / s, -B / s)
@@ -136,12 +143,16 @@ def _covariance(rls: PhaseRLS, var: float) -> list[list[float]]:
 
 
 def _quadratic(C: list[list[float]], g: tuple[float, float, float]) -> float:
+    """``g^T C g``, at least 0; infinite when it is not finite (an overflowed product: no bound on
+    the spread, so that the standard-error guard refuses the estimate)."""
     acc = 0.0
     for i in range(3):
         row = 0.0
         for j in range(3):
             row += C[i][j] * g[j]
         acc += g[i] * row
+    if not math.isfinite(acc):
+        return math.inf
     return acc if acc > 0.0 else 0.0
 
 

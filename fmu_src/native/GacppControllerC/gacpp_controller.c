@@ -785,6 +785,7 @@ static double quadratic(double C[3][3], const double g[3])
         for (j = 0; j < 3; j++) row += C[i][j] * g[j];
         acc += g[i] * row;
     }
+    if (!isfinite(acc)) return INFINITY; /* an overflowed product: no bound on the spread */
     return acc > 0.0 ? acc : 0.0;
 }
 
@@ -793,10 +794,11 @@ static void rls_quality(const Rls *r, double Ts, double q[5])
 {
     const double *S = r->Sxx, *Sy = r->Sxy, *th = r->th_iv;
     double d0 = S[0], d1 = S[3], d2 = S[5], exc, p, c1, c0, s, B, lnp, J, dof, rss, var, C[3][3], dB[3], dJ[3];
-    double sym[3][3];
+    double sym[3][3], p01 = d0 * d1, p02 = d0 * d2, p12 = d1 * d2;
     int i, j;
-    if (d0 > 0.0 && d1 > 0.0 && d2 > 0.0) {
-        double c01 = S[1] / sqrt(d0 * d1), c02 = S[2] / sqrt(d0 * d2), c12 = S[4] / sqrt(d1 * d2);
+    /* a product of two positive sums can underflow to 0 (regressors of 1e-160): no excitation */
+    if (d0 > 0.0 && d1 > 0.0 && d2 > 0.0 && p01 > 0.0 && p02 > 0.0 && p12 > 0.0) {
+        double c01 = S[1] / sqrt(p01), c02 = S[2] / sqrt(p02), c12 = S[4] / sqrt(p12);
         exc = 1.0 + 2.0 * c01 * c02 * c12 - c01 * c01 - c02 * c02 - c12 * c12;
         exc = exc > 0.0 ? exc : 0.0;
     } else {
@@ -824,6 +826,10 @@ static void rls_quality(const Rls *r, double Ts, double q[5])
         double acc = 0.0;
         for (j = 0; j < 3; j++) acc += sym[i][j] * th[j];
         rss += th[i] * acc;
+    }
+    if (!isfinite(rss)) { /* the residual's sum overflowed: nothing bounds the estimate's spread */
+        q[3] = q[4] = INFINITY;
+        return;
     }
     var = (rss > 0.0 ? rss : 0.0) / dof;
     rls_covariance(r, var, C);
