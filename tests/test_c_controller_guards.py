@@ -3,12 +3,15 @@ as the Python controller refuses it, with the same reason."""
 
 from __future__ import annotations
 
+import math
 import struct
 
 import pytest
 from c_controller_support import HATS, OUTPUTS, H
 from test_c_controller_fmi import _deserialize, _resealed
+from test_controller_guards import HEAVY, heavy_knee
 
+from gacpp.core.controller import GacppController
 from gacpp.fmu import native
 
 pytestmark = [pytest.mark.integration,
@@ -69,3 +72,25 @@ def test_tiny_regressors_give_no_excitation_in_both_engines(make_slave):
         assert s.init(adapt=True) == [0] * 4
         rows.append(_drive(s, 1000, lambda k: 1e-160 * (1 + k)))
     assert rows[0] == rows[1]
+
+
+def test_adapted_models_stay_within_the_parameter_table_in_both_engines(make_slave):
+    """The heavy wearer of tests/test_controller_guards.py: the C controller's torques and models
+    in use equal the Python controller's at every step, and stop at the table's maxima."""
+    s = make_slave()
+    assert s.init(**HEAVY) == [0] * (len(HEAVY) + 3)
+    ctl, knee = GacppController(**HEAVY), heavy_knee()
+    theta = omega = 0.0
+    c_rows, p_rows = [], []
+    for k in range(20000):
+        ref = 0.3 * math.sin(2 * math.pi * k * H)
+        for name, value in (("theta_ref", ref), ("theta", theta)):
+            assert s.set(name, value) == 0
+        assert s.set("stance", True) == 0
+        assert s.do_step(k * H) == 0, s.errors()
+        c_rows.append(tuple(s.get("tau", *HATS)[1]))
+        p_rows.append((ctl.step(ref, theta, True), ctl.J_stance_hat, ctl.B_stance_hat, ctl.J_swing_hat,
+                       ctl.B_swing_hat))
+        theta, omega = knee(theta, omega, c_rows[-1][0])
+    assert c_rows == p_rows
+    assert max(r[1] for r in c_rows) == 100.0 and max(r[2] for r in c_rows) == 1e5

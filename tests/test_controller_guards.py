@@ -61,3 +61,34 @@ def test_an_overflowed_residual_or_covariance_gives_infinite_standard_errors():
     r = _estimator()
     r._P_iv = [1e300] * 9  # the covariance Q Szz Q^T overflows
     assert quality(r)[3:] == (math.inf, math.inf)
+
+
+#: A heavy wearer: stance J = 400 kg m^2, B = 3e5 N m s/rad, beyond the table's maxima of J_stance
+#: (100) and B_stance (1e5); the initial models are a fifth of it, the adaptation's bounds 5 times them.
+HEAVY = dict(mode="hybrid", adapt=True, adapt_delay=0, adapt_mgl_stance=0.0, adapt_mgl_swing=0.0, J_stance=80.0,
+             B_stance=4e4, J_swing=80.0, B_swing=4e4, dither_amplitude=40.0, tau_max=100.0)
+
+
+def heavy_knee(J: float = 400.0, B: float = 3e5, Ts: float = 1e-3):
+    """The exact ZOH of ``J theta'' + B theta' = tau``: a function (theta, omega, tau) -> (theta, omega)."""
+    a = B / J
+    p = math.exp(-a * Ts)
+
+    def step(theta, omega, tau):
+        w = tau / B
+        return theta + w * Ts + (omega - w) * (1.0 - p) / a, w + (omega - w) * p
+    return step
+
+
+def test_adapted_models_stay_within_the_parameter_table():
+    """The adaptation of a wearer heavier than the table allows stops at the table's maxima of
+    J_stance and B_stance (a host feeding the models in use back as parameters is not refused)."""
+    ctl, knee = GacppController(**HEAVY), heavy_knee()
+    theta = omega = 0.0
+    most = [0.0, 0.0]
+    for k in range(20000):
+        tau = ctl.step(0.3 * math.sin(2 * math.pi * k * 1e-3), theta, True)
+        theta, omega = knee(theta, omega, tau)
+        most = [max(most[0], ctl.J_stance_hat), max(most[1], ctl.B_stance_hat)]
+    assert most == [100.0, 1e5] and ctl.adaptation.updates["stance"] > 2
+    ctl.set_nominal("stance", ctl.J_stance_hat, ctl.B_stance_hat)

@@ -25,7 +25,8 @@ Per sample k (after the controller computed ``tau[k]``):
   ``adapt_min_excitation``, a relative standard error of B at most ``adapt_max_rel_se``. Then
   the nominal B becomes ``adapt_b_margin`` times the estimate (below 1: the side where the loop
   has its margin), held within ``[adapt_min_factor, adapt_max_factor]`` times the phase's
-  initial B and moved by at most ``x adapt_rate_up`` or ``/ adapt_rate_down`` per update. With
+  initial B, moved by at most ``x adapt_rate_up`` or ``/ adapt_rate_down`` per update and at
+  most the parameter table's maximum of ``B_<phase>`` (a host may feed it back). With
   ``adapt_J``, J follows its estimate the same way (its own standard error within the bound,
   the same bounds and rate limits), but only at a check where B moves by less than a factor
   ``B_SETTLED`` (1.05): B first, since B decides stability, and J is biased low by a compliant
@@ -45,6 +46,7 @@ import math
 from typing import Any
 
 from gacpp.core.identify.arx import PhaseRLS
+from gacpp.core.parameters import BY_NAME
 
 __all__ = ["Adaptation", "quality", "GUARD", "B_SETTLED", "PHASE_INDEX"]
 
@@ -166,12 +168,15 @@ def _finite(rls: PhaseRLS) -> bool:
     return math.isfinite(total)
 
 
-def _limited(target: float, current: float, anchor: float, cfg) -> float:
-    """``target`` within the bounds around ``anchor`` and the rate limits around ``current``."""
+def _limited(target: float, current: float, anchor: float, cfg, most: float) -> float:
+    """``target`` within the bounds around ``anchor`` and the rate limits around ``current``, and
+    at most ``most`` (the parameter table's maximum of that J or B, so that a host can feed the
+    model in use back as the parameter)."""
     lo, hi = cfg.adapt_min_factor * anchor, cfg.adapt_max_factor * anchor
     value = lo if target < lo else hi if target > hi else target
     up, down = current * cfg.adapt_rate_up, current / cfg.adapt_rate_down
-    return up if value > up else down if value < down else value
+    value = up if value > up else down if value < down else value
+    return most if value > most else value
 
 
 class Adaptation:
@@ -275,11 +280,11 @@ class Adaptation:
             return None
         J0, B0 = current
         aJ, aB = self.anchor[phase]
-        B1 = _limited(cfg.adapt_b_margin * B, B0, aB, cfg)
+        B1 = _limited(cfg.adapt_b_margin * B, B0, aB, cfg, BY_NAME[f"B_{phase}"].max)
         J1 = J0
         settled = B0 / B_SETTLED <= B1 <= B0 * B_SETTLED
         if cfg.adapt_J and settled and se_J <= cfg.adapt_max_rel_se * J:
-            J1 = _limited(J, J0, aJ, cfg)
+            J1 = _limited(J, J0, aJ, cfg, BY_NAME[f"J_{phase}"].max)
         if (J1, B1) == (J0, B0):
             return None
         self.updates[phase] += 1

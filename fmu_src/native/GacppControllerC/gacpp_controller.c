@@ -860,14 +860,15 @@ static void adapt_reset(Adapt *a, const double nominal[2][2], double Ts)
     a->phase = -1;
 }
 
-/* adapt._limited */
-static double limited(const Vars *v, double target, double current, double anchor)
+/* adapt._limited; most: the variable table's maximum of that J or B (its max attribute) */
+static double limited(const Vars *v, double target, double current, double anchor, double most)
 {
     double lo = v->adapt_min_factor * anchor, hi = v->adapt_max_factor * anchor, value, up, down;
     value = target < lo ? lo : target > hi ? hi : target;
     up = current * v->adapt_rate_up;
     down = current / v->adapt_rate_down;
-    return value > up ? up : value < down ? down : value;
+    value = value > up ? up : value < down ? down : value;
+    return value > most ? most : value;
 }
 
 /* Adaptation._check of phase ph: 1 with the update in JB, or 0 */
@@ -878,10 +879,10 @@ static int adapt_check(const Vars *v, Adapt *a, int ph, const double current[2],
     if (a->rls[ph].rows_reset < (double)v->adapt_min_rows) return 0;
     rls_quality(&a->rls[ph], v->Ts, q);
     if (!(q[0] >= v->adapt_min_excitation && isfinite(q[1]) && q[4] <= v->adapt_max_rel_se * q[2])) return 0;
-    B1 = limited(v, v->adapt_b_margin * q[2], B0, a->anchor[ph][1]);
+    B1 = limited(v, v->adapt_b_margin * q[2], B0, a->anchor[ph][1], VARIABLES[ph ? VR_B_swing : VR_B_stance].max);
     J1 = J0;
     if (v->adapt_J && B0 / B_SETTLED <= B1 && B1 <= B0 * B_SETTLED && q[3] <= v->adapt_max_rel_se * q[1])
-        J1 = limited(v, q[1], J0, a->anchor[ph][0]);
+        J1 = limited(v, q[1], J0, a->anchor[ph][0], VARIABLES[ph ? VR_J_swing : VR_J_stance].max);
     if (J1 == J0 && B1 == B0) return 0;
     a->updates[ph] += 1.0;
     JB[0] = J1;
