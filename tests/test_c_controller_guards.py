@@ -12,6 +12,7 @@ from test_c_controller_fmi import _deserialize, _resealed
 from test_controller_guards import HEAVY, heavy_knee
 
 from gacpp.core.controller import GacppController
+from gacpp.core.design import MESSAGES
 from gacpp.fmu import native
 
 pytestmark = [pytest.mark.integration,
@@ -94,3 +95,18 @@ def test_adapted_models_stay_within_the_parameter_table_in_both_engines(make_sla
         theta, omega = knee(theta, omega, c_rows[-1][0])
     assert c_rows == p_rows
     assert max(r[1] for r in c_rows) == 100.0 and max(r[2] for r in c_rows) == 1e5
+
+
+def test_a_model_that_needs_longer_filters_is_refused_by_both_fmus_alike(make_slave):
+    """The dob mode on a swing model whose b0 is exactly 0, then the host sets a model whose b0 is
+    not: both FMUs refuse the step with the design's text (the C one kept the initial lengths)."""
+    reasons = []
+    for model in ("GacppControllerC", "GacppController"):
+        s = make_slave(model, model)
+        assert s.init(mode="dob", nominal="swing", J_swing=100.0, B_swing=1.5878e-11) == [0] * 7
+        assert _step(s, 0) == 0
+        assert s.set("J_swing", 0.0085) == 0 and s.set("B_swing", 3.0) == 0
+        assert _step(s, 1) != 0
+        reasons.append(next(e for e in s.errors() if "needs a f_theta filter" in e))
+    text = MESSAGES["model_fit"] % ("swing", "0.0085", "3.0", "f_theta", 5, 5, 5, 4)
+    assert all(text in r for r in reasons), reasons

@@ -92,3 +92,14 @@ def test_adapted_models_stay_within_the_parameter_table():
         most = [max(most[0], ctl.J_stance_hat), max(most[1], ctl.B_stance_hat)]
     assert most == [100.0, 1e5] and ctl.adaptation.updates["stance"] > 2
     ctl.set_nominal("stance", ctl.J_stance_hat, ctl.B_stance_hat)
+
+
+def test_a_model_that_needs_longer_filters_is_refused_before_any_filter_changes():
+    """The dob mode on a swing model whose b0 is exactly 0 (shorter filters), then a model whose
+    b0 is not: refused naming the phase and the model, every filter and model unchanged."""
+    ctl = GacppController(mode="dob", nominal="swing", J_swing=100.0, B_swing=1.5878e-11)
+    assert ctl._design.f_theta[0][1][-1] != 0.0 and len(ctl._design.f_theta[0][1]) == 4
+    before = [(f.b0, f.bt, f.at) for f in ctl._filters()], dict(ctl.nominal)
+    with pytest.raises(ValueError, match=r"the swing model \(J=0.0085, B=3.0\) needs a f_theta filter of 5 and 5 "):
+        ctl.set_nominal("swing", 0.0085, 3.0)
+    assert ([(f.b0, f.bt, f.at) for f in ctl._filters()], ctl.nominal) == before

@@ -67,7 +67,7 @@ from gacpp.core.design import (
     pd_filter,
     q_filter,
 )
-from gacpp.core.filters import SwitchedFilter
+from gacpp.core.filters import SwitchedFilter, normalize
 from gacpp.core.models import phase_models
 from gacpp.core.parameters import CHOICES, KINDS, MODES, PARAMETERS, PRBS_MAX, check_value, config_docstring
 from gacpp.errors import ControllerError
@@ -311,8 +311,16 @@ class GacppController:
                 changed = [(0, cfg.nominal)] if cfg.nominal in (phase, "mean") else []
             else:
                 changed = [(PHASE_INDEX.index(phase), phase)]
-            designs = [(i, _phase_design(cfg, models[name], self._design.q, name)) for i, name in changed]
-            for i, tfs in designs:
+            designs = [(i, name, _phase_design(cfg, models[name], self._design.q, name)) for i, name in changed]
+            for _, name, tfs in designs:  # every filter checked before any changes
+                for f, label, (num, den) in zip(self._filters(), _FILTERS, tfs):
+                    normalize(num, den)  # ValueError for a coefficient that is not finite
+                    nb, na = f.lengths
+                    if len(num) > nb or len(den) > na:
+                        m = models[name]
+                        raise ValueError(MESSAGES["model_fit"] % (name, repr(m.J), repr(m.B), label, len(num),
+                                                                  len(den), nb, na))
+            for i, _, tfs in designs:
                 for f, (num, den) in zip(self._filters(), tfs):
                     f.set_phase(i, num, den)
         self.nominal = nominal

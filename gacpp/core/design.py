@@ -123,6 +123,8 @@ MESSAGES = MappingProxyType({
               "unstable",
     "model": "the %s model (J=%s, B=%s) has no ZOH model at Ts=%s with finite b1 > 0, b0 >= 0 and 0 <= p < 1 "
              "(got b1=%s, b0=%s, p=%s): B/J is out of the range double precision resolves at this Ts",
+    "model_fit": "the %s model (J=%s, B=%s) needs a %s filter of %d and %d coefficients, longer than the %d and %d "
+                 "the design made at initialisation (a model whose b0 is 0 has shorter filters)",
 })
 
 #: Allowance-filter forms: ``None`` (conventional DOB), the paper's eq. (5), DC-matched.

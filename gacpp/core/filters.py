@@ -179,12 +179,17 @@ class SwitchedFilter:
             y -= at[i] * yh[i]
         return y
 
+    @property
+    def lengths(self) -> tuple[int, int]:
+        """``(numerator, denominator)`` coefficients the filter holds per phase (its orders + 1)."""
+        return len(self.bt[0]) + 1, len(self.at[0]) + 1
+
     def set_phase(self, phase: int, num: Sequence[float], den: Sequence[float]) -> None:
         """New coefficients of phase ``phase`` (0-based), the memory kept: serial switching's rule
         (past outputs are taken as the new model's). ValueError when they are longer than the
-        filter's orders or not finite."""
+        filter's orders (:attr:`lengths`) or not finite; the filter is then unchanged."""
         b, a = normalize(num, den)
-        nb, na = len(self.bt[phase]) + 1, len(self.at[phase]) + 1
+        nb, na = self.lengths
         if len(b) > nb or len(a) > na:
             raise ValueError(f"phase {phase}: {len(b)} and {len(a)} coefficients do not fit a filter of "
                              f"{nb} and {na}")

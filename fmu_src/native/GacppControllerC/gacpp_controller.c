@@ -63,6 +63,8 @@
     "DOB would be unstable"
 #define MSG_MODEL "the %s model (J=%s, B=%s) has no ZOH model at Ts=%s with finite b1 > 0, b0 >= 0 and 0 <= p < 1 " \
     "(got b1=%s, b0=%s, p=%s): B/J is out of the range double precision resolves at this Ts"
+#define MSG_MODEL_FIT "the %s model (J=%s, B=%s) needs a %s filter of %d and %d coefficients, longer than the %d " \
+    "and %d the design made at initialisation (a model whose b0 is 0 has shorter filters)"
 
 #define MAX_DELAY 5    /* gacpp.core.parameters.MAX_LOOP_DELAY */
 #define MAXC 16        /* coefficients of one filter (feedforward with extrapolation 6: 11, + the loop delay) */
@@ -445,10 +447,11 @@ static int dob(const Model *m, const Tf *q, int form, double alpha0, int delay, 
     return 0;
 }
 
-/* filters.SwitchedFilter's coefficients of the phases' filters */
-static void switched(const Tf *tf, int n_phases, int copies, Coef *c)
+/* filters.SwitchedFilter's coefficients of the phases' filters, holding at least nb and na
+ * coefficients (a redesign keeps the lengths the initial design made, as set_phase does) */
+static void switched(const Tf *tf, int n_phases, int copies, int nb, int na, Coef *c)
 {
-    int ph, i, nb = 0, na = 0;
+    int ph, i;
     memset(c, 0, sizeof *c);
     for (ph = 0; ph < n_phases; ph++) {
         if (tf[ph].nn > nb) nb = tf[ph].nn;
@@ -522,11 +525,11 @@ static int design(const Vars *v, Design *d, char *why, size_t size)
         d->designed[ph][1] = m->B;
     }
     copies = (d->n_phases > 1 && v->switching == 1) ? d->n_phases : 1;
-    switched(d->ff, d->n_phases, copies, &d->c_ff);
-    switched(d->ffp, d->n_phases, copies, &d->c_ffp);
-    switched(d->fth, d->n_phases, copies, &d->c_fth);
-    switched(d->fu, d->n_phases, copies, &d->c_fu);
-    switched(d->psi, d->n_phases, copies, &d->c_psi);
+    switched(d->ff, d->n_phases, copies, 0, 0, &d->c_ff);
+    switched(d->ffp, d->n_phases, copies, 0, 0, &d->c_ffp);
+    switched(d->fth, d->n_phases, copies, 0, 0, &d->c_fth);
+    switched(d->fu, d->n_phases, copies, 0, 0, &d->c_fu);
+    switched(d->psi, d->n_phases, copies, 0, 0, &d->c_psi);
     return 0;
 }
 
@@ -589,27 +592,41 @@ static void models_of(const double nominal[2][2], double Ts, Model out[3])
  * ValueError's text) nothing changes */
 static int redesign(const Vars *v, Design *d, const double nominal[2][2], char *why, size_t size)
 {
+    static const char *const NAMES[3] = {"stance", "swing", "mean"};
+    static const char *const LABELS[5] = {"ff", "ff_preview", "f_theta", "f_u", "psi"}; /* controller._FILTERS */
     Design next;
     Model models[3];
-    int i, changed = 0, copies;
+    int i, j, changed = 0, copies;
     if (!d->dob) return 0;
     models_of(nominal, v->Ts, models);
     next = *d;
     for (i = 0; i < d->n_phases; i++) {
         const Model *m = &models[d->which[i]];
+        const Tf *tfs[5];
+        const Coef *cs[5];
         if (m->J == d->designed[i][0] && m->B == d->designed[i][1]) continue;
         if (design_phase(v, &next, i, m, d->which[i], why, size) != 0) return -1;
+        tfs[0] = &next.ff[i]; tfs[1] = &next.ffp[i]; tfs[2] = &next.fth[i]; tfs[3] = &next.fu[i];
+        tfs[4] = &next.psi[i];
+        cs[0] = &d->c_ff; cs[1] = &d->c_ffp; cs[2] = &d->c_fth; cs[3] = &d->c_fu; cs[4] = &d->c_psi;
+        for (j = 0; j < 5; j++)
+            if (tfs[j]->nn > cs[j]->nx + 1 || tfs[j]->nd > cs[j]->ny + 1) {
+                char a[CS_NUM_SIZE], b[CS_NUM_SIZE];
+                snprintf(why, size, "ValueError: " MSG_MODEL_FIT, NAMES[d->which[i]], cs_num(m->J, a), cs_num(m->B, b),
+                         LABELS[j], tfs[j]->nn, tfs[j]->nd, cs[j]->nx + 1, cs[j]->ny + 1);
+                return -1;
+            }
         next.designed[i][0] = m->J;
         next.designed[i][1] = m->B;
         changed = 1;
     }
     if (!changed) return 0;
     copies = next.c_ff.copies;
-    switched(next.ff, next.n_phases, copies, &next.c_ff);
-    switched(next.ffp, next.n_phases, copies, &next.c_ffp);
-    switched(next.fth, next.n_phases, copies, &next.c_fth);
-    switched(next.fu, next.n_phases, copies, &next.c_fu);
-    switched(next.psi, next.n_phases, copies, &next.c_psi);
+    switched(next.ff, next.n_phases, copies, d->c_ff.nx + 1, d->c_ff.ny + 1, &next.c_ff);
+    switched(next.ffp, next.n_phases, copies, d->c_ffp.nx + 1, d->c_ffp.ny + 1, &next.c_ffp);
+    switched(next.fth, next.n_phases, copies, d->c_fth.nx + 1, d->c_fth.ny + 1, &next.c_fth);
+    switched(next.fu, next.n_phases, copies, d->c_fu.nx + 1, d->c_fu.ny + 1, &next.c_fu);
+    switched(next.psi, next.n_phases, copies, d->c_psi.nx + 1, d->c_psi.ny + 1, &next.c_psi);
     *d = next;
     return 0;
 }
