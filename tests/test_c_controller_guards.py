@@ -110,3 +110,12 @@ def test_a_model_that_needs_longer_filters_is_refused_by_both_fmus_alike(make_sl
         reasons.append(next(e for e in s.errors() if "needs a f_theta filter" in e))
     text = MESSAGES["model_fit"] % ("swing", "0.0085", "3.0", "f_theta", 5, 5, 5, 4)
     assert all(text in r for r in reasons), reasons
+
+
+def test_an_infinite_pd_gain_is_refused_at_initialisation_like_the_python_fmu(make_slave):
+    """mode pd, Ts = 1e-310 s, Kd = 1e4: both FMUs refuse fmi2ExitInitializationMode with the
+    same text (tests/test_c_controller_fmi.py's comparison of refusals)."""
+    c, p = make_slave("GacppControllerC", "c"), make_slave("GacppController", "p")
+    for s in (c, p):
+        assert s.init(mode="pd", Ts=1e-310, Kd=1e4)[-1] == 3, s.logs
+    assert c.errors()[-1] == p.errors()[-1] and "gives the PD a gain Kd/Ts that is not finite" in c.errors()[-1]

@@ -103,3 +103,13 @@ def test_a_model_that_needs_longer_filters_is_refused_before_any_filter_changes(
     with pytest.raises(ValueError, match=r"the swing model \(J=0.0085, B=3.0\) needs a f_theta filter of 5 and 5 "):
         ctl.set_nominal("swing", 0.0085, 3.0)
     assert ([(f.b0, f.bt, f.at) for f in ctl._filters()], ctl.nominal) == before
+
+
+@pytest.mark.parametrize("mode", ["pd", "gacpp"])
+def test_a_sampling_period_that_makes_the_pd_gain_infinite_is_refused_at_configuration(mode):
+    """Ts = 1e-310 s (in its range) with Kd = 1e4: Kd/Ts overflows; refused naming Kd and Ts
+    rather than accepted and every step then failing with a non-finite torque."""
+    with pytest.raises(ValueError, match=r"^Kd=10000.0 over Ts=1e-310 s gives the PD a gain Kd/Ts that is not "
+                                         r"finite \(k0=inf\)"):
+        GacppController(mode=mode, Ts=1e-310, Kd=1e4)
+    GacppController(mode="pd", Ts=1e-310, Kd=0.0, Kp=10.0).step(0.1, 0.0, True)  # no Kd: finite gains

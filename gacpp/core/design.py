@@ -110,6 +110,7 @@ __all__ = [
 MESSAGES = MappingProxyType({
     "dither": "dither_amplitude must be in [0, tau_max = %s] N m, got %s",
     "gains": "Kp and Kd cannot both be 0",
+    "pd_gain": "Kd=%s over Ts=%s s gives the PD a gain Kd/Ts that is not finite (k0=%s): Ts is too small for this Kd",
     "nyquist": "q_cutoff_hz must be > 0 and below the Nyquist frequency %g Hz (Ts = %g s), got %s",
     "q_order": "q_order must be an integer from 1 to 8, got %s",
     "q_rel_degree": "q_rel_degree must be an integer from 0 to q_order=%d, got %s",
@@ -422,14 +423,20 @@ def dob_filters(model: DiscreteModel, q: TF, form: str | None, alpha0: float = -
 
 
 def pd_filter(Kp: float, Kd: float, Ts: float) -> tuple[float, float]:
-    """PD with backward difference, ``Cfb = Kp + Kd (1 - z^-1) / Ts``, as ``(k0, k1)`` of ``k0 + k1 z^-1``."""
+    """PD with backward difference, ``Cfb = Kp + Kd (1 - z^-1) / Ts``, as ``(k0, k1)`` of ``k0 + k1 z^-1``.
+
+    ValueError for a negative or non-finite gain, both gains 0, or gains ``k0``, ``k1`` that are
+    not finite (``Kd / Ts`` overflows for a Ts of about 1e-310 s) [N m/rad]."""
     Ts = check_sampling_period(Ts)
     for name, v in (("Kp", Kp), ("Kd", Kd)):
         if not math.isfinite(float(v)) or float(v) < 0.0:
             raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
     if Kp == 0.0 and Kd == 0.0:
         raise ValueError(MESSAGES["gains"])
-    return float(Kp) + float(Kd) / Ts, -float(Kd) / Ts
+    k0, k1 = float(Kp) + float(Kd) / Ts, -float(Kd) / Ts
+    if not (math.isfinite(k0) and math.isfinite(k1)):  # a subnormal Ts: every torque would be refused
+        raise ValueError(MESSAGES["pd_gain"] % (repr(float(Kd)), repr(Ts), repr(k0)))
+    return k0, k1
 
 
 def pd_zero(Kp: float, Kd: float, Ts: float) -> float:

@@ -50,6 +50,8 @@
  * (tests/test_parameters.py compares them); each is logged after "ValueError: ". */
 #define MSG_DITHER "dither_amplitude must be in [0, tau_max = %s] N m, got %s"
 #define MSG_GAINS "Kp and Kd cannot both be 0"
+#define MSG_PD_GAIN "Kd=%s over Ts=%s s gives the PD a gain Kd/Ts that is not finite (k0=%s): Ts is too small for " \
+    "this Kd"
 #define MSG_NYQUIST "q_cutoff_hz must be > 0 and below the Nyquist frequency %g Hz (Ts = %g s), got %s"
 #define MSG_Q_ORDER "q_order must be an integer from 1 to 8, got %s"
 #define MSG_Q_REL_DEGREE "q_rel_degree must be an integer from 0 to q_order=%d, got %s"
@@ -497,6 +499,11 @@ static int design(const Vars *v, Design *d, char *why, size_t size)
     }
     d->k0 = v->Kp + v->Kd / v->Ts;
     d->k1 = -v->Kd / v->Ts;
+    if (!(isfinite(d->k0) && isfinite(d->k1))) { /* a subnormal Ts: every torque would be refused */
+        char c[CS_NUM_SIZE];
+        snprintf(why, size, "ValueError: " MSG_PD_GAIN, cs_num(v->Kd, a), cs_num(v->Ts, b), cs_num(d->k0, c));
+        return -1;
+    }
     d->dob = v->mode != MODE_PD;
     d->use_ff = d->dob && v->feedforward;
     d->psi_on = v->mode == MODE_GACPP;
