@@ -2,7 +2,7 @@
 
 The paper identifies J and B offline and runs GACPP on fixed phase models. The loop's stability
 depends almost only on the ratio nominal B / true B (the project's loop analysis of the walkon
-plant: the swing loop is unstable from a ratio of about 1.8, stance from about 2.5; J between
+plant: the swing loop is unstable from a ratio of about 1.8, stance from about 2.1; J between
 0.25 and 4 times the true value barely matters, and a B ratio of 0.8 gives the swing loop its
 fastest poles). A wearer lighter than Table 2 therefore makes the fixed controller bang between
 the torque limits. :class:`Adaptation` estimates J and B of each phase while the controller
@@ -34,6 +34,14 @@ Per sample k (after the controller computed ``tau[k]``):
 * an update is applied from the next sample on: the controller redesigns the phase's filters
   (plain floats) and keeps their memory (serial switching's rule: past outputs are treated as
   the new model's), so the change is bumpless.
+
+The standard errors are those of :meth:`PhaseRLS.covariance`, the forgetting factor's discounted
+sums taken as if they were plain ones. With ``adapt_forgetting`` lambda < 1 that overstates the
+spread of the estimate by about ``sqrt(1 + lambda)`` (a Monte Carlo of the estimator: 1.46 to
+1.51 times the true spread at lambda = 0.9995, 0.93 to 0.97 at lambda = 1), so the test is
+conservative: ``adapt_max_rel_se = 0.25`` acts like a bound of about 0.18 on the true relative
+error. The computation is kept as it is (the measurements of docs/adaptation.md are made with
+it); read the bound accordingly.
 
 Everything per sample is a fixed number of float operations; a check costs a few hundred, a
 redesign of one phase a few thousand: the C controller (fmu_src/native/GacppControllerC)

@@ -40,11 +40,16 @@ ZPETC).  In powers of ``z^-1``, with ``Gn = z^-1 (b1 + b0 z^-1) / Ao`` and ``Cfb
 
 Its only poles are
 the origin and the PD zero ``Kd / (Kp Ts + Kd)`` (0.5 at the paper's gains and 1 kHz) — stable and
-far from z = -1.  It needs the reference two samples ahead.  The controller sees only the present
-reference (the role contract has no preview signal), so the two-sample preview is obtained by
-polynomial extrapolation of the past references (order 3 by default: error ``O(Ts^4 theta''''``),
-about 1e-9 rad on the default gait).  ``ff_extrapolation = -1`` uses the reference delayed by two
-samples instead (exactly causal, two samples of lag).
+far from z = -1 for ``Kp > 0``.  ``Kp = 0`` (allowed) puts the PD zero at z = 1; there
+``Ao + z^-1 Bo Cfb`` vanishes too (``Ao(1) = 0``, ``Cfb(1) = Kp = 0``), so the pole is cancelled
+and ``Ff`` stays bounded, but only as far as the rounding of the two factors agrees: a marginal
+cancellation, not a margin (on a 20 s sine reference its output equals that of ``Kp = 1e-6`` to
+1e-5 rad).  It needs the reference two samples ahead: the controller uses the pattern's
+``theta_ref_preview`` when the master connects it (``ff_preview``, on by default); without it the
+two-sample preview is obtained by polynomial extrapolation of the past references (order 3 by
+default: error ``O(Ts^4 theta''''``), about 1e-9 rad on the default gait).
+``ff_extrapolation = -1`` uses the reference delayed by two samples instead (exactly causal, two
+samples of lag).
 
 A known transport delay (``loop_delay``)
 ----------------------------------------

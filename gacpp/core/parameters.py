@@ -214,7 +214,8 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("adapt_min_excitation", "Real", 1e-6, "1", 0.0, 1.0,
               description="least determinant of the regressors' correlation matrix for an update"),
     Parameter("adapt_max_rel_se", "Real", 0.25, "1", 0.0, 10.0, True,
-              description="largest relative standard error of an estimate used for an update"),
+              description="largest relative standard error of an estimate used for an update (the online errors "
+                          "are about sqrt(1 + adapt_forgetting) times the true spread: 0.25 acts like 0.18)"),
     Parameter("adapt_min_factor", "Real", 0.2, "1", 0.0, 1.0, True,
               description="lower bound of a nominal J or B, times its initial value"),
     Parameter("adapt_max_factor", "Real", 5.0, "1", 1.0, 1000.0,

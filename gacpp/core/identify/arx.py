@@ -425,7 +425,12 @@ class PhaseRLS:
         return sigma**2 * Q @ self._sym(self._Szz) @ Q.T
 
     def standard_errors(self) -> tuple[float, float]:
-        """Approximate standard errors ``(se_J [kg m^2], se_B [N m s/rad])`` (delta method)."""
+        """Approximate standard errors ``(se_J [kg m^2], se_B [N m s/rad])`` (delta method).
+
+        The discounted sums are taken as plain ones: with a forgetting factor ``lam < 1`` the
+        errors overstate the estimate's spread by about ``sqrt(1 + lam)`` (1.46 to 1.51 times
+        at 0.9995 in a Monte Carlo of this estimator, 0.93 to 0.97 at 1), i.e. conservative.
+        """
         th = tuple(self._th_iv if self.method == "iv" else self._th_ls)
         J, B, dJ, dB = _jb_and_gradient(th, self.Ts)
         if dJ is None:
