@@ -2,7 +2,7 @@
 
 The paper identifies J and B offline and runs GACPP on fixed phase models. The loop's stability
 depends almost only on the ratio nominal B / true B (the project's loop analysis of the walkon
-plant: the swing loop is unstable from a ratio of about 1.8, stance from about 2.5; J between
+plant: the swing loop is unstable from a ratio of about 1.8, stance from about 2.1; J between
 0.25 and 4 times the true value barely matters, and a B ratio of 0.8 gives the swing loop its
 fastest poles). A wearer lighter than Table 2 therefore makes the fixed controller bang between
 the torque limits. :class:`Adaptation` estimates J and B of each phase while the controller
@@ -25,7 +25,8 @@ Per sample k (after the controller computed ``tau[k]``):
   ``adapt_min_excitation``, a relative standard error of B at most ``adapt_max_rel_se``. Then
   the nominal B becomes ``adapt_b_margin`` times the estimate (below 1: the side where the loop
   has its margin), held within ``[adapt_min_factor, adapt_max_factor]`` times the phase's
-  initial B and moved by at most ``x adapt_rate_up`` or ``/ adapt_rate_down`` per update. With
+  initial B, moved by at most ``x adapt_rate_up`` or ``/ adapt_rate_down`` per update and at
+  most the parameter table's maximum of ``B_<phase>`` (a host may feed it back). With
   ``adapt_J``, J follows its estimate the same way (its own standard error within the bound,
   the same bounds and rate limits), but only at a check where B moves by less than a factor
   ``B_SETTLED`` (1.05): B first, since B decides stability, and J is biased low by a compliant
@@ -33,6 +34,14 @@ Per sample k (after the controller computed ``tau[k]``):
 * an update is applied from the next sample on: the controller redesigns the phase's filters
   (plain floats) and keeps their memory (serial switching's rule: past outputs are treated as
   the new model's), so the change is bumpless.
+
+The standard errors are those of :meth:`PhaseRLS.covariance`, the forgetting factor's discounted
+sums taken as if they were plain ones. With ``adapt_forgetting`` lambda < 1 that overstates the
+spread of the estimate by about ``sqrt(1 + lambda)`` (a Monte Carlo of the estimator: 1.46 to
+1.51 times the true spread at lambda = 0.9995, 0.93 to 0.97 at lambda = 1), so the test is
+conservative: ``adapt_max_rel_se = 0.25`` acts like a bound of about 0.18 on the true relative
+error. The computation is kept as it is (the measurements of docs/adaptation.md are made with
+it); read the bound accordingly.
 
 Everything per sample is a fixed number of float operations; a check costs a few hundred, a
 redesign of one phase a few thousand: the C controller (fmu_src/native/GacppControllerC)
@@ -45,6 +54,7 @@ import math
 from typing import Any
 
 from gacpp.core.identify.arx import PhaseRLS
+from gacpp.core.parameters import BY_NAME
 
 __all__ = ["Adaptation", "quality", "GUARD", "B_SETTLED", "PHASE_INDEX"]
 
@@ -62,17 +72,22 @@ def quality(rls: PhaseRLS) -> tuple[float, float, float, float, float]:
     """``(excitation, J, B, se_J, se_B)`` of an estimator, in plain floats (the C port's order).
 
     ``excitation`` is the determinant of the correlation matrix of the regressors (velocity and
-    the two torques): 1 for uncorrelated regressors, 0 for collinear ones (a constant torque).
+    the two torques): 1 for uncorrelated regressors, 0 for collinear ones (a constant torque),
+    and 0 when a product of two of their sums of squares is not positive (it underflows for
+    regressors of about 1e-160).
     ``J``, ``B`` [kg m^2, N m s/rad] are NaN and the standard errors [same units] NaN while the
     estimate is not physical or has fewer than 4 rows (the delta method on the covariance of
-    :meth:`PhaseRLS.covariance`, written out).
+    :meth:`PhaseRLS.covariance`, written out); the standard errors are infinite when the residual
+    or the variance overflows (no NaN or overflow reads as "no uncertainty").
     """
     S = rls._Sxx
     d0, d1, d2 = S[0], S[3], S[5]
-    if d0 > 0.0 and d1 > 0.0 and d2 > 0.0:
-        c01 = S[1] / math.sqrt(d0 * d1)
-        c02 = S[2] / math.sqrt(d0 * d2)
-        c12 = S[4] / math.sqrt(d1 * d2)
+    p01, p02, p12 = d0 * d1, d0 * d2, d1 * d2
+    # a product of two positive sums can underflow to 0 (regressors of 1e-160): no excitation
+    if d0 > 0.0 and d1 > 0.0 and d2 > 0.0 and p01 > 0.0 and p02 > 0.0 and p12 > 0.0:
+        c01 = S[1] / math.sqrt(p01)
+        c02 = S[2] / math.sqrt(p02)
+        c12 = S[4] / math.sqrt(p12)
         exc = 1.0 + 2.0 * c01 * c02 * c12 - c01 * c01 - c02 * c02 - c12 * c12
         exc = exc if exc > 0.0 else 0.0
     else:
@@ -98,6 +113,8 @@ def quality(rls: PhaseRLS) -> tuple[float, float, float, float, float]:
         for j in range(3):
             acc += sym[i][j] * th[j]
         rss += th[i] * acc
+    if not math.isfinite(rss):  # the residual's sum overflowed: nothing bounds the estimate's spread
+        return exc, J, B, math.inf, math.inf
     var = (rss if rss > 0.0 else 0.0) / dof
     cov = _covariance(rls, var)
     dB = (-1.0 / s, -B / s, -B / s)
@@ -136,12 +153,16 @@ def _covariance(rls: PhaseRLS, var: float) -> list[list[float]]:
 
 
 def _quadratic(C: list[list[float]], g: tuple[float, float, float]) -> float:
+    """``g^T C g``, at least 0; infinite when it is not finite (an overflowed product: no bound on
+    the spread, so that the standard-error guard refuses the estimate)."""
     acc = 0.0
     for i in range(3):
         row = 0.0
         for j in range(3):
             row += C[i][j] * g[j]
         acc += g[i] * row
+    if not math.isfinite(acc):
+        return math.inf
     return acc if acc > 0.0 else 0.0
 
 
@@ -155,12 +176,15 @@ def _finite(rls: PhaseRLS) -> bool:
     return math.isfinite(total)
 
 
-def _limited(target: float, current: float, anchor: float, cfg) -> float:
-    """``target`` within the bounds around ``anchor`` and the rate limits around ``current``."""
+def _limited(target: float, current: float, anchor: float, cfg, most: float) -> float:
+    """``target`` within the bounds around ``anchor`` and the rate limits around ``current``, and
+    at most ``most`` (the parameter table's maximum of that J or B, so that a host can feed the
+    model in use back as the parameter)."""
     lo, hi = cfg.adapt_min_factor * anchor, cfg.adapt_max_factor * anchor
     value = lo if target < lo else hi if target > hi else target
     up, down = current * cfg.adapt_rate_up, current / cfg.adapt_rate_down
-    return up if value > up else down if value < down else value
+    value = up if value > up else down if value < down else value
+    return most if value > most else value
 
 
 class Adaptation:
@@ -264,11 +288,11 @@ class Adaptation:
             return None
         J0, B0 = current
         aJ, aB = self.anchor[phase]
-        B1 = _limited(cfg.adapt_b_margin * B, B0, aB, cfg)
+        B1 = _limited(cfg.adapt_b_margin * B, B0, aB, cfg, BY_NAME[f"B_{phase}"].max)
         J1 = J0
         settled = B0 / B_SETTLED <= B1 <= B0 * B_SETTLED
         if cfg.adapt_J and settled and se_J <= cfg.adapt_max_rel_se * J:
-            J1 = _limited(J, J0, aJ, cfg)
+            J1 = _limited(J, J0, aJ, cfg, BY_NAME[f"J_{phase}"].max)
         if (J1, B1) == (J0, B0):
             return None
         self.updates[phase] += 1
@@ -284,6 +308,12 @@ class Adaptation:
                 "phase": self._phase, "skip": self._skip, "open": self._open, "rows": list(self._rows)}
 
     def set_state(self, state: dict[str, Any]) -> None:
+        phase, skip, opened = int(state["phase"]), int(state["skip"]), bool(state["open"])
+        # phase -1 (no segment fed yet) has no segment open (the C port checks the same)
+        if phase not in (-1, 0, 1) or not 0 <= skip <= GUARD or (phase == -1 and opened):
+            raise ValueError(f"the adaptation's segment is out of range (phase={phase}, skip={skip}, "
+                             f"open={opened}; expected phase -1, 0 or 1, skip 0 to {GUARD}, no open segment "
+                             "at phase -1)")
         for ph in PHASE_INDEX:
             self.rls[ph].set_state(state["rls"][ph])
         self.anchor = {ph: (float(state["anchor"][ph][0]), float(state["anchor"][ph][1])) for ph in PHASE_INDEX}
@@ -295,5 +325,5 @@ class Adaptation:
         if len(taus) > self.cfg.adapt_delay + 1:
             raise ValueError("the adaptation's torque history is longer than adapt_delay + 1")
         self._taus = taus
-        self._phase, self._skip, self._open = int(state["phase"]), int(state["skip"]), bool(state["open"])
+        self._phase, self._skip, self._open = phase, skip, opened
         self._rows = [int(v) for v in state["rows"]]

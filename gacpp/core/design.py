@@ -40,11 +40,16 @@ ZPETC).  In powers of ``z^-1``, with ``Gn = z^-1 (b1 + b0 z^-1) / Ao`` and ``Cfb
 
 Its only poles are
 the origin and the PD zero ``Kd / (Kp Ts + Kd)`` (0.5 at the paper's gains and 1 kHz) — stable and
-far from z = -1.  It needs the reference two samples ahead.  The controller sees only the present
-reference (the role contract has no preview signal), so the two-sample preview is obtained by
-polynomial extrapolation of the past references (order 3 by default: error ``O(Ts^4 theta''''``),
-about 1e-9 rad on the default gait).  ``ff_extrapolation = -1`` uses the reference delayed by two
-samples instead (exactly causal, two samples of lag).
+far from z = -1 for ``Kp > 0``.  ``Kp = 0`` (allowed) puts the PD zero at z = 1; there
+``Ao + z^-1 Bo Cfb`` vanishes too (``Ao(1) = 0``, ``Cfb(1) = Kp = 0``), so the pole is cancelled
+and ``Ff`` stays bounded, but only as far as the rounding of the two factors agrees: a marginal
+cancellation, not a margin (on a 20 s sine reference its output equals that of ``Kp = 1e-6`` to
+1e-5 rad).  It needs the reference two samples ahead: the controller uses the pattern's
+``theta_ref_preview`` when the master connects it (``ff_preview``, on by default); without it the
+two-sample preview is obtained by polynomial extrapolation of the past references (order 3 by
+default: error ``O(Ts^4 theta''''``), about 1e-9 rad on the default gait).
+``ff_extrapolation = -1`` uses the reference delayed by two samples instead (exactly causal, two
+samples of lag).
 
 A known transport delay (``loop_delay``)
 ----------------------------------------
@@ -110,6 +115,7 @@ __all__ = [
 MESSAGES = MappingProxyType({
     "dither": "dither_amplitude must be in [0, tau_max = %s] N m, got %s",
     "gains": "Kp and Kd cannot both be 0",
+    "pd_gain": "Kd=%s over Ts=%s s gives the PD a gain Kd/Ts that is not finite (k0=%s): Ts is too small for this Kd",
     "nyquist": "q_cutoff_hz must be > 0 and below the Nyquist frequency %g Hz (Ts = %g s), got %s",
     "q_order": "q_order must be an integer from 1 to 8, got %s",
     "q_rel_degree": "q_rel_degree must be an integer from 0 to q_order=%d, got %s",
@@ -123,6 +129,8 @@ MESSAGES = MappingProxyType({
               "unstable",
     "model": "the %s model (J=%s, B=%s) has no ZOH model at Ts=%s with finite b1 > 0, b0 >= 0 and 0 <= p < 1 "
              "(got b1=%s, b0=%s, p=%s): B/J is out of the range double precision resolves at this Ts",
+    "model_fit": "the %s model (J=%s, B=%s) needs a %s filter of %d and %d coefficients, longer than the %d and %d "
+                 "the design made at initialisation (a model whose b0 is 0 has shorter filters)",
 })
 
 #: Allowance-filter forms: ``None`` (conventional DOB), the paper's eq. (5), DC-matched.
@@ -420,14 +428,20 @@ def dob_filters(model: DiscreteModel, q: TF, form: str | None, alpha0: float = -
 
 
 def pd_filter(Kp: float, Kd: float, Ts: float) -> tuple[float, float]:
-    """PD with backward difference, ``Cfb = Kp + Kd (1 - z^-1) / Ts``, as ``(k0, k1)`` of ``k0 + k1 z^-1``."""
+    """PD with backward difference, ``Cfb = Kp + Kd (1 - z^-1) / Ts``, as ``(k0, k1)`` of ``k0 + k1 z^-1``.
+
+    ValueError for a negative or non-finite gain, both gains 0, or gains ``k0``, ``k1`` that are
+    not finite (``Kd / Ts`` overflows for a Ts of about 1e-310 s) [N m/rad]."""
     Ts = check_sampling_period(Ts)
     for name, v in (("Kp", Kp), ("Kd", Kd)):
         if not math.isfinite(float(v)) or float(v) < 0.0:
             raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
     if Kp == 0.0 and Kd == 0.0:
         raise ValueError(MESSAGES["gains"])
-    return float(Kp) + float(Kd) / Ts, -float(Kd) / Ts
+    k0, k1 = float(Kp) + float(Kd) / Ts, -float(Kd) / Ts
+    if not (math.isfinite(k0) and math.isfinite(k1)):  # a subnormal Ts: every torque would be refused
+        raise ValueError(MESSAGES["pd_gain"] % (repr(float(Kd)), repr(Ts), repr(k0)))
+    return k0, k1
 
 
 def pd_zero(Kp: float, Kd: float, Ts: float) -> float:

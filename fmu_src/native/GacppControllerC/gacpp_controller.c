@@ -50,6 +50,8 @@
  * (tests/test_parameters.py compares them); each is logged after "ValueError: ". */
 #define MSG_DITHER "dither_amplitude must be in [0, tau_max = %s] N m, got %s"
 #define MSG_GAINS "Kp and Kd cannot both be 0"
+#define MSG_PD_GAIN "Kd=%s over Ts=%s s gives the PD a gain Kd/Ts that is not finite (k0=%s): Ts is too small for " \
+    "this Kd"
 #define MSG_NYQUIST "q_cutoff_hz must be > 0 and below the Nyquist frequency %g Hz (Ts = %g s), got %s"
 #define MSG_Q_ORDER "q_order must be an integer from 1 to 8, got %s"
 #define MSG_Q_REL_DEGREE "q_rel_degree must be an integer from 0 to q_order=%d, got %s"
@@ -63,6 +65,8 @@
     "DOB would be unstable"
 #define MSG_MODEL "the %s model (J=%s, B=%s) has no ZOH model at Ts=%s with finite b1 > 0, b0 >= 0 and 0 <= p < 1 " \
     "(got b1=%s, b0=%s, p=%s): B/J is out of the range double precision resolves at this Ts"
+#define MSG_MODEL_FIT "the %s model (J=%s, B=%s) needs a %s filter of %d and %d coefficients, longer than the %d " \
+    "and %d the design made at initialisation (a model whose b0 is 0 has shorter filters)"
 
 #define MAX_DELAY 5    /* gacpp.core.parameters.MAX_LOOP_DELAY */
 #define MAXC 16        /* coefficients of one filter (feedforward with extrapolation 6: 11, + the loop delay) */
@@ -445,10 +449,11 @@ static int dob(const Model *m, const Tf *q, int form, double alpha0, int delay, 
     return 0;
 }
 
-/* filters.SwitchedFilter's coefficients of the phases' filters */
-static void switched(const Tf *tf, int n_phases, int copies, Coef *c)
+/* filters.SwitchedFilter's coefficients of the phases' filters, holding at least nb and na
+ * coefficients (a redesign keeps the lengths the initial design made, as set_phase does) */
+static void switched(const Tf *tf, int n_phases, int copies, int nb, int na, Coef *c)
 {
-    int ph, i, nb = 0, na = 0;
+    int ph, i;
     memset(c, 0, sizeof *c);
     for (ph = 0; ph < n_phases; ph++) {
         if (tf[ph].nn > nb) nb = tf[ph].nn;
@@ -494,6 +499,11 @@ static int design(const Vars *v, Design *d, char *why, size_t size)
     }
     d->k0 = v->Kp + v->Kd / v->Ts;
     d->k1 = -v->Kd / v->Ts;
+    if (!(isfinite(d->k0) && isfinite(d->k1))) { /* a subnormal Ts: every torque would be refused */
+        char c[CS_NUM_SIZE];
+        snprintf(why, size, "ValueError: " MSG_PD_GAIN, cs_num(v->Kd, a), cs_num(v->Ts, b), cs_num(d->k0, c));
+        return -1;
+    }
     d->dob = v->mode != MODE_PD;
     d->use_ff = d->dob && v->feedforward;
     d->psi_on = v->mode == MODE_GACPP;
@@ -522,11 +532,11 @@ static int design(const Vars *v, Design *d, char *why, size_t size)
         d->designed[ph][1] = m->B;
     }
     copies = (d->n_phases > 1 && v->switching == 1) ? d->n_phases : 1;
-    switched(d->ff, d->n_phases, copies, &d->c_ff);
-    switched(d->ffp, d->n_phases, copies, &d->c_ffp);
-    switched(d->fth, d->n_phases, copies, &d->c_fth);
-    switched(d->fu, d->n_phases, copies, &d->c_fu);
-    switched(d->psi, d->n_phases, copies, &d->c_psi);
+    switched(d->ff, d->n_phases, copies, 0, 0, &d->c_ff);
+    switched(d->ffp, d->n_phases, copies, 0, 0, &d->c_ffp);
+    switched(d->fth, d->n_phases, copies, 0, 0, &d->c_fth);
+    switched(d->fu, d->n_phases, copies, 0, 0, &d->c_fu);
+    switched(d->psi, d->n_phases, copies, 0, 0, &d->c_psi);
     return 0;
 }
 
@@ -589,27 +599,41 @@ static void models_of(const double nominal[2][2], double Ts, Model out[3])
  * ValueError's text) nothing changes */
 static int redesign(const Vars *v, Design *d, const double nominal[2][2], char *why, size_t size)
 {
+    static const char *const NAMES[3] = {"stance", "swing", "mean"};
+    static const char *const LABELS[5] = {"ff", "ff_preview", "f_theta", "f_u", "psi"}; /* controller._FILTERS */
     Design next;
     Model models[3];
-    int i, changed = 0, copies;
+    int i, j, changed = 0, copies;
     if (!d->dob) return 0;
     models_of(nominal, v->Ts, models);
     next = *d;
     for (i = 0; i < d->n_phases; i++) {
         const Model *m = &models[d->which[i]];
+        const Tf *tfs[5];
+        const Coef *cs[5];
         if (m->J == d->designed[i][0] && m->B == d->designed[i][1]) continue;
         if (design_phase(v, &next, i, m, d->which[i], why, size) != 0) return -1;
+        tfs[0] = &next.ff[i]; tfs[1] = &next.ffp[i]; tfs[2] = &next.fth[i]; tfs[3] = &next.fu[i];
+        tfs[4] = &next.psi[i];
+        cs[0] = &d->c_ff; cs[1] = &d->c_ffp; cs[2] = &d->c_fth; cs[3] = &d->c_fu; cs[4] = &d->c_psi;
+        for (j = 0; j < 5; j++)
+            if (tfs[j]->nn > cs[j]->nx + 1 || tfs[j]->nd > cs[j]->ny + 1) {
+                char a[CS_NUM_SIZE], b[CS_NUM_SIZE];
+                snprintf(why, size, "ValueError: " MSG_MODEL_FIT, NAMES[d->which[i]], cs_num(m->J, a), cs_num(m->B, b),
+                         LABELS[j], tfs[j]->nn, tfs[j]->nd, cs[j]->nx + 1, cs[j]->ny + 1);
+                return -1;
+            }
         next.designed[i][0] = m->J;
         next.designed[i][1] = m->B;
         changed = 1;
     }
     if (!changed) return 0;
     copies = next.c_ff.copies;
-    switched(next.ff, next.n_phases, copies, &next.c_ff);
-    switched(next.ffp, next.n_phases, copies, &next.c_ffp);
-    switched(next.fth, next.n_phases, copies, &next.c_fth);
-    switched(next.fu, next.n_phases, copies, &next.c_fu);
-    switched(next.psi, next.n_phases, copies, &next.c_psi);
+    switched(next.ff, next.n_phases, copies, d->c_ff.nx + 1, d->c_ff.ny + 1, &next.c_ff);
+    switched(next.ffp, next.n_phases, copies, d->c_ffp.nx + 1, d->c_ffp.ny + 1, &next.c_ffp);
+    switched(next.fth, next.n_phases, copies, d->c_fth.nx + 1, d->c_fth.ny + 1, &next.c_fth);
+    switched(next.fu, next.n_phases, copies, d->c_fu.nx + 1, d->c_fu.ny + 1, &next.c_fu);
+    switched(next.psi, next.n_phases, copies, d->c_psi.nx + 1, d->c_psi.ny + 1, &next.c_psi);
     *d = next;
     return 0;
 }
@@ -785,6 +809,7 @@ static double quadratic(double C[3][3], const double g[3])
         for (j = 0; j < 3; j++) row += C[i][j] * g[j];
         acc += g[i] * row;
     }
+    if (!isfinite(acc)) return INFINITY; /* an overflowed product: no bound on the spread */
     return acc > 0.0 ? acc : 0.0;
 }
 
@@ -793,10 +818,11 @@ static void rls_quality(const Rls *r, double Ts, double q[5])
 {
     const double *S = r->Sxx, *Sy = r->Sxy, *th = r->th_iv;
     double d0 = S[0], d1 = S[3], d2 = S[5], exc, p, c1, c0, s, B, lnp, J, dof, rss, var, C[3][3], dB[3], dJ[3];
-    double sym[3][3];
+    double sym[3][3], p01 = d0 * d1, p02 = d0 * d2, p12 = d1 * d2;
     int i, j;
-    if (d0 > 0.0 && d1 > 0.0 && d2 > 0.0) {
-        double c01 = S[1] / sqrt(d0 * d1), c02 = S[2] / sqrt(d0 * d2), c12 = S[4] / sqrt(d1 * d2);
+    /* a product of two positive sums can underflow to 0 (regressors of 1e-160): no excitation */
+    if (d0 > 0.0 && d1 > 0.0 && d2 > 0.0 && p01 > 0.0 && p02 > 0.0 && p12 > 0.0) {
+        double c01 = S[1] / sqrt(p01), c02 = S[2] / sqrt(p02), c12 = S[4] / sqrt(p12);
         exc = 1.0 + 2.0 * c01 * c02 * c12 - c01 * c01 - c02 * c02 - c12 * c12;
         exc = exc > 0.0 ? exc : 0.0;
     } else {
@@ -824,6 +850,10 @@ static void rls_quality(const Rls *r, double Ts, double q[5])
         double acc = 0.0;
         for (j = 0; j < 3; j++) acc += sym[i][j] * th[j];
         rss += th[i] * acc;
+    }
+    if (!isfinite(rss)) { /* the residual's sum overflowed: nothing bounds the estimate's spread */
+        q[3] = q[4] = INFINITY;
+        return;
     }
     var = (rss > 0.0 ? rss : 0.0) / dof;
     rls_covariance(r, var, C);
@@ -854,14 +884,15 @@ static void adapt_reset(Adapt *a, const double nominal[2][2], double Ts)
     a->phase = -1;
 }
 
-/* adapt._limited */
-static double limited(const Vars *v, double target, double current, double anchor)
+/* adapt._limited; most: the variable table's maximum of that J or B (its max attribute) */
+static double limited(const Vars *v, double target, double current, double anchor, double most)
 {
     double lo = v->adapt_min_factor * anchor, hi = v->adapt_max_factor * anchor, value, up, down;
     value = target < lo ? lo : target > hi ? hi : target;
     up = current * v->adapt_rate_up;
     down = current / v->adapt_rate_down;
-    return value > up ? up : value < down ? down : value;
+    value = value > up ? up : value < down ? down : value;
+    return value > most ? most : value;
 }
 
 /* Adaptation._check of phase ph: 1 with the update in JB, or 0 */
@@ -872,10 +903,10 @@ static int adapt_check(const Vars *v, Adapt *a, int ph, const double current[2],
     if (a->rls[ph].rows_reset < (double)v->adapt_min_rows) return 0;
     rls_quality(&a->rls[ph], v->Ts, q);
     if (!(q[0] >= v->adapt_min_excitation && isfinite(q[1]) && q[4] <= v->adapt_max_rel_se * q[2])) return 0;
-    B1 = limited(v, v->adapt_b_margin * q[2], B0, a->anchor[ph][1]);
+    B1 = limited(v, v->adapt_b_margin * q[2], B0, a->anchor[ph][1], VARIABLES[ph ? VR_B_swing : VR_B_stance].max);
     J1 = J0;
     if (v->adapt_J && B0 / B_SETTLED <= B1 && B1 <= B0 * B_SETTLED && q[3] <= v->adapt_max_rel_se * q[1])
-        J1 = limited(v, q[1], J0, a->anchor[ph][0]);
+        J1 = limited(v, q[1], J0, a->anchor[ph][0], VARIABLES[ph ? VR_J_swing : VR_J_stance].max);
     if (J1 == J0 && B1 == B0) return 0;
     a->updates[ph] += 1.0;
     JB[0] = J1;
@@ -897,7 +928,7 @@ static int adapt_step(const Vars *v, Adapt *a, double theta, int stance, double 
         a->taus[n - 1] = tau;
     }
     if (ph != a->phase) {
-        if (a->open) { /* closes the segment's last interval */
+        if (a->open && a->phase >= 0) { /* closes the segment's last interval */
             Rls *last = &a->rls[a->phase];
             rls_update(last, theta, 0, 0.0, gravity_gain(v, a->phase), v->Ts, v->adapt_forgetting);
             if (!rls_finite(last)) {
@@ -1119,8 +1150,9 @@ static const char *memory_problem(const cs_instance *inst)
             !is_count(a->restarts[ph], 1e18) || !is_count(a->rows[ph], 1e9))
             return "an adaptation count is not a count";
     }
+    /* phase -1 (no segment fed yet) has no segment open: an open one would index the estimators at -1 */
     if (!is_count(a->ntaus, (double)v->adapt_delay + 1.0) || !is_count(a->skip, GUARD) || a->phase < -1 ||
-        a->phase > 1)
+        a->phase > 1 || (a->phase == -1 && a->open))
         return "the adaptation's segment is out of range";
     return NULL;
 }
