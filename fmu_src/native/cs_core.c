@@ -912,20 +912,37 @@ static const char *payload_problem(const unsigned char *payload, cs_instance *sc
     return problem;
 }
 
-/* Put a checked payload into the instance: like the Python base, setup runs again on the
- * restored parameters (it rebuilds the derived data), then variables and memory are restored. */
-static cs_status restore(cs_instance *inst, const unsigned char *payload)
+/* Restore a state's payload (SetFMUState): like the Python base, setup runs again on the restored
+ * parameters (it rebuilds the derived data), and variables and memory are those of the state.
+ * Everything is done on a scratch instance first (the checks of a deserialized state, then setup
+ * on a copy of the instance's derived data, so that a cache there stays warm); the instance takes
+ * the payload and the new derived data only when all passed. A refused state leaves the instance
+ * exactly as it was, in its own state machine state: the reason is logged, the error status
+ * returned, and the host can go on with it or restore another state. */
+static cs_status restore(cs_instance *inst, const char *call, const unsigned char *payload)
 {
     char why[CS_MESSAGE_SIZE];
-    memcpy(inst->payload, payload, inst->payload_size);
-    if (inst->core->setup_done) {
-        why[0] = '\0';
-        if (M->setup(inst, why, sizeof why) != CS_OK) {
-            inst->core->mode = M_INSTANTIATED; /* so that fail() records this reason */
-            return fail(inst, CS_TXT_SET_STATE ": the restored parameters are refused: %s", why);
-        }
-        memcpy(inst->payload, payload, inst->payload_size);
+    const char *problem;
+    cs_instance *scratch = new_instance("scratch", inst->allocate, inst->release);
+    if (scratch == NULL) {
+        log_msg(inst, CS_S_ERROR, "%s: out of memory; the instance is unchanged", call);
+        return CS_S_ERROR;
     }
+    if (M->derived_size) memcpy(scratch->derived, inst->derived, M->derived_size);
+    why[0] = '\0';
+    problem = payload_problem(payload, scratch, why, sizeof why);
+    if (problem != NULL) {
+        log_msg(inst, CS_S_ERROR, "%s: the state is refused, the instance is unchanged: %s", call, problem);
+        free_instance(scratch);
+        return CS_S_ERROR;
+    }
+    memcpy(inst->payload, payload, inst->payload_size); /* also leaves the error state */
+    if (inst->core->setup_done) { /* the derived data setup made from these parameters */
+        void *derived = inst->derived;
+        inst->derived = scratch->derived;
+        scratch->derived = derived;
+    }
+    free_instance(scratch);
     return CS_S_OK;
 }
 
@@ -950,7 +967,13 @@ static cs_status set_state(cs_instance *inst, const char *call, const void *stat
 {
     if (state == NULL) return fail(inst, "%s: the FMU state is a NULL pointer", call);
     if (!state_is_ours(state)) return fail(inst, "%s: not a state of this FMU", call);
-    return restore(inst, (const unsigned char *)state + sizeof(cs_header)); /* also leaves the error state */
+    if (((const cs_header *)state)->checksum != checksum_of((const unsigned char *)state + sizeof(cs_header),
+                                                            payload_size())) {
+        log_msg(inst, CS_S_ERROR, "%s: the state is refused, the instance is unchanged: corrupt state: the checksum "
+                "does not match", call);
+        return CS_S_ERROR;
+    }
+    return restore(inst, call, (const unsigned char *)state + sizeof(cs_header));
 }
 
 static cs_status free_state(cs_instance *inst, const char *call, void **state)

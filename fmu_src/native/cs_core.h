@@ -15,13 +15,16 @@
  * Boolean), the model's memory in another (``memory_size`` bytes, plain data only); both, with
  * the core's state machine, form the FMU state.  ``derived_size`` bytes hold what ``setup``
  * computes from the parameters (a design, caches): not part of the FMU state, rebuilt by
- * ``setup`` when a state is restored.
+ * ``setup`` when a state is restored. That ``setup`` runs in a scratch instance, on a copy of the
+ * instance's derived bytes, which the instance takes only when it succeeds: a pointer kept in the
+ * derived data must be one that ``setup`` itself sets.
  *
  * The rules are those of the project's Python slave base (fmu_src/base/slave.py): an illegal
  * call or refused value returns an error status (fmi2Error, fmi3Error) with the reason logged and
  * starts the error state, which only Reset and SetFMUState leave; a step that cannot be computed
- * returns a discard (Terminate stays legal); a fatal status is never returned.  See README.md
- * here.
+ * returns a discard (Terminate stays legal); a fatal status is never returned.  A state that
+ * SetFMUState refuses (its checksum, its contents, its parameters refused by ``setup``) returns
+ * an error status with the reason and leaves the instance as it was.  See README.md here.
  *
  * The build (gacpp/fmu/native.py) compiles one layer, the core and one model as a single
  * translation unit, which is also what a source FMU ships (sources/<model>.c): the layer's
