@@ -16,6 +16,7 @@
  * nothing.
  */
 
+#include <errno.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -321,24 +322,29 @@ static void free_instance(cs_instance *inst)
 
 static const char *value_problem(const cs_variable *v, double value, char *buf, size_t size);
 
-/* The folder of resources/ as a path: an FMI 2.0 file URI (file:///a/b, file:/a/b, %XX escapes)
- * or an FMI 3.0 path. 0 if it does not fit. */
-static int resource_folder(const char *location, char *path, size_t size)
+/* The folder of resources/ as a path. FMI 2.0 (is_uri) gives a URI: a file URI (file:///a/b,
+ * file://localhost/a/b, file:/a/b) is decoded (its %XX escapes), anything else is taken as a
+ * path. FMI 3.0 gives a native path, taken as it is ('%' is an ordinary character there).
+ * Trailing separators are dropped. 0 if it does not fit. */
+static int resource_folder(const char *location, int is_uri, char *path, size_t size)
 {
     size_t n = 0;
     const char *p = location;
-    if (strncmp(p, "file://", 7) == 0) {
+    int decode = 0;
+    if (is_uri && strncmp(p, "file://", 7) == 0) {
         p += 7;
         if (strncmp(p, "localhost/", 10) == 0) p += 9;
-    } else if (strncmp(p, "file:", 5) == 0) {
+        decode = 1;
+    } else if (is_uri && strncmp(p, "file:", 5) == 0) {
         p += 5;
+        decode = 1;
     }
 #if defined(_WIN32)
-    if (p[0] == '/' && p[1] != '\0' && p[2] == ':') p++; /* file:///C:/... */
+    if (decode && p[0] == '/' && p[1] != '\0' && p[2] == ':') p++; /* file:///C:/... */
 #endif
     for (; *p != '\0'; p++) {
         char c = *p;
-        if (c == '%' && p[1] != '\0' && p[2] != '\0') {
+        if (decode && c == '%' && p[1] != '\0' && p[2] != '\0') {
             char hex[3] = {p[1], p[2], '\0'};
             char *end;
             long code = strtol(hex, &end, 16);
@@ -413,27 +419,49 @@ static const char *bake_line(cs_instance *inst, char *line, char *why, size_t si
     return NULL;
 }
 
-/* Load resources/gacpp_start_values.txt of `location` when there is one, then apply the
- * defaults; 0 on success, else the reason in why. */
-static int load_start_values(cs_instance *inst, const char *location, char *why, size_t size)
+/* Load resources/gacpp_start_values.txt of `location` (is_uri: an FMI 2.0 URI, else an FMI 3.0
+ * path) when there is one, then apply the defaults; 0 on success, else the reason in why. No
+ * location, or no file there: nothing baked. A location too long for a path, or a file that is
+ * there but cannot be read, refuses the instantiation: its values must not be skipped silently. */
+static int load_start_values(cs_instance *inst, const char *location, int is_uri, char *why, size_t size)
 {
     char path[4096], *text, *line, *next;
     FILE *f;
     size_t n;
-    int number = 0;
+    int number = 0, unread;
     why[0] = '\0';
-    if (location == NULL || location[0] == '\0' || !resource_folder(location, path, sizeof path - 32)) return 0;
+    if (location == NULL || location[0] == '\0') return 0;
+    if (!resource_folder(location, is_uri, path, sizeof path - sizeof "/" CS_START_VALUES)) {
+        snprintf(why, size, "the resource location (%lu characters) is longer than the %lu of a path this FMU reads, "
+                 "so resources/" CS_START_VALUES " could not be looked for", (unsigned long)strlen(location),
+                 (unsigned long)(sizeof path - sizeof "/" CS_START_VALUES - 1));
+        return -1;
+    }
     strcat(path, "/" CS_START_VALUES);
+    errno = 0;
     f = fopen(path, "rb");
-    if (f == NULL) return 0; /* nothing baked */
+    if (f == NULL) {
+        if (errno == ENOENT || errno == ENOTDIR) return 0; /* nothing baked */
+        mark_cut(why, size, snprintf(why, size, "resources/" CS_START_VALUES " cannot be read: %s: %s", path,
+                                     strerror(errno)));
+        return -1;
+    }
     text = (char *)inst->allocate(CS_START_VALUES_MAX + 1, 1);
     if (text == NULL) {
         fclose(f);
         snprintf(why, size, CS_START_VALUES ": out of memory");
         return -1;
     }
+    errno = 0;
     n = fread(text, 1, CS_START_VALUES_MAX + 1, f);
+    unread = ferror(f);
+    if (unread) mark_cut(why, size, snprintf(why, size, "resources/" CS_START_VALUES " cannot be read: %s: %s", path,
+                                             errno != 0 ? strerror(errno) : "read error"));
     fclose(f);
+    if (unread) {
+        inst->release(text);
+        return -1;
+    }
     if (n > CS_START_VALUES_MAX) snprintf(why, size, CS_START_VALUES ": larger than %d bytes", CS_START_VALUES_MAX);
     text[n > CS_START_VALUES_MAX ? CS_START_VALUES_MAX : n] = '\0';
     for (line = text; why[0] == '\0' && line != NULL; line = next) {

@@ -61,7 +61,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                  fmuGUID != NULL ? fmuGUID : "(null)", M->guid);
     inst = text[0] == '\0' ? new_instance(instanceName, functions->allocateMemory, functions->freeMemory) : NULL;
     if (inst == NULL && text[0] == '\0') snprintf(text, sizeof text, "fmi2Instantiate: out of memory");
-    if (inst != NULL && load_start_values(inst, fmuResourceLocation, text, sizeof text) != 0) {
+    if (inst != NULL && load_start_values(inst, fmuResourceLocation, 1, text, sizeof text) != 0) {
         free_instance(inst);
         inst = NULL;
     }

@@ -80,7 +80,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                  "%lu variables (a build error)", (unsigned long)CS_N_TYPE_FLAGS, (unsigned long)M->n_variables);
     inst = text[0] == '\0' ? new_instance(instanceName, NULL, NULL) : NULL;
     if (inst == NULL && text[0] == '\0') snprintf(text, sizeof text, "fmi3InstantiateCoSimulation: out of memory");
-    if (inst != NULL && load_start_values(inst, resourcePath, text, sizeof text) != 0) {
+    if (inst != NULL && load_start_values(inst, resourcePath, 0, text, sizeof text) != 0) {
         free_instance(inst);
         inst = NULL;
     }
