@@ -12,8 +12,10 @@
  *
  * They make exactly the FMI calls of the host's Python fallback, with the same arithmetic in
  * the same order (compiled with -ffp-contract=off), so both give the same numbers bit for bit
- * (tests/test_model_exchange.py). A failing FMI call or an exhausted budget of derivative
- * evaluations stops the loop; the host reports it. gacpp/cosim/model_exchange.py compiles this
+ * (tests/test_model_exchange.py). The FMI calls are made one per statement, in order; a call
+ * that returns a status above fmi2Warning stops the loop before the next one (the status kept
+ * is the worst of those returned, never an OR of them), as does an exhausted budget of
+ * derivative evaluations; the host reports it. gacpp/cosim/model_exchange.py compiles this
  * file once per source version, with the cache rules of the master's loop (gacpp/cosim/cloop.py).
  */
 
@@ -47,6 +49,14 @@ typedef struct {
     double fault_time;                  /* at what time */
 } GacppMe;
 
+/* Keep the worse of *st and status (fmi2OK < fmi2Warning < fmi2Discard < fmi2Error < fmi2Fatal);
+ * 1 when the call failed (above fmi2Warning), so that `bad(...) || bad(...)` stops at it. */
+static int bad(int *st, int status)
+{
+    if (status > *st) *st = status;
+    return status > fmi2Warning;
+}
+
 static int failed(GacppMe *me, int status, double t)
 {
     me->fault = FAULT_STATUS;
@@ -60,7 +70,7 @@ static int failed(GacppMe *me, int status, double t)
 GACPP_EXPORT int gacpp_me_rhs(double t, void *y, void *ydot, void *user_data)
 {
     GacppMe *me = (GacppMe *)user_data;
-    int st;
+    int st = fmi2OK;
     if (++me->evaluations > me->max_evaluations) {
         me->fault = FAULT_BUDGET;
         me->fault_time = t;
@@ -68,20 +78,22 @@ GACPP_EXPORT int gacpp_me_rhs(double t, void *y, void *ydot, void *user_data)
     }
     if (me->discrete) {
         me->array(ydot)[0] = 0.0;
-        st = me->set_time(me->c, t);
-        return st > fmi2Warning ? failed(me, st, t) : 0;
+        return bad(&st, me->set_time(me->c, t)) ? failed(me, st, t) : 0;
     }
-    st = me->set_time(me->c, t) | me->set_x(me->c, me->array(y), me->nx) | me->get_dx(me->c, me->array(ydot), me->nx);
-    return st > fmi2Warning ? failed(me, st, t) : 0; /* the statuses or-ed: above fmi2Warning when any one is */
+    if (bad(&st, me->set_time(me->c, t)) || bad(&st, me->set_x(me->c, me->array(y), me->nx)) ||
+        bad(&st, me->get_dx(me->c, me->array(ydot), me->nx)))
+        return failed(me, st, t);
+    return 0;
 }
 
 GACPP_EXPORT int gacpp_me_roots(double t, void *y, double *gout, void *user_data)
 {
     GacppMe *me = (GacppMe *)user_data;
-    int st = me->set_time(me->c, t);
-    if (!me->discrete) st |= me->set_x(me->c, me->array(y), me->nx);
-    st |= me->get_z(me->c, gout, me->nz);
-    return st > fmi2Warning ? failed(me, st, t) : 0;
+    int st = fmi2OK;
+    if (bad(&st, me->set_time(me->c, t)) || (!me->discrete && bad(&st, me->set_x(me->c, me->array(y), me->nx))) ||
+        bad(&st, me->get_z(me->c, gout, me->nz)))
+        return failed(me, st, t);
+    return 0;
 }
 
 /* ------------------------------------------------------------------------------------- RK4 */
@@ -104,25 +116,29 @@ static int rk4(GacppMe *me, double t, const double *x, double dt, int placed, do
     size_t i, nx = me->nx;
     double half = 0.5 * dt, sixth = dt / 6.0;
     double *k1 = k, *k2 = k + nx, *k3 = k + 2 * nx, *k4 = k + 3 * nx;
-    int st = 0;
+    int st = fmi2OK;
     me->evaluations += 4;
     if (me->evaluations > me->max_evaluations) {
         me->fault = FAULT_BUDGET;
         me->fault_time = t;
         return -1;
     }
-    if (!placed) st |= me->set_time(me->c, t) | me->set_x(me->c, x, nx);
-    st |= me->get_dx(me->c, k1, nx);
+    if (!placed && (bad(&st, me->set_time(me->c, t)) || bad(&st, me->set_x(me->c, x, nx)))) return failed(me, st, t);
+    if (bad(&st, me->get_dx(me->c, k1, nx))) return failed(me, st, t);
     for (i = 0; i < nx; i++) s[i] = x[i] + half * k1[i];
-    st |= me->set_time(me->c, t + half) | me->set_x(me->c, s, nx) | me->get_dx(me->c, k2, nx);
+    if (bad(&st, me->set_time(me->c, t + half)) || bad(&st, me->set_x(me->c, s, nx)) ||
+        bad(&st, me->get_dx(me->c, k2, nx)))
+        return failed(me, st, t);
     for (i = 0; i < nx; i++) s[i] = x[i] + half * k2[i];
-    st |= me->set_x(me->c, s, nx) | me->get_dx(me->c, k3, nx);
+    if (bad(&st, me->set_x(me->c, s, nx)) || bad(&st, me->get_dx(me->c, k3, nx))) return failed(me, st, t);
     for (i = 0; i < nx; i++) s[i] = x[i] + dt * k3[i];
-    st |= me->set_time(me->c, t + dt) | me->set_x(me->c, s, nx) | me->get_dx(me->c, k4, nx);
+    if (bad(&st, me->set_time(me->c, t + dt)) || bad(&st, me->set_x(me->c, s, nx)) ||
+        bad(&st, me->get_dx(me->c, k4, nx)))
+        return failed(me, st, t);
     for (i = 0; i < nx; i++) out[i] = x[i] + sixth * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    st |= me->set_x(me->c, out, nx);
-    if (me->nz) st |= me->get_z(me->c, z, me->nz);
-    return st > fmi2Warning ? failed(me, st, t) : 0;
+    if (bad(&st, me->set_x(me->c, out, nx)) || (me->nz && bad(&st, me->get_z(me->c, z, me->nz))))
+        return failed(me, st, t);
+    return 0;
 }
 
 /* fmi2CompletedIntegratorStep: RK4_REACHED, RK4_STEP_EVENT, RK4_TERMINATE or RK4_FAILED. */
@@ -174,9 +190,10 @@ GACPP_EXPORT int gacpp_me_rk4(GacppMe *me, double *t, double *at, double target,
             }
             tc += hi;
             {
-                int st = me->set_time(me->c, tc) | me->set_x(me->c, x1, nx);
-                if (nz) st |= me->get_z(me->c, z1, nz);
-                if (st > fmi2Warning) return failed(me, st, tc);
+                int st = fmi2OK;
+                if (bad(&st, me->set_time(me->c, tc)) || bad(&st, me->set_x(me->c, x1, nx)) ||
+                    (nz && bad(&st, me->get_z(me->c, z1, nz))))
+                    return failed(me, st, tc);
             }
             for (i = 0; i < nx; i++) x[i] = x1[i];
             for (i = 0; i < nz; i++) z[i] = z1[i];
