@@ -10,12 +10,12 @@
  *   gacpp_me_rk4                   classic RK4 sub-steps to a target time, a sign change of the
  *                                  event indicators located by bisection on the step length
  *
- * They make exactly the FMI calls of the host's Python fallback, with the same arithmetic in
- * the same order (compiled with -ffp-contract=off), so both give the same numbers bit for bit
- * (tests/test_model_exchange.py). The FMI calls are made one per statement, in order; a call
- * that returns a status above fmi2Warning stops the loop before the next one (the status kept
- * is the worst of those returned, never an OR of them), as does an exhausted budget of
- * derivative evaluations; the host reports it. gacpp/cosim/model_exchange.py compiles this
+ * Up to a failing call they make exactly the FMI calls of the host's Python fallback, with the
+ * same arithmetic in the same order (compiled with -ffp-contract=off), so both give the same
+ * numbers bit for bit (tests/test_model_exchange.py). The FMI calls are made one per statement,
+ * in order (tests/test_me_steps_statuses.py); a call that returns a status above fmi2Warning
+ * stops the loop before the next one (the status kept is the worst of those returned, never an
+ * OR of them), as does an exhausted budget of derivative evaluations; the host reports it. gacpp/cosim/model_exchange.py compiles this
  * file once per source version, with the cache rules of the master's loop (gacpp/cosim/cloop.py).
  */
 
