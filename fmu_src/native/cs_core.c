@@ -16,6 +16,7 @@
  * nothing.
  */
 
+#include <errno.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -321,24 +322,29 @@ static void free_instance(cs_instance *inst)
 
 static const char *value_problem(const cs_variable *v, double value, char *buf, size_t size);
 
-/* The folder of resources/ as a path: an FMI 2.0 file URI (file:///a/b, file:/a/b, %XX escapes)
- * or an FMI 3.0 path. 0 if it does not fit. */
-static int resource_folder(const char *location, char *path, size_t size)
+/* The folder of resources/ as a path. FMI 2.0 (is_uri) gives a URI: a file URI (file:///a/b,
+ * file://localhost/a/b, file:/a/b) is decoded (its %XX escapes), anything else is taken as a
+ * path. FMI 3.0 gives a native path, taken as it is ('%' is an ordinary character there).
+ * Trailing separators are dropped. 0 if it does not fit. */
+static int resource_folder(const char *location, int is_uri, char *path, size_t size)
 {
     size_t n = 0;
     const char *p = location;
-    if (strncmp(p, "file://", 7) == 0) {
+    int decode = 0;
+    if (is_uri && strncmp(p, "file://", 7) == 0) {
         p += 7;
         if (strncmp(p, "localhost/", 10) == 0) p += 9;
-    } else if (strncmp(p, "file:", 5) == 0) {
+        decode = 1;
+    } else if (is_uri && strncmp(p, "file:", 5) == 0) {
         p += 5;
+        decode = 1;
     }
 #if defined(_WIN32)
-    if (p[0] == '/' && p[1] != '\0' && p[2] == ':') p++; /* file:///C:/... */
+    if (decode && p[0] == '/' && p[1] != '\0' && p[2] == ':') p++; /* file:///C:/... */
 #endif
     for (; *p != '\0'; p++) {
         char c = *p;
-        if (c == '%' && p[1] != '\0' && p[2] != '\0') {
+        if (decode && c == '%' && p[1] != '\0' && p[2] != '\0') {
             char hex[3] = {p[1], p[2], '\0'};
             char *end;
             long code = strtol(hex, &end, 16);
@@ -413,27 +419,49 @@ static const char *bake_line(cs_instance *inst, char *line, char *why, size_t si
     return NULL;
 }
 
-/* Load resources/gacpp_start_values.txt of `location` when there is one, then apply the
- * defaults; 0 on success, else the reason in why. */
-static int load_start_values(cs_instance *inst, const char *location, char *why, size_t size)
+/* Load resources/gacpp_start_values.txt of `location` (is_uri: an FMI 2.0 URI, else an FMI 3.0
+ * path) when there is one, then apply the defaults; 0 on success, else the reason in why. No
+ * location, or no file there: nothing baked. A location too long for a path, or a file that is
+ * there but cannot be read, refuses the instantiation: its values must not be skipped silently. */
+static int load_start_values(cs_instance *inst, const char *location, int is_uri, char *why, size_t size)
 {
     char path[4096], *text, *line, *next;
     FILE *f;
     size_t n;
-    int number = 0;
+    int number = 0, unread;
     why[0] = '\0';
-    if (location == NULL || location[0] == '\0' || !resource_folder(location, path, sizeof path - 32)) return 0;
+    if (location == NULL || location[0] == '\0') return 0;
+    if (!resource_folder(location, is_uri, path, sizeof path - sizeof "/" CS_START_VALUES)) {
+        snprintf(why, size, "the resource location (%lu characters) is longer than the %lu of a path this FMU reads, "
+                 "so resources/" CS_START_VALUES " could not be looked for", (unsigned long)strlen(location),
+                 (unsigned long)(sizeof path - sizeof "/" CS_START_VALUES - 1));
+        return -1;
+    }
     strcat(path, "/" CS_START_VALUES);
+    errno = 0;
     f = fopen(path, "rb");
-    if (f == NULL) return 0; /* nothing baked */
+    if (f == NULL) {
+        if (errno == ENOENT || errno == ENOTDIR) return 0; /* nothing baked */
+        mark_cut(why, size, snprintf(why, size, "resources/" CS_START_VALUES " cannot be read: %s: %s", path,
+                                     strerror(errno)));
+        return -1;
+    }
     text = (char *)inst->allocate(CS_START_VALUES_MAX + 1, 1);
     if (text == NULL) {
         fclose(f);
         snprintf(why, size, CS_START_VALUES ": out of memory");
         return -1;
     }
+    errno = 0;
     n = fread(text, 1, CS_START_VALUES_MAX + 1, f);
+    unread = ferror(f);
+    if (unread) mark_cut(why, size, snprintf(why, size, "resources/" CS_START_VALUES " cannot be read: %s: %s", path,
+                                             errno != 0 ? strerror(errno) : "read error"));
     fclose(f);
+    if (unread) {
+        inst->release(text);
+        return -1;
+    }
     if (n > CS_START_VALUES_MAX) snprintf(why, size, CS_START_VALUES ": larger than %d bytes", CS_START_VALUES_MAX);
     text[n > CS_START_VALUES_MAX ? CS_START_VALUES_MAX : n] = '\0';
     for (line = text; why[0] == '\0' && line != NULL; line = next) {
@@ -912,20 +940,37 @@ static const char *payload_problem(const unsigned char *payload, cs_instance *sc
     return problem;
 }
 
-/* Put a checked payload into the instance: like the Python base, setup runs again on the
- * restored parameters (it rebuilds the derived data), then variables and memory are restored. */
-static cs_status restore(cs_instance *inst, const unsigned char *payload)
+/* Restore a state's payload (SetFMUState): like the Python base, setup runs again on the restored
+ * parameters (it rebuilds the derived data), and variables and memory are those of the state.
+ * Everything is done on a scratch instance first (the checks of a deserialized state, then setup
+ * on a copy of the instance's derived data, so that a cache there stays warm); the instance takes
+ * the payload and the new derived data only when all passed. A refused state leaves the instance
+ * exactly as it was, in its own state machine state: the reason is logged, the error status
+ * returned, and the host can go on with it or restore another state. */
+static cs_status restore(cs_instance *inst, const char *call, const unsigned char *payload)
 {
     char why[CS_MESSAGE_SIZE];
-    memcpy(inst->payload, payload, inst->payload_size);
-    if (inst->core->setup_done) {
-        why[0] = '\0';
-        if (M->setup(inst, why, sizeof why) != CS_OK) {
-            inst->core->mode = M_INSTANTIATED; /* so that fail() records this reason */
-            return fail(inst, CS_TXT_SET_STATE ": the restored parameters are refused: %s", why);
-        }
-        memcpy(inst->payload, payload, inst->payload_size);
+    const char *problem;
+    cs_instance *scratch = new_instance("scratch", inst->allocate, inst->release);
+    if (scratch == NULL) {
+        log_msg(inst, CS_S_ERROR, "%s: out of memory; the instance is unchanged", call);
+        return CS_S_ERROR;
     }
+    if (M->derived_size) memcpy(scratch->derived, inst->derived, M->derived_size);
+    why[0] = '\0';
+    problem = payload_problem(payload, scratch, why, sizeof why);
+    if (problem != NULL) {
+        log_msg(inst, CS_S_ERROR, "%s: the state is refused, the instance is unchanged: %s", call, problem);
+        free_instance(scratch);
+        return CS_S_ERROR;
+    }
+    memcpy(inst->payload, payload, inst->payload_size); /* also leaves the error state */
+    if (inst->core->setup_done) { /* the derived data setup made from these parameters */
+        void *derived = inst->derived;
+        inst->derived = scratch->derived;
+        scratch->derived = derived;
+    }
+    free_instance(scratch);
     return CS_S_OK;
 }
 
@@ -950,7 +995,13 @@ static cs_status set_state(cs_instance *inst, const char *call, const void *stat
 {
     if (state == NULL) return fail(inst, "%s: the FMU state is a NULL pointer", call);
     if (!state_is_ours(state)) return fail(inst, "%s: not a state of this FMU", call);
-    return restore(inst, (const unsigned char *)state + sizeof(cs_header)); /* also leaves the error state */
+    if (((const cs_header *)state)->checksum != checksum_of((const unsigned char *)state + sizeof(cs_header),
+                                                            payload_size())) {
+        log_msg(inst, CS_S_ERROR, "%s: the state is refused, the instance is unchanged: corrupt state: the checksum "
+                "does not match", call);
+        return CS_S_ERROR;
+    }
+    return restore(inst, call, (const unsigned char *)state + sizeof(cs_header));
 }
 
 static cs_status free_state(cs_instance *inst, const char *call, void **state)
