@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Mapping
 
+from gacpp.cosim.params import parse_float, parse_int
 from gacpp.cosim.roles import (
     CONNECTIONS,
     OPTIONAL_CONTRACT,
@@ -39,7 +40,8 @@ from gacpp.cosim.roles import (
 )
 
 __all__ = ["Conversion", "Port", "Binding", "bind_role", "check_role", "links_of", "kind_of", "candidates",
-           "conversion_between", "HOST_OPTIONS", "MAX_SUBSTEPS", "parse_map", "SI_UNITS"]
+           "host_options", "conversion_between", "HOST_OPTIONS", "MAX_SUBSTEPS", "MAX_RTOL", "SOLVERS", "parse_map",
+           "SI_UNITS"]
 
 #: exponents of the SI base units (FMI's BaseUnit attributes, in their order)
 _DIMENSIONS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
@@ -59,6 +61,13 @@ HOST_OPTIONS = ("substeps", "interface", "solver", "solver_step", "rtol")
 
 #: the most sub-steps per communication step (each doStep ends in bounded time)
 MAX_SUBSTEPS = 10_000
+
+#: the Model Exchange host's integration methods: CVode (variable step, BDF) and classic RK4 at a
+#: fixed step (``solver_step``)
+SOLVERS = ("cvode", "rk4")
+
+#: the largest relative tolerance CVode is given (``rtol``)
+MAX_RTOL = 0.1
 
 _KINDS = {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": "Integer", "Enumeration": "Integer",
           "Boolean": "Boolean", "String": "String"}
@@ -116,6 +125,7 @@ class Binding:
     substeps: int = 1
     fmi: int = 2
     suggested: dict[str, str] = field(default_factory=dict)  # contract name -> the one candidate
+    options: dict = field(default_factory=dict)  # the host options given, typed (see host_options)
 
     @property
     def ok(self) -> bool:
@@ -154,6 +164,10 @@ def parse_map(items, *, roles=None) -> dict[str, dict[str, str]]:
         if role not in roles:
             raise ValueError(f"--map {text!r}: role {role!r} is not one of {roles}")
         _check_map_entry(role, name, variable.strip(), f"--map {text!r}")
+        given = out[role].get(name)
+        if given is not None and given != variable.strip():
+            raise ValueError(f"--map {role}.{name}={given} and --map {text!r}: two variables for {role}.{name}; "
+                             "give one")
         out[role][name] = variable.strip()
     return out
 
@@ -231,11 +245,48 @@ def _describe(cv: ContractVariable) -> str:
     return f"causality {cv.causality}, type {cv.type}{unit}"
 
 
+def host_options(role: str, options: Mapping | None) -> dict:
+    """The host options of :data:`HOST_OPTIONS` in ``options`` (text, as ``--set`` gives them, or
+    typed), typed and checked: ``substeps`` an integer from 1 to :data:`MAX_SUBSTEPS`,
+    ``interface`` cs or me, ``solver`` one of :data:`SOLVERS`, ``solver_step`` [s] a finite number
+    > 0, ``rtol`` in (0, :data:`MAX_RTOL`]. ValueError naming ``ROLE.OPTION``, the value and what is
+    expected otherwise; the other entries of ``options`` are left out."""
+    out: dict = {}
+    for name, value in (options or {}).items():
+        if value is not None and name in HOST_OPTIONS:
+            out[name] = _host_option(f"{role}.{name}", name, value)
+    if out.get("solver") == "rk4" and "solver_step" not in out:
+        raise ValueError(f"{role}.solver='rk4' needs {role}.solver_step (the fixed step in s, e.g. 1e-5)")
+    return out
+
+
+def _host_option(where: str, name: str, value):
+    """One host option typed, or ValueError naming ``where``, the value and what is expected."""
+    if name in ("interface", "solver"):
+        choices = ("cs", "me") if name == "interface" else SOLVERS
+        text = value.strip().lower() if isinstance(value, str) else None
+        if text not in choices:
+            raise ValueError(f"{where}={value!r}: expected one of {', '.join(choices)}")
+        return text
+    if name == "substeps":
+        expected, parse, within = f"an integer from 1 to {MAX_SUBSTEPS}", parse_int, (1, MAX_SUBSTEPS)
+    elif name == "rtol":
+        expected, parse, within = f"a relative tolerance in (0, {MAX_RTOL:g}]", parse_float, (0.0, MAX_RTOL)
+    else:  # solver_step
+        expected, parse, within = "a number of seconds > 0", parse_float, (0.0, math.inf)
+    try:
+        number = parse(value, where)
+    except ValueError:
+        number = None
+    low, high = within
+    if number is None or not (low <= number <= high if name == "substeps" else low < number <= high):
+        raise ValueError(f"{where}={value!r}: expected {expected}")
+    return number
+
+
 def _interface(md, role: str, options: Mapping, binding: Binding) -> None:
     wanted = options.get("interface")
     cs, me = getattr(md, "coSimulation", None), getattr(md, "modelExchange", None)
-    if wanted not in (None, "cs", "me"):
-        raise ValueError(f"{role}.interface={wanted!r}: expected cs or me")
     if wanted == "me" and me is None:
         binding.problems.append(Mismatch(role, "(model)", "a Model Exchange interface (interface=me)",
                                          "co-simulation only"))
@@ -248,19 +299,20 @@ def _interface(md, role: str, options: Mapping, binding: Binding) -> None:
     if binding.interface == "me" and role != "plant":
         binding.problems.append(Mismatch(role, "(model)", "a co-simulation interface (only a plant may be Model "
                                          "Exchange: the host integrates it)", "Model Exchange only"))
+    elif binding.interface == "me" and me is not None and binding.fmi == 3:
+        binding.problems.append(Mismatch(role, "(model)", "a co-simulation interface (the host integrates FMI 2.0 "
+                                         "Model Exchange FMUs only; an FMI 3.0 FMU needs a co-simulation interface)",
+                                         "FMI 3.0, " + ("Model Exchange only" if cs is None else "interface=me")))
     elif binding.interface == "me" and me is not None:
         step = options.get("solver_step")
-        solver = f"rk4, step {float(step):g} s" if step is not None else (options.get("solver") or "cvode")
+        solver = f"rk4, step {step:g} s" if step is not None else (options.get("solver") or "cvode")
         binding.notes.append(f"Model Exchange: integrated by the host between communication points ({solver}), "
                              "the inputs held")
 
 
 def _substeps(md, role: str, step_size: float | None, options: Mapping, binding: Binding) -> None:
-    given = options.get("substeps")
-    if given is not None:
-        k = int(given)
-        if not 1 <= k <= MAX_SUBSTEPS:
-            raise ValueError(f"{role}.substeps={given!r}: expected an integer from 1 to {MAX_SUBSTEPS}")
+    k = options.get("substeps")
+    if k is not None:
         binding.substeps = k
         if k > 1:
             binding.notes.append(f"stepped {k} times per communication step (substeps = {k})")
@@ -349,9 +401,9 @@ def bind_role(md, role: str, mapping: Mapping[str, str] | None = None, *, step_s
     mapping = dict(mapping or {})
     for name in mapping:
         _check_map_entry(role, name, mapping[name], f"map {role}.{name}")
-    options = dict(options or {})
+    options = host_options(role, options)
     version = str(getattr(md, "fmiVersion", ""))
-    binding = Binding(role, md, fmi=3 if version.startswith("3.") else 2)
+    binding = Binding(role, md, fmi=3 if version.startswith("3.") else 2, options=options)
     if not (version.startswith("2.") or version.startswith("3.")):
         binding.problems.append(Mismatch(role, "(model)", "FMI 2.0 or 3.0", f"FMI {version}"))
     _interface(md, role, options, binding)
@@ -360,13 +412,29 @@ def bind_role(md, role: str, mapping: Mapping[str, str] | None = None, *, step_s
         _bind_port(md, role, cv, mapping.get(cv.name, cv.name), cv.name in mapping, by_name, binding, True)
     for cv in OPTIONAL_CONTRACT[role]:
         _bind_port(md, role, cv, mapping.get(cv.name, cv.name), cv.name in mapping, by_name, binding, False)
+    _shared_variables(role, mapping, binding)
     _substeps(md, role, step_size, options, binding)
     bound = {p.variable.name for p in binding.ports.values()} | set(binding.suggested.values())
     for v in md.modelVariables:
         if v.causality == "input" and v.name not in bound:
-            binding.notes.append(f"input '{v.name}' is not part of the {role} role: it keeps its start value "
-                                 "unless another role outputs the same name")
+            binding.notes.append(f"input '{v.name}' is not part of the {role} role: it keeps its start value, unless "
+                                 "another role has an output of the same name and type that is not part of its role")
     return binding
+
+
+def _shared_variables(role: str, mapping: Mapping[str, str], binding: Binding) -> None:
+    """A Mismatch for each FMU variable that stands for two contract variables (the loop would
+    feed one input from two outputs, or read one output as two): naming the maps that do it."""
+    by_variable: dict[str, list[str]] = {}
+    for port in binding.ports.values():
+        by_variable.setdefault(port.variable.name, []).append(port.name)
+    for variable, names in by_variable.items():
+        if len(names) < 2:
+            continue
+        how = [f"--map {role}.{n}={variable}" if n in mapping else f"{n} by its own name" for n in names]
+        binding.problems.append(Mismatch(
+            role, names[-1], "an FMU variable of its own",
+            f"'{variable}', bound to {' and '.join(names)} ({', '.join(how)}): map each to its own variable"))
 
 
 def check_role(md, role: str, mapping: Mapping[str, str] | None = None, **kw) -> list[Mismatch]:
