@@ -21,6 +21,7 @@ __all__ = [
     "PackagingError",
     "FmuError",
     "UnsafeFmuError",
+    "LoopUnavailableError",
     "FmuBuildError",
     "MissingFileError",
     "PythonFmuNotFoundError",
@@ -70,6 +71,11 @@ class FmuError(GacppError, RuntimeError):
 
 class UnsafeFmuError(FmuError):
     """An FMU would make this process load a library from outside the FMU; it is refused."""
+
+
+class LoopUnavailableError(GacppError, RuntimeError):
+    """``GACPP_MASTER_LOOP=c`` asks for a compiled loop (the master's, or the Model Exchange
+    host's) that cannot be built or loaded here; the message names what is missing."""
 
 
 # -- making FMUs ---------------------------------------------------------------------------------

@@ -26,9 +26,10 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from third_party.build import build_plant
 
-from gacpp.cosim import check, cloop, model_exchange
+from gacpp.cosim import check, cloop, hosting, model_exchange
 from gacpp.cosim.hosting import HostedFmu, extract_fmu
 from gacpp.cosim.model_exchange import MAX_DERIVATIVE_EVALUATIONS, ModelExchangeFmu
+from gacpp.errors import GacppError
 from gacpp.toolchain import find_c_compiler
 
 pytestmark = pytest.mark.skipif(find_c_compiler() is None, reason="no C compiler (cc/gcc) on PATH")
@@ -509,3 +510,59 @@ def test_a_step_event_is_taken_where_the_fmu_asks_for_it(built, kw, latest):
         assert len(when) == 1 and 0.0105 - 1e-12 <= when[0] <= latest + 1e-12
     finally:
         r.close()
+
+
+def test_a_compiled_loop_that_cannot_be_had_is_refused_before_instantiating(built, monkeypatch):
+    """GACPP_MASTER_LOOP=c with no compiler: a GacppError naming the variable and the compiler,
+    raised before fmi2Instantiate (no instance, no log callback left behind)."""
+    monkeypatch.setenv("GACPP_MASTER_LOOP", "c")
+    monkeypatch.setattr(model_exchange, "_steps_loaded", {"lib": None, "why": "no C compiler: neither `cc` nor "
+                                                                              "`gcc` is on PATH"})
+    instantiated = []
+    monkeypatch.setattr(model_exchange.FMU2Model, "instantiate", lambda self, **kw: instantiated.append(self))
+    md = read_model_description(str(built["MeKnee"]))
+    unzip = extract_fmu(built["MeKnee"])
+    targets = dict(hosting._LOG_TARGETS)
+    try:
+        with pytest.raises(GacppError, match=r"^GACPP_MASTER_LOOP=c but the compiled Model Exchange loops are "
+                                             r"unavailable: no C compiler: neither `cc` nor `gcc` is on PATH"):
+            ModelExchangeFmu(md, unzip, "p")
+    finally:
+        shutil.rmtree(unzip, ignore_errors=True)
+    assert instantiated == [] and hosting._LOG_TARGETS == targets
+
+
+@pytest.mark.parametrize("kw", [{}, {"fixed_step": 1e-4}])
+def test_a_mixed_real_block_restarts_the_solver_and_refuses_a_non_finite_value(built, sequence, kw):
+    """A Real block holding a discrete input and the continuous tau: tau's jump restarts CVode
+    as when tau is set alone (the same trajectory, bit for bit), and a non-finite value anywhere
+    in the block is refused by the host before anything is set."""
+    torques, stances = sequence
+    alone = Run(built["MeKnee"], **kw).start()
+    mixed = Run(built["MeKnee"], **kw)
+    tau_c = next(v for v in mixed.md.modelVariables if v.name == "tau_c")
+    tau_c.causality, tau_c.variability = "input", "discrete"  # a discrete Real input, as the host sees it
+    mixed.host.free()
+    mixed.host = ModelExchangeFmu(mixed.md, mixed.unzip, "mixed", **kw)
+    mixed.f = mixed.host.fmu
+    mixed.start()
+    try:
+        held = mixed.f.getReal([mixed.vr["tau_c"]])[0]
+        rows = {"alone": [], "mixed": []}
+        for k in range(300):
+            alone.f.setReal([alone.vr["tau"]], [torques[k]])
+            mixed.f.setReal([mixed.vr["tau_c"], mixed.vr["tau"]], [held, torques[k]])
+            for name, r in (("alone", alone), ("mixed", mixed)):
+                r.f.setBoolean([r.vr["stance"]], [stances[k]])
+                r.f.doStep(k * H, H)
+                rows[name].append(r.row())
+        assert rows["mixed"] == rows["alone"]
+        for values in ([held, math.nan], [math.inf, 1.0]):
+            mixed.f.reset()  # out of the error state of the refusal before
+            mixed.start()
+            with pytest.raises(FMICallException):
+                mixed.f.setReal([mixed.vr["tau_c"], mixed.vr["tau"]], values)
+            assert re.fullmatch(r"fmi2SetReal: value reference \d+: (nan|inf) is not finite", mixed.host.last_message())
+    finally:
+        alone.close()
+        mixed.close()

@@ -30,7 +30,7 @@ import threading
 from pathlib import Path
 from typing import Optional
 
-from gacpp.errors import FmuBuildError
+from gacpp.errors import FmuBuildError, LoopUnavailableError
 from gacpp.files import replacing
 from gacpp.toolchain import compile_shared_library, find_c_compiler, fmi2_header_dir
 
@@ -115,12 +115,12 @@ def load() -> Optional[ctypes.CDLL]:
                 _loaded["lib"] = _compile_and_load()
             except _Unavailable as exc:
                 if choice == "c":
-                    raise RuntimeError(f"{_ENV_LOOP}=c but the C loop is unavailable: {exc}") from None
+                    raise LoopUnavailableError(f"{_ENV_LOOP}=c but the C loop is unavailable: {exc}") from None
                 logger.info("the master runs its Python loop: %s", exc)
                 _loaded["lib"] = None
                 _loaded["why"] = str(exc)
         if _loaded["lib"] is None and choice == "c":  # failed before, under "auto"
-            raise RuntimeError(f"{_ENV_LOOP}=c but the C loop is unavailable: {_loaded.get('why')}")
+            raise LoopUnavailableError(f"{_ENV_LOOP}=c but the C loop is unavailable: {_loaded.get('why')}")
         return _loaded["lib"]
 
 

@@ -85,8 +85,9 @@ else:
     _data.argtypes, _data.restype = [N_Vector], POINTER(c_double)
 
 from gacpp.cosim import cloop
+from gacpp.cosim.binding import MAX_RTOL, SOLVERS
 from gacpp.cosim.hosting import HostedFmu, binary_path, fmi2_callbacks, release_callbacks, status_name
-from gacpp.errors import FmuBuildError, FmuError
+from gacpp.errors import FmuBuildError, FmuError, LoopUnavailableError
 from gacpp.toolchain import compile_shared_library, find_c_compiler, fmi2_header_dir
 
 __all__ = ["ModelExchangeFmu", "SOLVERS", "MAX_DERIVATIVE_EVALUATIONS", "MAX_EVENTS_PER_STEP",
@@ -94,8 +95,6 @@ __all__ = ["ModelExchangeFmu", "SOLVERS", "MAX_DERIVATIVE_EVALUATIONS", "MAX_EVE
 
 logger = logging.getLogger(__name__)
 
-#: the integration methods: CVode (variable step, BDF) and classic RK4 at a fixed step
-SOLVERS = ("cvode", "rk4")
 #: evaluations of the derivatives (fmi2GetDerivatives) one doStep may make
 MAX_DERIVATIVE_EVALUATIONS = 100_000
 #: events (time, state and step events) one doStep may handle
@@ -185,15 +184,20 @@ def steps_library() -> Optional[ctypes.CDLL]:
                 logger.info("Model Exchange FMUs are integrated by the Python loops: %s", exc)
                 _steps_loaded["lib"], _steps_loaded["why"] = None, str(exc)
         if _steps_loaded["lib"] is None and choice == "c":
-            raise RuntimeError(f"GACPP_MASTER_LOOP=c but the compiled Model Exchange loops are unavailable: "
-                               f"{_steps_loaded.get('why')}")
+            raise LoopUnavailableError(f"GACPP_MASTER_LOOP=c but the compiled Model Exchange loops are unavailable: "
+                                       f"{_steps_loaded.get('why')} (unset GACPP_MASTER_LOOP, or set it to python, "
+                                       "to run the same loops in Python)")
         return _steps_loaded["lib"]
 
 
 def _build_steps() -> ctypes.CDLL:
     compiler, headers = find_c_compiler(), fmi2_header_dir()
-    if os.name != "posix" or compiler is None or headers is None:
-        raise OSError("no C compiler or no FMI headers (fmpy/c-code), or not a POSIX system")
+    if os.name != "posix":
+        raise OSError(f"not a POSIX system ({os.name})")
+    if compiler is None:
+        raise OSError("no C compiler: neither `cc` nor `gcc` is on PATH")
+    if headers is None:
+        raise OSError("no FMI 2.0 headers (fmpy's c-code folder)")
     digest = hashlib.sha256()
     for part in (_STEPS_SOURCE.read_bytes(), (headers / "fmi2FunctionTypes.h").read_bytes(), compiler.encode(),
                  " ".join(_STEPS_CFLAGS).encode(), f"{sys.platform} {platform.machine()}".encode()):
@@ -309,11 +313,12 @@ class ModelExchangeFmu(HostedFmu):
             solver = "rk4"
         elif solver == "rk4":
             raise ValueError("solver 'rk4' needs fixed_step (the sub-step in s)")
-        if not (isinstance(rtol, (int, float)) and 0 < rtol <= 0.1):
-            raise ValueError(f"rtol must be a number in (0, 0.1], got {rtol!r}")
+        if not (isinstance(rtol, (int, float)) and 0 < rtol <= MAX_RTOL):
+            raise ValueError(f"rtol must be a number in (0, {MAX_RTOL:g}], got {rtol!r}")
         self.solver, self.rtol, self.fixed_step = solver, float(rtol), fixed_step
         binary_path(SimpleNamespace(coSimulation=me), unzip, what)  # the same refusals as for co-simulation
         self._name = log_name or what
+        self._steps = steps_library()  # before fmi2Instantiate: a refusal here leaves nothing to free
         self._fmu_count, self._fmu_last = 0, ""  # the FMU's own messages: how many, the last error
         self._step_count = 0  # _fmu_count when the present doStep began
         self._callbacks, self._log_key = fmi2_callbacks(self._fmu_log)
@@ -348,7 +353,6 @@ class ModelExchangeFmu(HostedFmu):
                                  and v.type == kind and (kind != "Real" or v.variability == "discrete")}
                           for kind in ("Real", "Integer", "Boolean")}
         self._cvode = None
-        self._steps = steps_library()
         if self._steps is not None:
             address = {name: ctypes.cast(getattr(self._model.dll, name), c_void_p).value for name in _CALLED}
             self._me = _Me(address["fmi2SetTime"], address["fmi2SetContinuousStates"], address["fmi2GetDerivatives"],
@@ -494,13 +498,14 @@ class ModelExchangeFmu(HostedFmu):
 
     def _set_real(self, vr, n, values) -> int:
         if self._state == _RUNNING:
-            discrete = self._discrete["Real"]
             for i in range(n):
-                if vr[i] in discrete:
-                    return self._set_later("Real", "fmi2SetReal", vr, n, values)
                 if not math.isfinite(values[i]):
                     raise _Refused(f"value reference {vr[i]}: {values[i]!r} is not finite")
-            self._changed = True  # the held input jumps: the solver starts again
+            discrete = self._discrete["Real"]
+            if any(vr[i] not in discrete for i in range(n)):
+                self._changed = True  # a held continuous input jumps: the solver starts again
+            if any(vr[i] in discrete for i in range(n)):
+                return self._set_later("Real", "fmi2SetReal", vr, n, values)
             before = self._fmu_count
             st = self._set_reals(self._comp, vr, n, values)
             return st if st <= _WARNING else self._refused("fmi2SetReal", st, before)
