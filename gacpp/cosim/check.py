@@ -59,7 +59,7 @@ from gacpp.cosim.hosting import (
     status_name,
 )
 from gacpp.cosim.model_exchange import ModelExchangeFmu
-from gacpp.errors import FmuError
+from gacpp.errors import FmuError, GacppError
 
 __all__ = ["Check", "check_fmu", "format_report", "to_json", "verdict", "CHECKS", "LOOP_STEP"]
 
@@ -200,8 +200,11 @@ def _child(path: Path, plan: dict) -> int:
         except OSError as exc:
             _report("binary", False, f"{binary.relative_to(unzip)} does not load: {exc}")
             return 0
+        solver = plan.get("solver") or "cvode"
+        if plan.get("solver_step") is not None:
+            solver = f"rk4, step {float(plan['solver_step']):g} s"
         _report("binary", True, f"{binary.relative_to(unzip)} loads" +
-                (" (Model Exchange, integrated by the host)" if interface == "me" else ""))
+                (f" (Model Exchange, integrated by the host: {solver})" if interface == "me" else ""))
         runtime = _RuntimeChecks(md, unzip, plan)
         if runtime.sequence():
             runtime.illegal_calls()
@@ -232,12 +235,21 @@ class _RuntimeChecks:
         self.count += 1
         name = f"check{self.count}"
         if self.plan.get("interface", "cs") == "me":
-            self.last = ModelExchangeFmu(self.md, self.unzip, name, what="the FMU")
+            self.last = ModelExchangeFmu(self.md, self.unzip, name, what="the FMU", **self.solver())
         elif self.fmi == 3:
             self.last = HostedFmu3(self.md, self.unzip, name, what="the FMU")
         else:
             self.last = HostedFmu(self.md, self.unzip, name, what="the FMU")
         return self.last.fmu
+
+    def solver(self) -> dict:
+        """The Model Exchange host's solver options of the plan, as the loop gives them."""
+        kw = {"solver": self.plan.get("solver") or "cvode"}
+        if self.plan.get("rtol") is not None:
+            kw["rtol"] = float(self.plan["rtol"])
+        if self.plan.get("solver_step") is not None:
+            kw["fixed_step"] = float(self.plan["solver_step"])
+        return kw
 
     def last_error(self) -> str:
         message = self.last.last_message() if self.last is not None else ""
@@ -308,6 +320,10 @@ class _RuntimeChecks:
         except FMICallException as exc:
             _report("sequence", False, f"{exc.function} returned fmi{self.fmi}{status_name(exc.status)} in the "
                     f"normal calling sequence{self.last_error()}")
+            return False
+        except GacppError as exc:  # refused by the host: instantiation failed (a GUID that does not match, ...)
+            said = str(exc).splitlines()[0][:300] if str(exc) else type(exc).__name__
+            _report("sequence", False, f"failed in the normal calling sequence: {said.removeprefix('the FMU: ')}")
             return False
         if first != second:
             _report("sequence", False, "reset did not repeat the first run")
@@ -424,6 +440,8 @@ def check_fmu(path: str | os.PathLike, role: str | None = None, *, mapping: dict
             return checks + [Check(str(path), "role", False, str(exc))]
     plan = {"interface": binding.interface if binding is not None else ("cs" if md.coSimulation else "me"),
             "step": step, "substeps": binding.substeps if binding is not None else 1, "strict": strict}
+    if binding is not None:  # the Model Exchange host's solver, as the loop sets it
+        plan.update({k: binding.options[k] for k in ("solver", "solver_step", "rtol") if k in binding.options})
     if binding is None or not _blocks_runtime(binding):
         checks += _runtime(path, plan)
     if binding is not None:
