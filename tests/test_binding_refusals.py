@@ -26,7 +26,8 @@ def test_two_contract_names_mapped_to_one_variable_cannot_fill_the_role():
 
 
 def test_a_contract_name_mapped_twice_is_refused_naming_both_maps():
-    with pytest.raises(ValueError, match=r"--map plant.theta=a and --map 'plant.theta=b': two variables"):
+    with pytest.raises(ValueError, match=r"^--map plant.theta=a and --map plant.theta=b: two variables for "
+                                         r"plant.theta; give one$"):
         parse_map(["plant.theta=a", "plant.tau=t", "plant.theta=b"])
     assert parse_map(["plant.theta=a", "plant.theta = a"])["plant"] == {"theta": "a"}  # the same map twice
 

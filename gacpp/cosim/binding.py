@@ -166,8 +166,8 @@ def parse_map(items, *, roles=None) -> dict[str, dict[str, str]]:
         _check_map_entry(role, name, variable.strip(), f"--map {text!r}")
         given = out[role].get(name)
         if given is not None and given != variable.strip():
-            raise ValueError(f"--map {role}.{name}={given} and --map {text!r}: two variables for {role}.{name}; "
-                             "give one")
+            raise ValueError(f"--map {role}.{name}={given} and --map {role}.{name}={variable.strip()}: two variables "
+                             f"for {role}.{name}; give one")
         out[role][name] = variable.strip()
     return out
 
