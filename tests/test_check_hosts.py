@@ -87,3 +87,28 @@ def test_a_compiled_loop_that_cannot_be_built_is_one_line_of_simulate_and_a_fail
     assert r.returncode == 1 and "importer crashed" not in r.stdout, r.stdout
     assert re.search(r"FAIL  MeKnee.fmu: sequence: failed in the normal calling sequence: GACPP_MASTER_LOOP=c but "
                      r"the compiled Model Exchange loops are unavailable: no C compiler", r.stdout), r.stdout
+
+
+def test_an_fmi3_model_exchange_fmu_cannot_fill_a_role_and_is_not_run(project_fmus, tmp_path):
+    """The project's FMI 3.0 ideal plant with its CoSimulation element made ModelExchange: with a
+    role, it cannot fill it (the reason names both versions); without one, the runtime checks say
+    why they are not run, instead of a missing FMI 2.0 binary."""
+    src = project_fmus["fmi3/ExoKneeIdealC"]
+    me3 = tmp_path / "Me3.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(me3, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                text = data.decode()
+                new = re.sub(r'<CoSimulation modelIdentifier="(\w+)"[^>]*/>', r'<ModelExchange modelIdentifier="\1"/>',
+                             text)
+                assert new != text
+                data = new.encode()
+            zout.writestr(item, data)
+    checks = check_fmu(me3, "plant")
+    assert [c.name for c in checks if not c.ok] == ["role"] and "sequence" not in [c.name for c in checks]
+    (role,) = [c for c in checks if c.name == "role" and not c.ok]
+    assert "the host integrates FMI 2.0 Model Exchange FMUs only" in role.detail
+    assert role.detail.endswith("found FMI 3.0, Model Exchange only")
+    c = _sequence(check_fmu(me3))
+    assert not c.ok and c.detail.startswith("not run: FMI 3.0 Model Exchange only"), c.detail

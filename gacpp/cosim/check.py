@@ -442,7 +442,10 @@ def check_fmu(path: str | os.PathLike, role: str | None = None, *, mapping: dict
             "step": step, "substeps": binding.substeps if binding is not None else 1, "strict": strict}
     if binding is not None:  # the Model Exchange host's solver, as the loop sets it
         plan.update({k: binding.options[k] for k in ("solver", "solver_step", "rtol") if k in binding.options})
-    if binding is None or not _blocks_runtime(binding):
+    if binding is None and plan["interface"] == "me" and fmi_major(md) == 3:
+        checks.append(Check(str(path), "sequence", False, "not run: FMI 3.0 Model Exchange only; the host integrates "
+                            "FMI 2.0 Model Exchange FMUs only (an FMI 3.0 FMU needs a co-simulation interface)"))
+    elif binding is None or not _blocks_runtime(binding):
         checks += _runtime(path, plan)
     if binding is not None:
         checks += _role(path, binding)
