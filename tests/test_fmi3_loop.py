@@ -3,11 +3,13 @@ the C loop's FMI 3.0 calls): the same trajectories as the FMI 2.0 builds of the 
 
 import subprocess
 import sys
+import zipfile
 
 import numpy as np
 import pytest
 
 from gacpp.cosim.fmu_engine import run_cosimulation
+from gacpp.errors import FmuError
 
 pytestmark = pytest.mark.integration
 
@@ -82,3 +84,36 @@ def test_check_role_passes_on_each_fmi3_fmu(project_fmus, role):
                         str(project_fmus[f"fmi3/{NATIVE[role]}"])], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout
     assert "FMI 3.0 co-simulation" in r.stdout and f"fills the {role} role" in r.stdout
+
+
+def _edited(fmu, out, replacements):
+    """A copy of ``fmu`` whose modelDescription.xml has each ``old -> new`` replacement made."""
+    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            if item.filename == "modelDescription.xml":
+                text = data.decode()
+                for old, new in replacements:
+                    assert old in text, old
+                    text = text.replace(old, new, 1)
+                data = text.encode()
+            zout.writestr(item, data)
+    return out
+
+
+def test_an_fmi3_enumeration_input_fed_by_another_role_is_refused(project_fmus, tmp_path):
+    """FMI 3.0 sets an Enumeration with fmi3SetInt64; the loop's integer blocks are Int32, so a
+    linked Enumeration input is refused by name instead of being set with the wrong call."""
+    pattern = _edited(project_fmus["fmi3/GaitPatternC"], tmp_path / "GaitPatternC.fmu", [
+        ("  </ModelVariables>", '    <Int32 name="gear" valueReference="900" causality="output" '
+                                'variability="discrete" initial="exact" start="1" />\n  </ModelVariables>'),
+        ("  <ModelStructure>\n", '  <ModelStructure>\n    <Output valueReference="900" dependencies="" />\n')])
+    plant = _edited(project_fmus["fmi3/ExoKneeIdealC"], tmp_path / "ExoKneeIdealC.fmu", [
+        ("  </UnitDefinitions>\n", '  </UnitDefinitions>\n  <TypeDefinitions>\n    <EnumerationType name="Gear">'
+                                   '<Item name="low" value="1" /><Item name="high" value="2" /></EnumerationType>\n'
+                                   '  </TypeDefinitions>\n'),
+        ("  </ModelVariables>", '    <Enumeration name="gear" valueReference="900" declaredType="Gear" '
+                                'causality="input" variability="discrete" start="1" />\n  </ModelVariables>')])
+    fmus = {**_fmus(project_fmus, ("controller",)), "pattern": pattern, "plant": plant}
+    with pytest.raises(FmuError, match=r"plant\.gear is an FMI 3\.0 Enumeration input"):
+        run_cosimulation(mode="gacpp", scenario="ideal", duration=0.1, fmus=fmus)

@@ -35,9 +35,9 @@ from typing import Callable
 import numpy as np
 
 from gacpp.cosim import cloop
-from gacpp.cosim.binding import HOST_OPTIONS, Binding, bind_role, kind_of, links_of
+from gacpp.cosim.binding import HOST_OPTIONS, Binding, bind_role, host_options, kind_of, links_of
 from gacpp.cosim.hosting import extract_fmu, load_model_description
-from gacpp.cosim.params import coerce, coerce_variable
+from gacpp.cosim.params import coerce_variable
 from gacpp.cosim.program import EXCHANGED, CLoop, Exchange, Op, PythonLoop
 from gacpp.cosim.results import steps_of
 from gacpp.cosim.role_fmu import RoleFmu
@@ -116,19 +116,8 @@ class CoSimulation:
         """The host options among ``params`` (removed from it): names of HOST_OPTIONS that are not
         parameters of the FMU."""
         names = {v.name for v in self.mds[role].modelVariables}
-        out = {}
-        for name in [n for n in params if n in HOST_OPTIONS and n not in names]:
-            value = params.pop(name)
-            where = f"{role}.{name}"
-            if name == "substeps":
-                out[name] = coerce("Integer", value, where)
-            elif name in ("solver_step", "rtol"):
-                out[name] = coerce("Real", value, where)
-                if not out[name] > 0:
-                    raise ValueError(f"{where}={value!r}: expected a number > 0")
-            else:
-                out[name] = str(value).strip().lower()
-        return out
+        given = {n: params.pop(n) for n in [n for n in params if n in HOST_OPTIONS and n not in names]}
+        return host_options(role, given)
 
     def _typed(self, role: str, params: dict) -> dict:
         """``params`` of one role checked against its model description and typed by the one
@@ -278,6 +267,11 @@ class CoSimulation:
         for role, rf in fmus.items():
             by_var = {p.variable.name: p for p in self.bindings[role].ports.values()}
             blocks = []
+            for v in rf.md.modelVariables:
+                # FMI 3.0 sets an Enumeration with fmi3SetInt64, which the Int32 block does not do
+                if rf.fmi == 3 and v.type == "Enumeration" and v.causality == "input" and (role, v.name) in feeds:
+                    raise FmuError(f"{role}.{v.name} is an FMI 3.0 Enumeration input: the loop exchanges Int32 "
+                                   "integers only; declare it Int32 or leave it unconnected")
             for kind, _, _ in EXCHANGED:
                 src = [(v, *feeds[(role, v.name)]) for v in rf.md.modelVariables
                        if v.causality == "input" and kind_of(v) == kind and (role, v.name) in feeds]
