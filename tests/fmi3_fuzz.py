@@ -28,14 +28,12 @@ import ctypes
 import faulthandler
 import math
 import random
-import shutil
 import sys
 from collections import Counter
 from pathlib import Path
 
-from fmpy import extract, read_model_description
+from fmi_fuzz import HANG_S, FuzzBase, FuzzFailure, fuzz_main
 
-HANG_S = 5.0
 c_vp, c_d, c_sz, c_u, c_b = ctypes.c_void_p, ctypes.c_double, ctypes.c_size_t, ctypes.c_uint, ctypes.c_uint8
 LOGGER = ctypes.CFUNCTYPE(None, c_vp, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p)
 #: FMI 3.0 type: (ctypes element, kind of values)
@@ -48,26 +46,15 @@ ABSENT = {"EnterEventMode": 0, "EnterStepMode": 0, "EnterConfigurationMode": 0, 
           "EvaluateDiscreteStates": 0, "EnterContinuousTimeMode": 0}
 
 
-class FuzzFailure(Exception):
-    pass
-
-
 def main(argv: list[str]) -> int:
-    wide = "--wide" in argv
-    args = [a for a in argv if a != "--wide"]
-    path, seed, n_seq, n_calls = Path(args[0]), int(args[1]), int(args[2]), int(args[3])
-    md = read_model_description(str(path), validate=False)
-    if md.fmiVersion != "3.0" or md.coSimulation is None:
-        print(f"FUZZ FAIL {path} is not an FMI 3.0 co-simulation FMU", flush=True)
-        return 2
-    unzip = Path(extract(str(path)))
-    try:
-        return Fuzzer(md, unzip, random.Random(seed), wide).run(n_seq, n_calls)
-    finally:
-        shutil.rmtree(unzip, ignore_errors=True)
+    def refuse(md):
+        if md.fmiVersion != "3.0" or md.coSimulation is None:
+            return "is not an FMI 3.0 co-simulation FMU"
+        return None
+    return fuzz_main(argv, Fuzzer, refuse)
 
 
-class Fuzzer:
+class Fuzzer(FuzzBase):
     def __init__(self, md, unzip: Path, rng: random.Random, wide: bool):
         self.md, self.rng, self.wide = md, rng, wide
         self.lib = ctypes.CDLL(str(unzip / "binaries" / "x86_64-linux" / f"{md.coSimulation.modelIdentifier}.so"))
@@ -117,20 +104,6 @@ class Fuzzer:
         lib.fmi3DeserializeFMUState.argtypes = [c_vp, c_vp, c_sz, ctypes.POINTER(c_vp)]
         lib.fmi3SetDebugLogging.argtypes = [c_vp, c_b, c_sz, c_vp]
 
-    def call(self, what: str, fn, *args) -> int:
-        self.last = what
-        faulthandler.dump_traceback_later(HANG_S, exit=True)
-        try:
-            st = fn(*args)
-        finally:
-            faulthandler.cancel_dump_traceback_later()
-        if st is None:
-            return 0
-        self.status[st] += 1
-        if st == 4 or not 0 <= st <= 4:
-            raise FuzzFailure(f"{what} returned {st}: {self.messages[-1:] or ''}")
-        return st
-
     def value(self, kind: str, v):
         rng = self.rng
         if kind == "real":
@@ -173,17 +146,6 @@ class Fuzzer:
             lo, hi = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if signed else (0, (1 << bits) - 1)
             values = [min(max(int(x), lo), hi) for x in values]
         return (ctype * len(values))(*values)
-
-    def run(self, n_seq: int, n_calls: int) -> int:
-        seq = 0
-        try:
-            for seq in range(n_seq):
-                self.sequence(seq, n_calls)
-        except FuzzFailure as exc:
-            print(f"FUZZ FAIL sequence {seq}: {exc}", flush=True)
-            return 1
-        print("FUZZ OK " + " ".join(f"{k}:{v}" for k, v in sorted(self.status.items())), flush=True)
-        return 0
 
     def sequence(self, seq: int, n_calls: int) -> None:
         lib, rng = self.lib, self.rng

@@ -36,16 +36,26 @@ from fmpy import extract, read_model_description
 HANG_S = 5.0
 
 
-def main(argv: list[str]) -> int:
+def fuzz_main(argv: list[str], fuzzer, refuse=lambda md: None) -> int:
+    """``FMU SEED SEQUENCES CALLS [--wide]``: the FMU extracted, ``fuzzer(md, unzip, rng, wide)``
+    run, the extraction removed; ``refuse(md)``: a reason not to fuzz this FMU, or None."""
     wide = "--wide" in argv
     args = [a for a in argv if a != "--wide"]
     path, seed, n_seq, n_calls = Path(args[0]), int(args[1]), int(args[2]), int(args[3])
     md = read_model_description(str(path), validate=False)
+    reason = refuse(md)
+    if reason:
+        print(f"FUZZ FAIL {path} {reason}", flush=True)
+        return 2
     unzip = Path(extract(str(path)))
     try:
-        return Fuzzer(md, unzip, random.Random(seed), wide).run(n_seq, n_calls)
+        return fuzzer(md, unzip, random.Random(seed), wide).run(n_seq, n_calls)
     finally:
         shutil.rmtree(unzip, ignore_errors=True)
+
+
+def main(argv: list[str]) -> int:
+    return fuzz_main(argv, Fuzzer)
 
 
 LOGGER = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p)
@@ -69,7 +79,44 @@ class FuzzFailure(Exception):
     pass
 
 
-class Fuzzer:
+class FuzzBase:
+    """What the FMI 2.0 and 3.0 fuzzers share: a call with its time limit and status count, and
+    the run of the sequences. A subclass provides ``sequence(seq, n_calls)``, ``status`` (a
+    Counter) and ``messages``, and sets ``HIGHEST``, the highest status of its FMI version
+    (fmi2Pending is 5; FMI 3.0 ends at fmi3Fatal); fmi2Fatal and fmi3Fatal are both 4."""
+
+    FATAL = 4
+    HIGHEST = 4
+
+    def call(self, what: str, fn, *args) -> int:
+        self.last = what
+        faulthandler.dump_traceback_later(HANG_S, exit=True)
+        try:
+            st = fn(*args)
+        finally:
+            faulthandler.cancel_dump_traceback_later()
+        if st is None:
+            return 0
+        self.status[st] += 1
+        if st == self.FATAL or not 0 <= st <= self.HIGHEST:
+            raise FuzzFailure(f"{what} returned {st}: {self.messages[-1:] or ''}")
+        return st
+
+    def run(self, n_seq: int, n_calls: int) -> int:
+        seq = 0
+        try:
+            for seq in range(n_seq):
+                self.sequence(seq, n_calls)
+        except FuzzFailure as exc:
+            print(f"FUZZ FAIL sequence {seq}: {exc}", flush=True)
+            return 1
+        print("FUZZ OK " + " ".join(f"{k}:{v}" for k, v in sorted(self.status.items())), flush=True)
+        return 0
+
+
+class Fuzzer(FuzzBase):
+    HIGHEST = 5  # fmi2Pending
+
     def __init__(self, md, unzip: Path, rng: random.Random, wide: bool):
         self.md, self.rng, self.wide = md, rng, wide
         cs = md.coSimulation
@@ -121,21 +168,6 @@ class Fuzzer:
         for kind in ("", "Real", "Integer", "Boolean", "String"):
             getattr(lib, f"fmi2Get{kind}Status").argtypes = [c_vp, c_i, c_vp]
 
-    # ---------------------------------------------------------------------------------- calls
-    def call(self, what: str, fn, *args) -> int:
-        self.last = what
-        faulthandler.dump_traceback_later(HANG_S, exit=True)
-        try:
-            st = fn(*args)
-        finally:
-            faulthandler.cancel_dump_traceback_later()
-        if st is None:
-            return 0
-        self.status[st] += 1
-        if st == 4 or not 0 <= st <= 5:
-            raise FuzzFailure(f"{what} returned {st}: {self.messages[-1:] or ''}")
-        return st
-
     def value(self, v):
         rng, t = self.rng, v.type
         if t == "Real":
@@ -174,16 +206,6 @@ class Fuzzer:
             else:
                 out.append(rng.choice([self.max_vr + 1, 2**31, 2**32 - 1]))
         return out
-
-    def run(self, n_seq: int, n_calls: int) -> int:
-        try:
-            for seq in range(n_seq):
-                self.sequence(seq, n_calls)
-        except FuzzFailure as exc:
-            print(f"FUZZ FAIL sequence {seq}: {exc}", flush=True)
-            return 1
-        print("FUZZ OK " + " ".join(f"{k}:{v}" for k, v in sorted(self.status.items())), flush=True)
-        return 0
 
     def sequence(self, seq: int, n_calls: int) -> None:
         lib, rng = self.lib, self.rng

@@ -25,10 +25,11 @@ from pathlib import Path
 
 import fmpy
 import pytest
+from c_controller_support import Slave as ControllerSlave
 from fmpy.fmi2 import (
     fmi2FMUstate,
 )
-from support import FmuHost, within
+from support import within
 
 from gacpp.fmu import native
 
@@ -39,30 +40,18 @@ H = 1e-3
 OUTPUTS = ("theta", "omega", "theta_true", "tau_applied", "d_human", "J", "B")
 
 
-class Slave(FmuHost):
-    """One instance through fmpy's FMU2Slave (:class:`support.FmuHost`, its plain logger): raw
-    calls return their status."""
+class Slave(ControllerSlave):
+    """The C controller tests' host (raw calls return their status) on the plant: ``get`` asserts
+    the call and returns the values, ``init`` takes a start time, ``step`` the inputs."""
 
     def __init__(self, unzip: Path, name: str = "s"):
-        super().__init__(unzip, name, unzip, formatted=False)
-        self.var = self.vars
-        self.dll, self.c = self.fmu.dll, self.fmu.component
+        super().__init__(unzip, name)
         self.t = 0.0
 
-    def _vr(self, names):
-        return (ctypes.c_uint * len(names))(*[self.var[n].valueReference for n in names])
-
-    def set(self, name, value):
-        t = self.var[name].type
-        if t == "Real":
-            return self.dll.fmi2SetReal(self.c, self._vr([name]), 1, (ctypes.c_double * 1)(value))
-        fn = self.dll.fmi2SetInteger if t == "Integer" else self.dll.fmi2SetBoolean
-        return fn(self.c, self._vr([name]), 1, (ctypes.c_int * 1)(int(value)))
-
     def get(self, *names):
-        buf = (ctypes.c_double * len(names))()
-        assert self.dll.fmi2GetReal(self.c, self._vr(names), len(names), buf) == 0
-        return list(buf)
+        st, values = super().get(*names)
+        assert st == 0
+        return values
 
     def init(self, start=0.0, **params):
         out = [self.dll.fmi2SetupExperiment(self.c, 0, ctypes.c_double(0.0), ctypes.c_double(start), 0,
